@@ -1,0 +1,42 @@
+# The two commands of the README. Both do all set-up on a fresh machine.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+# One XLA thread per process and a persistent compilation cache (see README).
+export XLA_FLAGS ?= --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1
+export OMP_NUM_THREADS ?= 1
+export OPENBLAS_NUM_THREADS ?= 1
+export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0.5
+
+.PHONY: test reproduce bench lint system-deps
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[dev,ray]"
+	touch $(STAMP)
+
+# Xvfb and xdotool drive the real recorder window in the tests.
+system-deps:
+	@if ! command -v Xvfb >/dev/null || ! command -v xdotool >/dev/null; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq xvfb xdotool >/dev/null) \
+	      || echo "warning: could not install xvfb/xdotool; the Xvfb recorder test will be skipped"; \
+	  else echo "note: install xvfb and xdotool to run the real-window recorder test"; fi; \
+	fi
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+test: $(STAMP) system-deps
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/pytest
+
+reproduce: $(STAMP)
+	$(VENV)/bin/mixreplay rollout --out runs/rollout
+
+bench: $(STAMP)
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e ".[bench]"
+	$(PY) benchmarks/env_throughput.py

@@ -1,0 +1,43 @@
+"""`mixreplay` command line: one subcommand per stage of the study."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line summary). Each module defines `add_arguments(parser)`
+# and `run(args) -> int`.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "rollout": ("mixreplay.env.rollout", "Random-policy rollout over fixed layouts, with the oracle's bounds."),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full parser, every subcommand included."""
+    parser = argparse.ArgumentParser(
+        prog="mixreplay",
+        description="Mix human demonstrations with self-exploration in experience replay.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module_name, summary) in COMMANDS.items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=summary, description=module.__doc__ or summary,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the `mixreplay` command."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted; finished work is saved", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
