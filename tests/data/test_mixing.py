@@ -1,0 +1,116 @@
+"""The buffer-level mixture: exact extremes, binomial counts, no replacement, disk round trip."""
+
+import jax
+import numpy as np
+import pytest
+
+from mixreplay.data.mixing import (
+    MixingError,
+    load_mixed,
+    mix_buffers,
+    mix_indices,
+    save_mixed,
+    transitions_digest,
+)
+from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
+
+
+def _fake(n: int, source: int, offset: float) -> Transition:
+    """n distinguishable transitions: obs[:, 0] is the row number plus `offset`."""
+    rows = np.arange(n, dtype=np.float32)
+    obs = np.zeros((n, 22), np.float32)
+    obs[:, 0] = rows + offset
+    return Transition(
+        obs=obs,
+        action=np.zeros((n, 5), np.float32),
+        reward=-rows / n,
+        next_obs=obs + 1,
+        terminated=(np.arange(n) % 7 == 0),
+        truncated=(np.arange(n) % 25 == 24),
+        source=np.full(n, source, np.int8),
+    )
+
+
+DEMOS = _fake(3000, SOURCE_DEMO, 1e6)
+SELF = _fake(3000, SOURCE_SELF, 0.0)
+
+
+def _binomial_ok(count: int, n: int, p: float, z: float = 5.0) -> bool:
+    sd = np.sqrt(n * p * (1 - p))
+    return abs(count - n * p) <= z * sd + 1e-9
+
+
+@pytest.mark.parametrize("p", [0.0, 1.0])
+def test_extremes_are_exact(p):
+    mixed = mix_buffers(jax.random.PRNGKey(0), DEMOS, SELF, p, 3000)
+    want = SOURCE_DEMO if p == 1.0 else SOURCE_SELF
+    assert np.all(mixed.slot_source == want)
+    assert np.all(mixed.transitions.source == want)
+    assert mixed.demo_fraction == p
+    # obs tells the rows apart: demo rows are >= 1e6
+    assert np.all((mixed.transitions.obs[:, 0] >= 1e6) == (p == 1.0))
+
+
+@pytest.mark.parametrize("p", [0.1, 0.25, 0.5, 0.75])
+def test_counts_within_binomial_bounds(p):
+    n = 100_000
+    is_demo, _ = mix_indices(jax.random.PRNGKey(1), p, n, n, n)
+    assert _binomial_ok(int(np.sum(is_demo)), n, p)
+
+
+def test_without_replacement_and_fields_follow_the_slot():
+    mixed = mix_buffers(jax.random.PRNGKey(2), DEMOS, SELF, 0.4, 3000)
+    for flag, src in ((SOURCE_DEMO, DEMOS), (SOURCE_SELF, SELF)):
+        sel = mixed.slot_source == flag
+        idx = mixed.slot_index[sel]
+        assert len(np.unique(idx)) == len(idx)  # no transition used twice
+        for a, b in zip(mixed.transitions.take(sel), src.take(idx), strict=True):
+            np.testing.assert_array_equal(a, b)
+    # a seeded random order, not the dataset order
+    assert not np.all(np.diff(mixed.slot_index[mixed.slot_source == SOURCE_SELF]) > 0)
+
+
+def test_seeds_differ_and_repeat():
+    a = mix_buffers(jax.random.PRNGKey(3), DEMOS, SELF, 0.5, 1000)
+    b = mix_buffers(jax.random.PRNGKey(3), DEMOS, SELF, 0.5, 1000)
+    c = mix_buffers(jax.random.PRNGKey(4), DEMOS, SELF, 0.5, 1000)
+    np.testing.assert_array_equal(a.slot_index, b.slot_index)
+    assert not np.array_equal(a.slot_index, c.slot_index)
+
+
+def test_nested_across_ratios_and_vmappable_in_p():
+    ps = np.array([0.0, 0.25, 0.5, 1.0], np.float32)
+    is_demo, index = jax.vmap(lambda p: mix_indices(jax.random.PRNGKey(5), p, 2000, 3000, 3000))(ps)
+    is_demo = np.asarray(is_demo)
+    assert not is_demo[0].any() and is_demo[-1].all()
+    for lo, hi in zip(is_demo[:-1], is_demo[1:], strict=True):
+        assert np.all(hi[lo])  # a demo slot at p stays one at every larger p
+
+
+def test_running_out_is_refused_or_cycles():
+    small = _fake(100, SOURCE_DEMO, 1e6)
+    with pytest.raises(MixingError, match="holds 100"):
+        mix_buffers(jax.random.PRNGKey(6), small, SELF, 1.0, 500)
+    mixed = mix_buffers(jax.random.PRNGKey(6), small, SELF, 1.0, 500, exhausted="cycle")
+    counts = np.bincount(mixed.slot_index, minlength=100)
+    assert counts.min() == counts.max() == 5  # every transition used once per pass
+    with pytest.raises(MixingError, match=r"\[0, 1\]"):
+        mix_buffers(jax.random.PRNGKey(6), DEMOS, SELF, 1.5, 10)
+
+
+def test_save_and_load_round_trip(tmp_path):
+    mixed = mix_buffers(jax.random.PRNGKey(7), DEMOS, SELF, 0.3, 2000)
+    path = save_mixed(
+        tmp_path / "mixed.safetensors", mixed,
+        demos_id="d", demos_digest=transitions_digest(DEMOS),
+        exploration_id="s", exploration_digest=transitions_digest(SELF),
+    )
+    back = load_mixed(path, DEMOS, SELF)
+    for a, b in zip(back.transitions, mixed.transitions, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert back.p == pytest.approx(0.3)
+    # Transition overrides __len__, so NamedTuple._replace does not work on it
+    fields = zip(SELF._fields, SELF, strict=True)
+    changed = Transition(*(f + 1 if n == "reward" else f for n, f in fields))
+    with pytest.raises(MixingError, match="self_exploration"):
+        load_mixed(path, DEMOS, changed)
