@@ -36,6 +36,13 @@ class Transition(NamedTuple):
     def __len__(self) -> int:  # type: ignore[override]
         return int(self.reward.shape[0])
 
+    def _replace(self, **fields) -> Transition:  # type: ignore[override]
+        """A copy with `fields` replaced (NamedTuple's own checks len(), overridden above)."""
+        unknown = set(fields) - set(self._fields)
+        if unknown:
+            raise ValueError(f"unknown Transition field(s): {sorted(unknown)}")
+        return Transition(*(fields.get(k, v) for k, v in zip(self._fields, self, strict=True)))
+
     @staticmethod
     def concatenate(parts: list[Transition]) -> Transition:
         """Join batches along the leading axis."""
