@@ -36,13 +36,6 @@ class Transition(NamedTuple):
     def __len__(self) -> int:  # type: ignore[override]
         return int(self.reward.shape[0])
 
-    def _replace(self, **fields) -> Transition:  # type: ignore[override]
-        """A copy with `fields` replaced (NamedTuple's own checks len(), overridden above)."""
-        unknown = set(fields) - set(self._fields)
-        if unknown:
-            raise ValueError(f"unknown Transition field(s): {sorted(unknown)}")
-        return Transition(*(fields.get(k, v) for k, v in zip(self._fields, self, strict=True)))
-
     @staticmethod
     def concatenate(parts: list[Transition]) -> Transition:
         """Join batches along the leading axis."""
@@ -57,3 +50,15 @@ class Transition(NamedTuple):
         return Transition(
             *(np.asarray(v, dtype=FIELD_DTYPES[k]) for k, v in zip(self._fields, self, strict=True))
         )
+
+
+def _replace(self: Transition, **fields) -> Transition:
+    """A copy with `fields` replaced (NamedTuple's own `_replace` checks len(), which
+    Transition overrides to mean the batch size, so it fails on every real batch)."""
+    unknown = set(fields) - set(self._fields)
+    if unknown:
+        raise ValueError(f"unknown Transition field(s): {sorted(unknown)}")
+    return Transition(*(fields.get(k, v) for k, v in zip(self._fields, self, strict=True)))
+
+
+Transition._replace = _replace  # type: ignore[method-assign]  # not allowed in a NamedTuple body
