@@ -1,0 +1,238 @@
+"""The study's settings: one frozen `StudyConfig`, three presets, TOML files.
+
+Precedence: the preset, then the `--config` TOML file, then command-line options.
+Every value is checked before anything runs; a bad one raises `ConfigError` naming
+the key (and the file), and nothing is written.
+
+A TOML file holds top-level keys of `StudyConfig` and optionally a `[learner]` table
+of `LearnerConfig` fields (SPEC §5 options such as `twin_critics`, `bc_weight`):
+
+    ratios = [0.0, 0.5, 1.0]
+    seeds = 3
+    [learner]
+    lr = 0.001
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from mixreplay.agent.ddpg import LearnerConfig
+from mixreplay.config import ConfigError, from_mapping
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {"ratios": (0.0, 0.5, 1.0), "seeds": 10},
+    "default": {},
+    "quick": {
+        "ratios": (0.0, 1.0),
+        "seeds": 2,
+        "episodes": 200,
+        "checkpoint_every": 20,
+        "exploration_transitions": 20_000,
+        "demo_transitions": 20_000,
+        "buffer_size": 20_000,
+        "eval_layouts": 50,
+    },
+}
+"""Each preset: the fields it changes from the `StudyConfig` defaults."""
+
+EXECUTION_FIELDS = ("workers", "backend", "address")
+"""Fields that change how the study runs, never its results (not part of fingerprints)."""
+SWEEP_FIELDS = ("ratios", "seeds", "first_seed")
+"""Fields naming which cells exist; a run folder may be resumed with more of them."""
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """Every setting of `mixreplay study` (the defaults are the `default` preset)."""
+
+    ratios: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
+    """Demonstration probabilities p to sweep, each in [0, 1] (comma-separated)."""
+    seeds: int = 5
+    """Training seeds per ratio."""
+    first_seed: int = 0
+    """Seed of the first training run; the runs use first_seed .. first_seed + seeds - 1."""
+    episodes: int = 1000
+    """Training episodes of every (p, seed) cell."""
+    checkpoint_every: int = 100
+    """Episodes between checkpoints (each one evaluated); must divide episodes."""
+    buffer_size: int = 100_000
+    """Slots N of each mixed replay buffer."""
+    exploration_transitions: int = 100_000
+    """Transitions of the self-exploration dataset the study collects (unless given)."""
+    demo_transitions: int = 100_000
+    """Transitions of the scripted demonstrations the study records (unless given)."""
+    demos: str | None = None
+    """Demonstrations dataset id to use (e.g. one from `mixreplay record`); default: scripted."""
+    exploration: str | None = None
+    """Self-exploration dataset id to use; default: collected by the study."""
+    data_dir: str | None = None
+    """Where --demos and --exploration are looked up (default: the datasets' usual place)."""
+    data_seed: int = 0
+    """Seed of the self-exploration run, the scripted demonstrator and the mixing."""
+    exhausted: Literal["error", "cycle"] = "error"
+    """When a mixture needs more transitions of a source than it holds: refuse, or reuse
+    them after a full pass."""
+    eval_layouts: int = 100
+    """Evaluation layouts (fixed, disjoint from every training seed)."""
+    mode: Literal["fixed", "online"] = "fixed"
+    """fixed: sample only the mixed buffer (the paper); online: also append own experience."""
+    batch_mixing: Literal["none", "bernoulli", "exact"] = "none"
+    """none: sample the mixed buffer uniformly (the paper); bernoulli / exact: per-batch
+    ratio p from the two source datasets instead of a mixed buffer."""
+    batch_size: int = 256
+    """Transitions per gradient update."""
+    updates_per_episode: int = 25
+    """Gradient updates after every training episode."""
+    learner: LearnerConfig = field(default_factory=LearnerConfig, metadata={"cli": False})
+    """Learner hyper-parameters (TOML table [learner]); its batch_size is replaced by the
+    study's batch_size."""
+    success_fraction: float = 0.8
+    """Report: 'converged' means success reaching this fraction of the final success."""
+    workers: int = 0
+    """Worker processes, one pinned per core (0 = one per available core)."""
+    backend: Literal["local", "ray"] = "local"
+    """Where cells run: local pinned processes, or a Ray cluster."""
+    address: str | None = None
+    """Ray cluster address for --backend ray (default: a local Ray instance)."""
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first invalid field."""
+        if not self.ratios:
+            raise ConfigError("ratios: give at least one ratio")
+        for p in self.ratios:
+            if not 0.0 <= p <= 1.0:
+                raise ConfigError(f"ratios: {p} is outside [0, 1]")
+        if len(set(self.ratios)) != len(self.ratios):
+            raise ConfigError(f"ratios: {list(self.ratios)} repeats a value")
+        for name in ("seeds", "episodes", "checkpoint_every", "buffer_size",
+                     "exploration_transitions", "demo_transitions", "eval_layouts",
+                     "batch_size", "updates_per_episode"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name}: must be at least 1, got {getattr(self, name)}")
+        for name in ("first_seed", "data_seed", "workers"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name}: must be 0 or more, got {getattr(self, name)}")
+        if self.episodes % self.checkpoint_every:
+            raise ConfigError(
+                f"checkpoint_every: {self.checkpoint_every} does not divide "
+                f"episodes={self.episodes}"
+            )
+        if not 0.0 < self.success_fraction <= 1.0:
+            raise ConfigError(f"success_fraction: {self.success_fraction} is outside (0, 1]")
+        if self.address is not None and self.backend != "ray":
+            raise ConfigError("address: only meaningful with backend = 'ray'")
+        if self.batch_mixing != "none" and self.mode == "online":
+            raise ConfigError("batch_mixing: per-batch mixing needs mode = 'fixed'")
+        try:
+            self.learner_config().validate()
+        except ValueError as e:
+            raise ConfigError(str(e).replace("LearnerConfig.", "learner.", 1)) from None
+
+    def learner_config(self) -> LearnerConfig:
+        """The learner's config with the study's batch size."""
+        return dataclasses.replace(self.learner, batch_size=self.batch_size)
+
+    def checkpoint_episodes(self) -> list[int]:
+        """Episode counts at which checkpoints are saved and evaluated."""
+        return list(range(self.checkpoint_every, self.episodes + 1, self.checkpoint_every))
+
+    def cells(self) -> list[tuple[float, int]]:
+        """Every (p, seed) of the sweep, ratio-major."""
+        seeds = range(self.first_seed, self.first_seed + self.seeds)
+        return [(float(p), int(s)) for p in self.ratios for s in seeds]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON/TOML-able view of every field."""
+        d = dataclasses.asdict(self)
+        d["ratios"] = [float(p) for p in self.ratios]
+        d["learner"] = self.learner.to_dict()
+        return {k: v for k, v in d.items()}
+
+    def fingerprint(self, *, exclude: tuple[str, ...] = ()) -> dict[str, Any]:
+        """The fields that decide results (execution fields and `exclude` left out)."""
+        d = self.to_dict()
+        for k in (*EXECUTION_FIELDS, "success_fraction", *exclude):
+            d.pop(k, None)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], *, where: str = "") -> StudyConfig:
+        """Rebuild (and validate) from `to_dict` output or a TOML table."""
+        d = dict(d)
+        learner = d.pop("learner", None)
+        if learner is not None:
+            if not isinstance(learner, dict):
+                raise ConfigError(f"{where}learner: expected a table, got {learner!r}")
+            learner = _learner_from_mapping(learner, where=f"{where}learner.")
+            d_cfg = from_mapping(cls, d, where=where, base=StudyConfig(learner=learner))
+        else:
+            d_cfg = from_mapping(cls, d, where=where)
+        return d_cfg
+
+
+def _learner_from_mapping(d: dict[str, Any], *, where: str) -> LearnerConfig:
+    d = dict(d)
+    if "hidden" in d:
+        h = d["hidden"]
+        if not isinstance(h, list | tuple) or not all(
+            isinstance(x, int) and not isinstance(x, bool) for x in h
+        ):
+            raise ConfigError(f"{where}hidden: expected a list of integers, got {h!r}")
+        d["hidden"] = tuple(int(x) for x in h)
+    hidden = d.pop("hidden", None)
+    try:
+        cfg = from_mapping(LearnerConfig, d, where=where)
+    except ConfigError:
+        raise
+    except ValueError as e:  # LearnerConfig.validate names the field as "LearnerConfig.x"
+        raise ConfigError(str(e).replace("LearnerConfig.", where, 1)) from None
+    if hidden is not None:
+        cfg = dataclasses.replace(cfg, hidden=hidden)
+    return cfg
+
+
+def load_study_config(
+    preset: str = "default",
+    config_file: str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> StudyConfig:
+    """The preset, updated by the TOML file, updated by `overrides` (CLI values)."""
+    if preset not in PRESETS:
+        raise ConfigError(f"preset: {preset!r} is not one of {list(PRESETS)}")
+    cfg = from_mapping(StudyConfig, dict(PRESETS[preset]), where=f"preset {preset}: ")
+    if config_file is not None:
+        path = Path(config_file)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: config file not found") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{path}: not valid TOML ({e})") from None
+        cfg = _merge(cfg, data, where=f"{path}: ")
+    if overrides:
+        cfg = _merge(cfg, overrides, where="--")
+    return cfg
+
+
+def _merge(base: StudyConfig, data: dict[str, Any], *, where: str) -> StudyConfig:
+    data = dict(data)
+    learner = data.pop("learner", None)
+    if learner is not None:
+        if not isinstance(learner, dict):
+            raise ConfigError(f"{where}learner: expected a table, got {learner!r}")
+        merged = {**base.learner.to_dict(), **learner}
+        base = dataclasses.replace(
+            base, learner=_learner_from_mapping(merged, where=f"{where}learner.")
+        )
+    try:
+        return from_mapping(StudyConfig, data, where="", base=base)
+    except ConfigError as e:
+        key, _, rest = str(e).partition(":")
+        if where == "--":  # the command-line spelling of the key
+            raise ConfigError(f"--{key.replace('_', '-')}:{rest}") from None
+        raise ConfigError(f"{where}{key}:{rest}") from None
