@@ -417,8 +417,8 @@ def layout_arrays_batch(
         raise ValueError(f"layout_arrays_batch: layout_seeds must be 1-D, got shape {seeds.shape}")
     if not np.issubdtype(seeds.dtype, np.integer):
         raise ValueError(f"layout_arrays_batch: layout_seeds must be integers, got {seeds.dtype}")
-    if len(seeds) and (seeds.min() < 0 or seeds.max() > core.MAX_LAYOUT_SEED):
-        raise ValueError(f"layout seeds must be in [0, {core.MAX_LAYOUT_SEED}]")
+    if len(seeds) and (seeds.min() < -(2**31) or seeds.max() > core.MAX_LAYOUT_SEED):
+        raise ValueError(f"layout seeds must be int32 in [-2**31, {core.MAX_LAYOUT_SEED}]")
     state = _layouts_jit(seeds.astype(np.int32), _host_params(params))
     return (
         np.asarray(state.agent_pos, np.float64),
@@ -429,9 +429,10 @@ def layout_arrays_batch(
 
 def _check_seed(layout_seed: Any) -> None:
     seed = int(layout_seed)
-    if seed != layout_seed or not 0 <= seed <= core.MAX_LAYOUT_SEED:
+    # Negative int32 seeds are the evaluation layouts (mixreplay.study.evaluate).
+    if seed != layout_seed or not -(2**31) <= seed <= core.MAX_LAYOUT_SEED:
         raise ValueError(
-            f"layout seed must be an integer in [0, {core.MAX_LAYOUT_SEED}], got {layout_seed!r}"
+            f"layout seed must be an int32 in [-2**31, {core.MAX_LAYOUT_SEED}], got {layout_seed!r}"
         )
 
 
