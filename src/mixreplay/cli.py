@@ -10,6 +10,7 @@ import sys
 # and `run(args) -> int`.
 COMMANDS: dict[str, tuple[str, str]] = {
     "rollout": ("mixreplay.env.rollout", "Random-policy rollout over fixed layouts, with the oracle's bounds."),
+    "explore": ("mixreplay.study.explore", "Self-exploration: train online, save what it collected."),
 }
 
 

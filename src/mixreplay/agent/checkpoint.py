@@ -1,0 +1,120 @@
+"""Checkpoints as flax msgpack (a format that cannot run code), with a sha256 content hash.
+
+A checkpoint file is one msgpack map {"format", "params", "metadata"}: the parameters
+as flax's state dict and the metadata as plain JSON text. Loading restores into a
+template pytree, so shapes and structure are checked against what the caller expects.
+Writes are atomic: a temporary file in the same directory, then os.replace.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import flax.serialization
+import msgpack
+
+FORMAT = "mixreplay-checkpoint-v1"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, corrupt, or does not match the template."""
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write `data` to `path` via a temporary file in the same directory and os.replace."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def sha256_bytes(data: bytes) -> str:
+    """Hex sha256 of `data`."""
+    return hashlib.sha256(data).hexdigest()
+
+
+def params_hash(params: Any) -> str:
+    """Content hash of a parameter pytree (sha256 of its msgpack bytes)."""
+    return sha256_bytes(flax.serialization.to_bytes(params))
+
+
+def save_checkpoint(
+    path: str | os.PathLike, params: Any, metadata: dict[str, Any] | None = None
+) -> str:
+    """Save `params` (any pytree of arrays) and JSON-able `metadata` atomically.
+
+    Returns the content hash: sha256 of the parameters' msgpack bytes (independent of
+    the metadata, so the same network always has the same hash).
+    """
+    params_bytes = flax.serialization.to_bytes(params)
+    digest = sha256_bytes(params_bytes)
+    meta = dict(metadata or {})
+    meta["params_sha256"] = digest
+    blob = msgpack.packb(
+        {"format": FORMAT, "params": params_bytes, "metadata": json.dumps(meta, sort_keys=True)},
+        use_bin_type=True,
+    )
+    atomic_write_bytes(path, blob)
+    return digest
+
+
+def load_checkpoint(path: str | os.PathLike, template: Any) -> tuple[Any, dict[str, Any]]:
+    """(params, metadata) from `path`, restored into the structure of `template`.
+
+    Verifies the stored hash; raises CheckpointError naming the file on any mismatch.
+    """
+    path = Path(path)
+    try:
+        blob = path.read_bytes()
+    except OSError as e:
+        raise CheckpointError(f"{path}: cannot read checkpoint ({e.strerror})") from e
+    try:
+        record = msgpack.unpackb(blob, raw=False)
+    except Exception as e:  # msgpack raises several unrelated types
+        raise CheckpointError(f"{path}: not a mixreplay checkpoint (msgpack: {e})") from e
+    if not isinstance(record, dict) or record.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a mixreplay checkpoint (expected format {FORMAT!r})")
+    params_bytes = record.get("params")
+    if not isinstance(params_bytes, bytes):
+        raise CheckpointError(f"{path}: field 'params' is missing")
+    try:
+        metadata = json.loads(record.get("metadata", "{}"))
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{path}: field 'metadata' is not JSON ({e})") from e
+    digest = sha256_bytes(params_bytes)
+    if metadata.get("params_sha256") != digest:
+        raise CheckpointError(f"{path}: content hash mismatch (file is corrupt)")
+    try:
+        params = flax.serialization.from_bytes(template, params_bytes)
+    except Exception as e:
+        raise CheckpointError(f"{path}: field 'params' does not match the template ({e})") from e
+    _check_shapes(path, template, params)
+    return params, metadata
+
+
+def _check_shapes(path: Path, template: Any, params: Any) -> None:
+    import jax
+    import numpy as np
+
+    flat_t, _ = jax.tree_util.tree_flatten_with_path(template)
+    flat_p = jax.tree.leaves(params)
+    for (kp, t), p in zip(flat_t, flat_p, strict=True):
+        if np.shape(t) != np.shape(p):
+            raise CheckpointError(
+                f"{path}: field 'params{jax.tree_util.keystr(kp)}' has shape {np.shape(p)}, "
+                f"expected {np.shape(t)}"
+            )

@@ -1,0 +1,309 @@
+"""MADDPG-style DDPG for one agent: a Gumbel-softmax actor over 5 outputs and a Q critic.
+
+With one agent, openai/maddpg is DDPG whose actor emits logits and acts with a
+Gumbel-softmax sample of them. Every default here is openai/maddpg's (SPEC §5). The
+paper's learner is `LearnerConfig()`; the other options (twin critics with delayed
+actor updates, LayerNorm critics, a Q-filtered behaviour-cloning loss on
+demonstrations) go beyond the paper and are off by default.
+
+Reading order, CleanRL style: `init_learner`, then `update` (critic step, actor step,
+Polyak targets), then `act`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from mixreplay.agent.networks import Actor, Critic
+from mixreplay.data.transition import SOURCE_DEMO, Transition
+from mixreplay.env.core import ACTION_DIM
+
+Params = Any
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerConfig:
+    """Hyper-parameters of the learner (defaults: openai/maddpg, the paper's learner)."""
+
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the actor and the critic (ReLU)."""
+    lr: float = 1e-2
+    """Adam learning rate of the actor and the critic."""
+    gamma: float = 0.95
+    """Discount factor."""
+    batch_size: int = 1024
+    """Transitions per gradient update."""
+    tau: float = 0.01
+    """Polyak rate of the target networks: target <- (1 - tau) * target + tau * online."""
+    grad_clip: float = 0.5
+    """Global gradient-norm clip of each network's update."""
+    logit_penalty: float = 1e-3
+    """Weight of mean(logits^2) in the actor loss."""
+    temperature: float = 1.0
+    """Gumbel-softmax temperature of the actor's samples."""
+    twin_critics: bool = False
+    """TD3: two critics, the target is the minimum of the two target critics (beyond the paper)."""
+    policy_delay: int = 1
+    """TD3: update the actor and the targets every this many critic updates (1 = every update)."""
+    critic_layer_norm: bool = False
+    """RLPD: LayerNorm after every hidden layer of the critic (beyond the paper)."""
+    bc_weight: float = 0.0
+    """Nair et al. 2018: weight of the Q-filtered behaviour-cloning loss on demonstration samples
+    (0 = off, the paper)."""
+
+    def __post_init__(self) -> None:
+        # The CLI and TOML give lists of numbers; the networks need a tuple of ints.
+        try:
+            widths = tuple(int(h) for h in self.hidden)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"LearnerConfig.hidden: expected layer widths, got {self.hidden!r}"
+            ) from None
+        if any(w != h for w, h in zip(widths, self.hidden, strict=True)):
+            raise ValueError(f"LearnerConfig.hidden: widths must be integers, got {self.hidden!r}")
+        object.__setattr__(self, "hidden", widths)
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        checks = {
+            "hidden": len(self.hidden) >= 1 and all(int(h) >= 1 for h in self.hidden),
+            "lr": self.lr > 0,
+            "gamma": 0 <= self.gamma <= 1,
+            "batch_size": self.batch_size >= 1,
+            "tau": 0 < self.tau <= 1,
+            "grad_clip": self.grad_clip > 0,
+            "logit_penalty": self.logit_penalty >= 0,
+            "temperature": self.temperature > 0,
+            "policy_delay": self.policy_delay >= 1,
+            "bc_weight": self.bc_weight >= 0,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(f"LearnerConfig.{name}: invalid value {getattr(self, name)!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python view (for metadata and JSON)."""
+        d = dataclasses.asdict(self)
+        d["hidden"] = [int(h) for h in self.hidden]
+        return d
+
+
+@struct.dataclass
+class LearnerState:
+    """Everything the learner carries between updates (a pytree; `cfg` is static)."""
+
+    actor_params: Params
+    critic_params: Params  # single critic, or stacked (2, ...) leaves when twin_critics
+    target_actor_params: Params
+    target_critic_params: Params
+    actor_opt_state: optax.OptState
+    critic_opt_state: optax.OptState
+    step: jax.Array  # () int32, updates done
+    cfg: LearnerConfig = struct.field(pytree_node=False)
+
+
+def _actor(cfg: LearnerConfig) -> Actor:
+    return Actor(tuple(cfg.hidden), ACTION_DIM)
+
+
+def _critic(cfg: LearnerConfig) -> Critic:
+    return Critic(tuple(cfg.hidden), cfg.critic_layer_norm)
+
+
+def _optimizer(cfg: LearnerConfig) -> optax.GradientTransformation:
+    return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.lr))
+
+
+def gumbel_softmax(key: jax.Array, logits: jax.Array, temperature: float = 1.0) -> jax.Array:
+    """softmax((logits + Gumbel noise) / temperature): openai/maddpg's SoftCategorical sample."""
+    g = jax.random.gumbel(key, logits.shape, logits.dtype)
+    return jax.nn.softmax((logits + g) / temperature, axis=-1)
+
+
+def actor_logits(cfg: LearnerConfig, actor_params: Params, obs: jax.Array) -> jax.Array:
+    """The actor's logits for `obs` (..., obs_dim) -> (..., 5)."""
+    return _actor(cfg).apply(actor_params, obs)
+
+
+def q_values(cfg: LearnerConfig, critic_params: Params, obs: jax.Array, action: jax.Array):
+    """Q(s, a) of every critic: shape (num_critics, ...)."""
+    critic = _critic(cfg)
+    if cfg.twin_critics:
+        return jax.vmap(critic.apply, in_axes=(0, None, None))(critic_params, obs, action)
+    return critic.apply(critic_params, obs, action)[None]
+
+
+def init_learner(key: jax.Array, obs_dim: int, cfg: LearnerConfig | None = None) -> LearnerState:
+    """A fresh learner: random networks, targets equal to them, fresh Adam states."""
+    cfg = LearnerConfig() if cfg is None else cfg
+    cfg.validate()
+    key_actor, key_critic = jax.random.split(key)
+    obs = jnp.zeros((1, obs_dim), jnp.float32)
+    action = jnp.zeros((1, ACTION_DIM), jnp.float32)
+    actor_params = _actor(cfg).init(key_actor, obs)
+    if cfg.twin_critics:
+        critic_params = jax.vmap(lambda k: _critic(cfg).init(k, obs, action))(
+            jax.random.split(key_critic, 2)
+        )
+    else:
+        critic_params = _critic(cfg).init(key_critic, obs, action)
+    opt = _optimizer(cfg)
+    return LearnerState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_actor_params=actor_params,
+        target_critic_params=critic_params,
+        actor_opt_state=opt.init(actor_params),
+        critic_opt_state=opt.init(critic_params),
+        step=jnp.int32(0),
+        cfg=cfg,
+    )
+
+
+def td_target(
+    cfg: LearnerConfig,
+    target_actor_params: Params,
+    target_critic_params: Params,
+    batch: Transition,
+    key: jax.Array,
+) -> jax.Array:
+    """r + gamma * (1 - terminated) * Q'(s', a'), a' ~ Gumbel-softmax of the target actor.
+
+    Truncated transitions bootstrap as usual: only reaching the goal ends the return.
+    """
+    next_logits = actor_logits(cfg, target_actor_params, batch.next_obs)
+    next_action = gumbel_softmax(key, next_logits, cfg.temperature)
+    next_q = jnp.min(q_values(cfg, target_critic_params, batch.next_obs, next_action), axis=0)
+    not_done = 1.0 - batch.terminated.astype(jnp.float32)
+    return batch.reward + cfg.gamma * not_done * next_q
+
+
+def polyak(target: Params, online: Params, tau: float) -> Params:
+    """(1 - tau) * target + tau * online, leaf by leaf."""
+    return jax.tree.map(lambda t, o: (1.0 - tau) * t + tau * o, target, online)
+
+
+def update(
+    state: LearnerState, batch: Transition, key: jax.Array
+) -> tuple[LearnerState, dict[str, jax.Array]]:
+    """One gradient update of the critic, then the actor, then the Polyak targets.
+
+    `batch` is a Transition with a leading batch axis. Metrics: critic_loss, actor_loss,
+    q_mean, critic_grad_norm, actor_grad_norm, demo_fraction (of this batch).
+    """
+    cfg = state.cfg
+    key_target, key_actor = jax.random.split(key)
+    opt = _optimizer(cfg)
+
+    # Critic: mean squared TD error against the (stopped) target.
+    target = jax.lax.stop_gradient(
+        td_target(cfg, state.target_actor_params, state.target_critic_params, batch, key_target)
+    )
+
+    def critic_loss_fn(critic_params):
+        q = q_values(cfg, critic_params, batch.obs, batch.action)
+        return jnp.mean(jnp.sum(jnp.square(q - target[None]), axis=0)), jnp.mean(q[0])
+
+    (critic_loss, q_mean), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
+        state.critic_params
+    )
+    critic_updates, critic_opt_state = opt.update(
+        critic_grads, state.critic_opt_state, state.critic_params
+    )
+    critic_params = optax.apply_updates(state.critic_params, critic_updates)
+
+    # Actor: -Q(s, gumbel_softmax(logits)) + logit penalty, with the updated critic.
+    is_demo = (batch.source == SOURCE_DEMO).astype(jnp.float32)
+
+    def actor_loss_fn(actor_params):
+        logits = actor_logits(cfg, actor_params, batch.obs)
+        action = gumbel_softmax(key_actor, logits, cfg.temperature)
+        q = q_values(cfg, critic_params, batch.obs, action)[0]
+        loss = -jnp.mean(q) + cfg.logit_penalty * jnp.mean(jnp.square(logits))
+        if cfg.bc_weight > 0:
+            # Q-filter: imitate a demonstration only where the critic prefers it.
+            policy_action = jax.nn.softmax(logits, axis=-1)
+            q_demo = q_values(cfg, critic_params, batch.obs, batch.action)[0]
+            q_pi = q_values(cfg, critic_params, batch.obs, policy_action)[0]
+            keep = is_demo * jax.lax.stop_gradient((q_demo > q_pi).astype(jnp.float32))
+            bc = jnp.sum(jnp.square(policy_action - batch.action), axis=-1)
+            loss = loss + cfg.bc_weight * jnp.sum(keep * bc) / jnp.maximum(jnp.sum(keep), 1.0)
+        return loss
+
+    def actor_step(_):
+        loss, grads = jax.value_and_grad(actor_loss_fn)(state.actor_params)
+        updates, opt_state = opt.update(grads, state.actor_opt_state, state.actor_params)
+        params = optax.apply_updates(state.actor_params, updates)
+        return (
+            params,
+            opt_state,
+            polyak(state.target_actor_params, params, cfg.tau),
+            polyak(state.target_critic_params, critic_params, cfg.tau),
+            loss,
+            optax.global_norm(grads),
+        )
+
+    if cfg.policy_delay == 1:
+        actor_out = actor_step(None)
+    else:
+
+        def skip(_):
+            return (
+                state.actor_params,
+                state.actor_opt_state,
+                state.target_actor_params,
+                state.target_critic_params,
+                jnp.float32(jnp.nan),
+                jnp.float32(0.0),
+            )
+
+        actor_out = jax.lax.cond(
+            (state.step + 1) % cfg.policy_delay == 0, actor_step, skip, None
+        )
+    actor_params, actor_opt_state, target_actor, target_critic, actor_loss, actor_gn = actor_out
+
+    new_state = state.replace(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_actor_params=target_actor,
+        target_critic_params=target_critic,
+        actor_opt_state=actor_opt_state,
+        critic_opt_state=critic_opt_state,
+        step=state.step + 1,
+    )
+    metrics = {
+        "critic_loss": critic_loss,
+        "actor_loss": actor_loss,
+        "q_mean": q_mean,
+        "critic_grad_norm": optax.global_norm(critic_grads),
+        "actor_grad_norm": actor_gn,
+        "demo_fraction": jnp.mean(is_demo),
+    }
+    return new_state, metrics
+
+
+def act(
+    params: Params,
+    obs: jax.Array,
+    key: jax.Array,
+    explore: bool,
+    cfg: LearnerConfig | None = None,
+) -> jax.Array:
+    """The action vector the environment receives, shape (..., 5), components in [0, 1].
+
+    `params` are the actor's parameters. explore=True: a Gumbel-softmax sample of the
+    logits (how MADDPG acts while training); explore=False: softmax(logits), the
+    deterministic action (no noise; `key` is unused). The env takes this 5-vector as
+    is: force = sensitivity * (a_right - a_left, a_up - a_down).
+    """
+    cfg = LearnerConfig() if cfg is None else cfg
+    logits = actor_logits(cfg, params, obs)
+    if explore:
+        return gumbel_softmax(key, logits, cfg.temperature)
+    return jax.nn.softmax(logits, axis=-1)

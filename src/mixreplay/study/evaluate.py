@@ -1,0 +1,100 @@
+"""Evaluation of a policy on fixed layouts, deterministic actions, vmapped over layouts.
+
+Evaluation layout seeds are disjoint from every training seed. Training (and every
+other stage that draws layouts with `env.core.reset`) draws its layout seeds with
+`jax.random.randint(key, (), 0, MAX_LAYOUT_SEED)`, i.e. in [0, 2**31 - 1). The
+evaluation seeds of `eval_layout_seeds` are negative int32 values, -1 - offset - i,
+which no training draw can produce; as layout keys, `PRNGKey(s)` of a negative s has
+the bit pattern s mod 2**32 >= 2**31 in its low word, so the evaluation layouts come
+from PRNG keys that no training layout uses.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mixreplay.agent.ddpg import LearnerConfig, act
+from mixreplay.env.core import EnvParams, reset_to_seed, step
+
+MAX_EVAL_SEEDS = 2**31 - 1
+
+
+class EvalResult(NamedTuple):
+    """Per evaluation layout (leading axis: layouts)."""
+
+    layout_seed: jax.Array  # int32
+    success: jax.Array  # bool, reached the goal within max_steps
+    steps: jax.Array  # int32, steps to the goal if success, else max_steps
+    episode_return: jax.Array  # float32, sum of rewards until the episode ended
+
+    def success_rate(self) -> float:
+        """Percentage of layouts solved."""
+        return float(100.0 * np.mean(np.asarray(self.success)))
+
+    def mean_steps(self) -> float:
+        """Mean steps to the goal over successful layouts (NaN if none succeeded)."""
+        ok = np.asarray(self.success)
+        return float(np.mean(np.asarray(self.steps)[ok])) if ok.any() else float("nan")
+
+
+def eval_layout_seeds(n: int = 100, offset: int = 0) -> np.ndarray:
+    """The fixed evaluation layout seeds: -1 - offset - arange(n), int32.
+
+    Disjoint from every training seed (which lie in [0, 2**31 - 1)); see the module
+    docstring. Different offsets give disjoint sets when the ranges do not overlap.
+    """
+    if n < 1:
+        raise ValueError(f"number of evaluation layouts must be at least 1, got {n}")
+    if offset < 0 or offset + n > MAX_EVAL_SEEDS:
+        raise ValueError(f"evaluation seed range offset={offset}, n={n} is out of range")
+    return (-1 - offset - np.arange(n, dtype=np.int64)).astype(np.int32)
+
+
+def _evaluate_one(
+    actor_params: Any, layout_seed: jax.Array, env_params: EnvParams, learner_cfg: LearnerConfig
+):
+    obs, state = reset_to_seed(layout_seed, env_params)
+    key = jax.random.PRNGKey(0)  # unused: deterministic actions, deterministic dynamics
+
+    def body(carry, _):
+        obs, state, active, ret, steps, success = carry
+        action = act(actor_params, obs, key, False, learner_cfg)
+        obs, state, reward, terminated, truncated, _ = step(key, state, action, env_params)
+        ret = ret + jnp.where(active, reward, 0.0)
+        steps = steps + active.astype(jnp.int32)
+        success = success | (active & terminated)
+        active = active & ~(terminated | truncated)
+        return (obs, state, active, ret, steps, success), None
+
+    init = (obs, state, jnp.bool_(True), jnp.float32(0.0), jnp.int32(0), jnp.bool_(False))
+    (_, _, _, ret, steps, success), _ = jax.lax.scan(body, init, None, length=env_params.max_steps)
+    return EvalResult(jnp.asarray(layout_seed, jnp.int32), success, steps, ret)
+
+
+def _evaluate(actor_params, layout_seeds, env_params, learner_cfg):
+    return jax.vmap(_evaluate_one, in_axes=(None, 0, None, None))(
+        actor_params, layout_seeds, env_params, learner_cfg
+    )
+
+
+_evaluate_jit = jax.jit(_evaluate, static_argnums=(2, 3))
+
+
+def evaluate(
+    actor_params: Any,
+    layout_seeds: jax.Array | np.ndarray,
+    env_params: EnvParams,
+    learner_cfg: LearnerConfig | None = None,
+) -> EvalResult:
+    """Run the deterministic policy (softmax of the logits) once on each layout seed.
+
+    Jitted (configs static) and vmapped over `layout_seeds` (n,) int32; vmap this
+    function again over stacked `actor_params` to evaluate many checkpoints at once.
+    """
+    learner_cfg = LearnerConfig() if learner_cfg is None else learner_cfg
+    seeds = jnp.asarray(layout_seeds, jnp.int32)
+    return _evaluate_jit(actor_params, seeds, env_params, learner_cfg)

@@ -1,0 +1,308 @@
+"""Self-exploration stage: train a learner from scratch online and keep what it collected.
+
+Trains a fresh learner online (TrainConfig mode 'online'), keeps every transition it
+collected, in order, until --transitions, and saves them as the self-exploration
+Minari dataset, with the final agent's checkpoint (and its hash in the dataset's
+metadata). Prints the agent's success rate and mean steps on the fixed evaluation
+layouts. Interrupt it at any time: the run resumes from its last finished chunk and
+ends with the same result as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mixreplay import config as cfgmod
+from mixreplay.agent.checkpoint import atomic_write_bytes, save_checkpoint
+from mixreplay.agent.ddpg import LearnerConfig
+from mixreplay.data.transition import FIELD_DTYPES, Transition
+from mixreplay.env.core import EnvParams
+from mixreplay.study.train import TrainConfig
+
+DEFAULT_DATASET = "mixreplay/self-exploration-v0"
+AGENT_FILE = "agent.msgpack"
+PROGRESS_FILE = "progress.json"
+
+
+@dataclasses.dataclass
+class ExploreResult:
+    """What the stage produced."""
+
+    dataset_dir: Path
+    checkpoint: Path
+    agent_sha256: str
+    episodes: int
+    updates: int
+    transitions_collected: int
+    success_rate: float  # % of evaluation layouts solved
+    mean_steps: float  # over the solved ones
+    eval_layouts: int
+
+
+def _state_file(chunks: int) -> str:
+    return f"train_state-{chunks:05d}.msgpack"
+
+
+def _chunk_file(work_dir: Path, index: int) -> Path:
+    return work_dir / f"chunk-{index:05d}.safetensors"
+
+
+def _save_chunk(path: Path, tr: Transition) -> None:
+    from safetensors.numpy import save
+
+    arrays = {
+        k: np.ascontiguousarray(np.asarray(v, FIELD_DTYPES[k]).astype(
+            np.uint8 if FIELD_DTYPES[k] is np.bool_ else FIELD_DTYPES[k]))
+        for k, v in zip(Transition._fields, tr, strict=True)
+    }
+    atomic_write_bytes(path, save(arrays))
+
+
+def _load_chunk(path: Path) -> Transition:
+    from safetensors.numpy import load
+
+    try:
+        arrays = load(path.read_bytes())
+        return Transition(
+            *(arrays[k].astype(FIELD_DTYPES[k]) for k in Transition._fields)
+        )
+    except Exception as e:
+        raise RuntimeError(f"{path}: unreadable collected-transitions chunk ({e})") from e
+
+
+def run_explore(
+    *,
+    transitions: int = 100_000,
+    seed: int = 0,
+    train_cfg: TrainConfig | None = None,
+    learner_cfg: LearnerConfig | None = None,
+    env_params: EnvParams | None = None,
+    dataset_id: str = DEFAULT_DATASET,
+    data_dir: str | os.PathLike | None = None,
+    work_dir: str | os.PathLike = "runs/explore",
+    eval_layouts: int = 100,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> ExploreResult:
+    """Train online from scratch until `transitions` are collected; save dataset and agent.
+
+    `work_dir` holds the resumable state (training state after each chunk and the
+    transitions collected so far); the dataset goes to `data_dir/dataset_id` with the
+    final agent's checkpoint saved beside it (and a copy in `work_dir`).
+    """
+    import jax
+
+    from mixreplay.data.datasets import dataset_path, write_transitions
+    from mixreplay.study.evaluate import eval_layout_seeds, evaluate
+    from mixreplay.study.train import (
+        collect_episodes,
+        flatten_collected,
+        init_train,
+        load_train_state,
+        save_train_state,
+    )
+
+    env_params = env_params or EnvParams()
+    train_cfg = train_cfg or TrainConfig()
+    learner_cfg = learner_cfg or LearnerConfig()
+    if transitions < 1:
+        raise ValueError(f"--transitions: must be at least 1, got {transitions}")
+    if train_cfg.mode != "online":
+        raise ValueError("--mode: the self-exploration stage trains online (mode 'online')")
+    if train_cfg.batch_mixing != "none":
+        raise ValueError("--batch-mixing: self-exploration has no demonstrations to mix ('none')")
+    train_cfg.validate()
+    learner_cfg.validate()
+    final_dir = dataset_path(dataset_id, data_dir)
+    if final_dir.exists() and not overwrite:
+        raise FileExistsError(
+            f"{final_dir}: dataset already exists (pass --overwrite to replace it)"
+        )
+
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    run_key = {
+        "transitions": transitions,
+        "seed": seed,
+        "train_config": train_cfg.to_dict(),
+        "learner_config": learner_cfg.to_dict(),
+        "env_params": env_params.to_dict(),
+    }
+    progress_path = work / PROGRESS_FILE
+    template = init_train(jax.random.PRNGKey(seed), train_cfg, learner_cfg, env_params)
+    state, chunks, collected = template, 0, 0
+    if progress_path.exists():
+        saved = json.loads(progress_path.read_text())
+        if saved.get("run") != json.loads(json.dumps(run_key)):
+            raise ValueError(
+                f"{work}: holds a different exploration run (other settings); "
+                "use another --out or delete it"
+            )
+        chunks, collected = int(saved["chunks"]), int(saved["collected"])
+        state = load_train_state(work / _state_file(chunks), template)
+
+    chunk_eps = train_cfg.checkpoint_every
+    bar = _progress(progress, transitions)
+    try:
+        if bar is not None:
+            task = bar.add_task(
+                "self-exploration", total=transitions, completed=min(collected, transitions)
+            )
+        while collected < transitions:
+            state, log, trs, active = collect_episodes(state, chunk_eps)
+            flat = flatten_collected(trs, active)
+            # Chunk data and state first, then the progress record that commits them.
+            _save_chunk(_chunk_file(work, chunks), flat)
+            save_train_state(work / _state_file(chunks + 1), state)
+            chunks += 1
+            collected += len(flat)
+            record = {"run": run_key, "chunks": chunks, "collected": collected,
+                      "episodes": int(state.episode), "updates": int(state.updates)}
+            atomic_write_bytes(progress_path, json.dumps(record, indent=1).encode())
+            old = work / _state_file(chunks - 1)
+            if old.exists():
+                old.unlink()
+            if bar is not None:
+                bar.update(
+                    task,
+                    completed=min(collected, transitions),
+                    description=(
+                        f"self-exploration  ep {int(state.episode)}  "
+                        f"train success {100 * float(np.mean(log.success)):.0f}%"
+                    ),
+                )
+    finally:
+        if bar is not None:
+            bar.stop()
+
+    data = Transition.concatenate([_load_chunk(_chunk_file(work, i)) for i in range(chunks)])
+    data = data.take(np.arange(transitions))
+
+    seeds = eval_layout_seeds(eval_layouts)
+    result = evaluate(state.learner.actor_params, seeds, env_params, learner_cfg)
+    success_rate, mean_steps = result.success_rate(), result.mean_steps()
+    meta = {
+        "seed": seed,
+        "episodes": int(state.episode),
+        "updates": int(state.updates),
+        "transitions_collected": collected,
+        "train_config": train_cfg.to_dict(),
+        "learner_config": learner_cfg.to_dict(),
+        "eval_layouts": eval_layouts,
+        "eval_success_rate": success_rate,
+        "eval_mean_steps": mean_steps,
+    }
+    work_ckpt = work / AGENT_FILE
+    digest = save_checkpoint(work_ckpt, state.learner.actor_params, {**meta, "kind": "actor"})
+    out_dir = write_transitions(
+        dataset_id,
+        data,
+        source="self-exploration",
+        metadata={**meta, "agent_sha256": digest, "agent_checkpoint": AGENT_FILE},
+        env_params=env_params,
+        data_dir=data_dir,
+        overwrite=overwrite,
+    )
+    checkpoint = Path(out_dir) / AGENT_FILE
+    tmp = checkpoint.with_name(f".{AGENT_FILE}.tmp")
+    shutil.copyfile(work_ckpt, tmp)
+    os.replace(tmp, checkpoint)
+    return ExploreResult(
+        dataset_dir=Path(out_dir),
+        checkpoint=checkpoint,
+        agent_sha256=digest,
+        episodes=int(state.episode),
+        updates=int(state.updates),
+        transitions_collected=collected,
+        success_rate=success_rate,
+        mean_steps=mean_steps,
+        eval_layouts=eval_layouts,
+    )
+
+
+def _progress(enabled: bool, total: int):
+    if not enabled:
+        return None
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    bar = Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+    )
+    bar.start()
+    return bar
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `mixreplay explore`."""
+    parser.add_argument("--transitions", type=int, default=100_000,
+                        help="Transitions to collect and keep (default: 100000)")
+    parser.add_argument("--seed", type=int, default=0, help="Seed of the run (default: 0)")
+    parser.add_argument("--dataset", default=DEFAULT_DATASET,
+                        help=f"Minari dataset id to write (default: {DEFAULT_DATASET})")
+    parser.add_argument("--data-dir", default=None,
+                        help="Datasets folder (default: $MIXREPLAY_DATA_DIR or ./data)")
+    parser.add_argument("--out", default=None,
+                        help="Folder for the resumable state (default: runs/explore-seedS)")
+    parser.add_argument("--eval-layouts", type=int, default=100,
+                        help="Fixed evaluation layouts for the final report (default: 100)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="Replace an existing dataset of the same id")
+    train = parser.add_argument_group("training (TrainConfig)")
+    cfgmod.add_arguments(train, TrainConfig)
+    learner = parser.add_argument_group("learner (LearnerConfig)")
+    cfgmod.add_arguments(learner, LearnerConfig)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the stage from parsed arguments; prints the evaluation figures."""
+    try:
+        over = cfgmod.cli_overrides(args, TrainConfig)
+        if "episodes" in over:
+            raise cfgmod.ConfigError(
+                "--episodes: does not apply to explore (it runs until --transitions)"
+            )
+        train_cfg = cfgmod.from_mapping(TrainConfig, over, where="--")
+        learner_cfg = cfgmod.from_mapping(
+            LearnerConfig, cfgmod.cli_overrides(args, LearnerConfig), where="--"
+        )
+        if args.eval_layouts < 1:
+            raise cfgmod.ConfigError("--eval-layouts: must be at least 1")
+        out = args.out or f"runs/explore-seed{args.seed}"
+        res = run_explore(
+            transitions=args.transitions,
+            seed=args.seed,
+            train_cfg=train_cfg,
+            learner_cfg=learner_cfg,
+            dataset_id=args.dataset,
+            data_dir=args.data_dir,
+            work_dir=out,
+            eval_layouts=args.eval_layouts,
+            overwrite=args.overwrite,
+            progress=sys.stderr.isatty() or os.environ.get("MIXREPLAY_PROGRESS") == "1",
+        )
+    except (ValueError, FileExistsError, RuntimeError) as e:
+        print(f"mixreplay explore: error: {e}", file=sys.stderr)
+        return 2
+    print(f"dataset: {res.dataset_dir}")
+    print(f"agent checkpoint: {res.checkpoint} (sha256 {res.agent_sha256})")
+    print(f"trained: {res.episodes} episodes, {res.updates} updates, "
+          f"{res.transitions_collected} transitions collected")
+    print(f"evaluation on {res.eval_layouts} fixed layouts: success {res.success_rate:.1f}%, "
+          f"mean steps to goal {res.mean_steps:.2f}")
+    return 0

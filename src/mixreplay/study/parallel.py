@@ -1,0 +1,174 @@
+"""Independent jobs in worker processes, one per core, each pinned and XLA on one thread.
+
+On this project's CPUs, one pinned single-threaded XLA process per core beats both
+multi-threaded XLA and vmapping seeds in one process (issue 4), so sweeps go through
+`map_pinned`. Workers are started with multiprocessing 'spawn' and set `XLA_FLAGS`
+(and the BLAS thread counts) before anything imports jax; the job function is named
+by module and qualified name and imported in the worker after that. Messages and
+results travel over multiprocessing queues (plain dicts and numbers); nothing here
+loads data or checkpoints.
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing as mp
+import os
+import queue
+import traceback
+from collections.abc import Callable, Iterable
+from typing import Any
+
+XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+class WorkerError(RuntimeError):
+    """A job raised in its worker (the message names the item and holds its traceback)."""
+
+
+def available_cores() -> list[int]:
+    """The CPU cores this process may run on."""
+    return sorted(os.sched_getaffinity(0))
+
+
+def _one_thread_flags(flags: str) -> str:
+    if "intra_op_parallelism_threads" in flags:
+        return flags
+    return (flags + " " + XLA_ONE_THREAD).strip()
+
+
+def _fn_ref(fn: Callable) -> tuple[str, str]:
+    module, qualname = getattr(fn, "__module__", None), getattr(fn, "__qualname__", "")
+    if not module or "<" in qualname or module == "__main__":
+        raise ValueError(
+            f"map_pinned needs a module-level function importable by name, got {fn!r} "
+            "(no lambdas, local functions or functions defined in __main__)"
+        )
+    return module, qualname
+
+
+def _resolve(module: str, qualname: str) -> Callable:
+    obj: Any = importlib.import_module(module)
+    for part in qualname.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _worker(core: int, fn_ref: tuple[str, str], tasks: Any, results: Any) -> None:
+    # Before any import of jax: one XLA thread, pinned to one core.
+    os.environ["XLA_FLAGS"] = _one_thread_flags(os.environ.get("XLA_FLAGS", ""))
+    for k, v in _THREAD_ENV.items():
+        os.environ.setdefault(k, v)
+    os.sched_setaffinity(0, {core})
+    try:
+        fn = _resolve(*fn_ref)
+    except Exception:
+        results.put(("fatal", -1, traceback.format_exc()))
+        return
+    while True:
+        task = tasks.get()
+        if task is None:
+            return
+        index, item = task
+
+        def report(msg: Any, _index: int = index) -> None:
+            results.put(("message", _index, msg))
+
+        try:
+            value = fn(item, report)
+        except BaseException:
+            results.put(("error", index, traceback.format_exc()))
+            continue
+        results.put(("result", index, value))
+
+
+def map_pinned(
+    fn: Callable[[Any, Callable[[Any], None]], Any],
+    items: Iterable[Any],
+    *,
+    workers: int | None = None,
+    on_message: Callable[[int, Any], None] | None = None,
+) -> list[Any]:
+    """[fn(item, report) for item in items], the calls spread over pinned worker processes.
+
+    `fn` must be a module-level function. `workers` defaults to the number of usable
+    cores; worker i is pinned to the i-th core (modulo their number). `report(msg)`
+    inside `fn` sends a small message (a dict of plain types) to the parent, where
+    `on_message(item_index, msg)` receives it. Results come back in the order of
+    `items`. If a job raises, the others are stopped and WorkerError names the item.
+    """
+    items = list(items)
+    if not items:
+        return []
+    ref = _fn_ref(fn)
+    cores = available_cores()
+    n_workers = min(len(items), workers or len(cores))
+    if n_workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    ctx = mp.get_context("spawn")
+    tasks, results = ctx.Queue(), ctx.Queue()
+    for task in enumerate(items):
+        tasks.put(task)
+    for _ in range(n_workers):
+        tasks.put(None)
+    procs = [
+        ctx.Process(
+            target=_worker, args=(cores[i % len(cores)], ref, tasks, results), daemon=True
+        )
+        for i in range(n_workers)
+    ]
+    # Spawned children inherit the environment at start: set the thread limits there too,
+    # in case the parent's __main__ (re-imported by spawn) imports jax first.
+    saved = {k: os.environ.get(k) for k in ("XLA_FLAGS", *_THREAD_ENV)}
+    os.environ["XLA_FLAGS"] = _one_thread_flags(saved["XLA_FLAGS"] or "")
+    for k, v in _THREAD_ENV.items():
+        os.environ.setdefault(k, v)
+    try:
+        for proc in procs:
+            proc.start()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    out: dict[int, Any] = {}
+    try:
+        while len(out) < len(items):
+            try:
+                kind, index, payload = results.get(timeout=0.5)
+            except queue.Empty:
+                dead = [p for p in procs if p.exitcode not in (None, 0)]
+                if dead:
+                    raise WorkerError(
+                        f"a worker process died (exit code {dead[0].exitcode}) with "
+                        f"{len(items) - len(out)} job(s) unfinished"
+                    ) from None
+                if all(p.exitcode == 0 for p in procs):
+                    # All exited cleanly; drain what is left on the queue.
+                    try:
+                        kind, index, payload = results.get(timeout=2.0)
+                    except queue.Empty:
+                        raise WorkerError("workers exited with jobs unfinished") from None
+                else:
+                    continue
+            if kind == "message":
+                if on_message is not None:
+                    on_message(index, payload)
+            elif kind == "result":
+                out[index] = payload
+            elif kind == "error":
+                raise WorkerError(f"job {index} (item {items[index]!r}) failed:\n{payload}")
+            else:
+                raise WorkerError(f"worker could not import {ref[0]}.{ref[1]}:\n{payload}")
+    finally:
+        for proc in procs:
+            if proc.is_alive() and len(out) < len(items):
+                proc.terminate()
+        for proc in procs:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.kill()
+                proc.join()
+    return [out[i] for i in range(len(items))]

@@ -1,0 +1,356 @@
+"""The one training loop: episodes in the JAX env, a JAX replay buffer, learner updates.
+
+Each episode is a `lax.scan` over `env_params.max_steps` steps with an `active` mask
+after the episode ends (so "1,000 episodes" is exact), followed by
+`updates_per_episode` learner updates. `train_episodes` scans over episodes inside
+one jitted call, so a run advances in chunks (e.g. 100 episodes = one checkpoint):
+the caller shows progress and saves a `TrainState` between chunks, and a resumed run
+equals an uninterrupted one bit for bit.
+
+Two modes. 'online': the agent appends its own experience to its ring buffer and
+samples from it (self-exploration, SPEC §1 step 1). 'fixed': the paper's study, the
+agent still acts every episode (its return and success are logged) but samples only
+from the buffer it was given and never appends.
+
+The whole run is a pure function of a key and its swept values (`run_cell`), so it
+can be vmapped over seeds and ratios.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from pathlib import Path
+from typing import Any, Literal, NamedTuple
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from mixreplay.agent.checkpoint import CheckpointError, atomic_write_bytes, sha256_bytes
+from mixreplay.agent.ddpg import LearnerConfig, LearnerState, act, init_learner, update
+from mixreplay.data.replay import (
+    ReplayBuffer,
+    buffer_add,
+    buffer_init,
+    buffer_sample,
+    sample_two_sources,
+)
+from mixreplay.data.transition import SOURCE_SELF, Transition
+from mixreplay.env.core import ACTION_DIM, EnvParams, reset, step
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """How a learner is trained: episodes, updates, replay and exploration."""
+
+    episodes: int = 1000
+    """Training episodes of a run (each at most max_steps environment steps)."""
+    updates_per_episode: int = 25
+    """Learner updates after every episode (25 = one update per environment step of a
+    full-length episode)."""
+    learning_starts: int = 1024
+    """Online mode: no updates until the agent's own buffer holds this many transitions."""
+    buffer_capacity: int = 100_000
+    """Slots of the agent's own ring buffer (online mode)."""
+    mode: Literal["online", "fixed"] = "online"
+    """'online': append own experience and learn from it (self-exploration); 'fixed': the
+    paper's study, sample only from the given buffer and never append."""
+    batch_mixing: Literal["none", "bernoulli", "exact"] = "none"
+    """Per-batch two-source mixing with ratio p: 'none' samples one buffer (the paper's
+    buffer-level mixture), 'bernoulli' draws each sample from the demonstrations with
+    probability p, 'exact' takes round(p * batch) from them."""
+    checkpoint_every: int = 100
+    """Episodes per chunk: a checkpoint (and saved training state) after each."""
+    explore_noise: Literal["gumbel", "none"] = "gumbel"
+    """Acting while training: 'gumbel' samples the actor's Gumbel-softmax (MADDPG); 'none'
+    acts with the deterministic softmax."""
+    epsilon: float = 0.0
+    """Probability of pressing one uniformly random key instead of the actor's action, per
+    step (0 = MADDPG)."""
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first invalid field."""
+        checks = {
+            "episodes": self.episodes >= 1,
+            "updates_per_episode": self.updates_per_episode >= 0,
+            "learning_starts": self.learning_starts >= 1,
+            "buffer_capacity": self.buffer_capacity >= 1,
+            "mode": self.mode in ("online", "fixed"),
+            "batch_mixing": self.batch_mixing in ("none", "bernoulli", "exact"),
+            "checkpoint_every": self.checkpoint_every >= 1,
+            "explore_noise": self.explore_noise in ("gumbel", "none"),
+            "epsilon": 0.0 <= self.epsilon <= 1.0,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(f"TrainConfig.{name}: invalid value {getattr(self, name)!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python view (for metadata and JSON)."""
+        return dataclasses.asdict(self)
+
+
+@struct.dataclass
+class TrainState:
+    """A run between chunks: learner, buffers, ratio, key and counters (configs static)."""
+
+    learner: LearnerState
+    buffer: ReplayBuffer  # online: the agent's own ring; fixed: the given buffer
+    demo_buffer: ReplayBuffer | None  # second source for per-batch mixing, else None
+    p: jax.Array  # () float32, demonstration ratio of per-batch mixing
+    key: jax.Array  # PRNG key of the next episode
+    episode: jax.Array  # () int32, episodes done
+    env_steps: jax.Array  # () int32, environment steps done (active ones)
+    updates: jax.Array  # () int32, learner updates done
+    train_cfg: TrainConfig = struct.field(pytree_node=False)
+    env_params: EnvParams = struct.field(pytree_node=False)
+
+
+class EpisodeLog(NamedTuple):
+    """One entry per episode (leading axis: episodes of the chunk)."""
+
+    episode_return: jax.Array  # float32, sum of rewards of the episode
+    success: jax.Array  # bool, reached the goal
+    steps: jax.Array  # int32, environment steps of the episode
+    updates: jax.Array  # int32, learner updates done after it (0 before learning starts)
+    critic_loss: jax.Array  # float32, mean over those updates (NaN if none)
+    actor_loss: jax.Array  # float32, mean over those updates (NaN if none)
+    q_mean: jax.Array  # float32, mean Q(s, a) of the batches (NaN if none)
+    demo_fraction: jax.Array  # float32, realised demo fraction of the batches (NaN if none)
+
+
+def init_train(
+    key: jax.Array,
+    train_cfg: TrainConfig,
+    learner_cfg: LearnerConfig,
+    env_params: EnvParams,
+    buffer: ReplayBuffer | None = None,
+    demo_buffer: ReplayBuffer | None = None,
+    p: float | jax.Array = 0.0,
+) -> TrainState:
+    """A fresh run. Online mode starts from `buffer` or an empty one; fixed mode needs it.
+
+    `demo_buffer` and `p` are used only with `batch_mixing` 'bernoulli' or 'exact'.
+    Pure and vmappable over `key`, `p` and the buffers.
+    """
+    train_cfg.validate()
+    learner_cfg.validate()
+    if train_cfg.mode == "fixed" and buffer is None:
+        raise ValueError("TrainConfig.mode 'fixed' needs a buffer to sample from")
+    if train_cfg.batch_mixing != "none" and demo_buffer is None:
+        raise ValueError(
+            f"TrainConfig.batch_mixing {train_cfg.batch_mixing!r} needs a demonstration buffer"
+        )
+    if buffer is None:
+        buffer = buffer_init(train_cfg.buffer_capacity, env_params.obs_dim)
+    if train_cfg.batch_mixing == "none":
+        demo_buffer = None
+    key_learner, key_run = jax.random.split(key)
+    return TrainState(
+        learner=init_learner(key_learner, env_params.obs_dim, learner_cfg),
+        buffer=buffer,
+        demo_buffer=demo_buffer,
+        p=jnp.asarray(p, jnp.float32),
+        key=key_run,
+        episode=jnp.int32(0),
+        env_steps=jnp.int32(0),
+        updates=jnp.int32(0),
+        train_cfg=train_cfg,
+        env_params=env_params,
+    )
+
+
+def rollout_episode(
+    key: jax.Array,
+    actor_params: Any,
+    learner_cfg: LearnerConfig,
+    env_params: EnvParams,
+    explore: bool,
+    epsilon: float = 0.0,
+) -> tuple[Transition, jax.Array]:
+    """One episode on a layout drawn from `key`: (transitions (T, ...), active (T,)).
+
+    T = env_params.max_steps; steps after the episode ended are padding (active False).
+    """
+    key_reset, key_steps = jax.random.split(key)
+    obs, env_state = reset(key_reset, env_params)
+
+    def body(carry, step_key):
+        obs, env_state, active = carry
+        key_act, key_eps, key_key = jax.random.split(step_key, 3)
+        action = act(actor_params, obs, key_act, explore, learner_cfg)
+        if epsilon > 0:
+            random_key = jax.nn.one_hot(jax.random.randint(key_key, (), 0, ACTION_DIM), ACTION_DIM)
+            action = jnp.where(jax.random.uniform(key_eps) < epsilon, random_key, action)
+        next_obs, next_state, reward, terminated, truncated, _ = step(
+            key_act, env_state, action, env_params
+        )
+        tr = Transition(
+            obs=obs,
+            action=action.astype(jnp.float32),
+            reward=reward.astype(jnp.float32),
+            next_obs=next_obs,
+            terminated=terminated,
+            truncated=truncated,
+            source=jnp.int8(SOURCE_SELF),
+        )
+        still = active & ~(terminated | truncated)
+        return (next_obs, next_state, still), (tr, active)
+
+    _, (trs, active) = jax.lax.scan(
+        body, (obs, env_state, jnp.bool_(True)), jax.random.split(key_steps, env_params.max_steps)
+    )
+    return trs, active
+
+
+def _sample(key: jax.Array, state: TrainState, batch_size: int) -> Transition:
+    if state.demo_buffer is None:
+        return buffer_sample(key, state.buffer, batch_size)
+    return sample_two_sources(
+        key, state.buffer, state.demo_buffer, state.p, batch_size, state.train_cfg.batch_mixing
+    )
+
+
+def _learn(state: TrainState, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
+    cfg = state.train_cfg
+    n = cfg.updates_per_episode
+    batch_size = state.learner.cfg.batch_size
+    metric_names = ("critic_loss", "actor_loss", "q_mean", "demo_fraction")
+
+    def one_update(learner, k):
+        key_sample, key_update = jax.random.split(k)
+        batch = _sample(key_sample, state, batch_size)
+        learner, metrics = update(learner, batch, key_update)
+        return learner, {m: metrics[m] for m in metric_names}
+
+    def do_updates(learner):
+        learner, metrics = jax.lax.scan(one_update, learner, jax.random.split(key, n))
+        return learner, {m: jnp.nanmean(v) for m, v in metrics.items()}, jnp.int32(n)
+
+    def skip(learner):
+        return learner, {m: jnp.float32(jnp.nan) for m in metric_names}, jnp.int32(0)
+
+    if n == 0:
+        learner, metrics, done = skip(state.learner)
+    elif cfg.mode == "fixed":
+        learner, metrics, done = do_updates(state.learner)
+    else:
+        learner, metrics, done = jax.lax.cond(
+            state.buffer.size >= cfg.learning_starts, do_updates, skip, state.learner
+        )
+    state = state.replace(learner=learner, updates=state.updates + done)
+    return state, {**metrics, "updates": done}
+
+
+def _episode(state: TrainState, _: Any, collect: bool):
+    cfg = state.train_cfg
+    key_next, key_roll, key_learn = jax.random.split(state.key, 3)
+    trs, active = rollout_episode(
+        key_roll,
+        state.learner.actor_params,
+        state.learner.cfg,
+        state.env_params,
+        explore=cfg.explore_noise == "gumbel",
+        epsilon=cfg.epsilon,
+    )
+    steps = jnp.sum(active, dtype=jnp.int32)
+    buffer = buffer_add(state.buffer, trs, active) if cfg.mode == "online" else state.buffer
+    state = state.replace(buffer=buffer, key=key_next, env_steps=state.env_steps + steps)
+    state, metrics = _learn(state, key_learn)
+    state = state.replace(episode=state.episode + 1)
+    log = EpisodeLog(
+        episode_return=jnp.sum(jnp.where(active, trs.reward, 0.0)),
+        success=jnp.any(active & trs.terminated),
+        steps=steps,
+        updates=metrics["updates"],
+        critic_loss=metrics["critic_loss"],
+        actor_loss=metrics["actor_loss"],
+        q_mean=metrics["q_mean"],
+        demo_fraction=metrics["demo_fraction"],
+    )
+    return state, ((log, trs, active) if collect else log)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def train_episodes(state: TrainState, num_episodes: int) -> tuple[TrainState, EpisodeLog]:
+    """Advance `state` by `num_episodes` (static) episodes: (state, EpisodeLog).
+
+    Jitted, one compilation per (configs, num_episodes); vmappable over states.
+    """
+    return jax.lax.scan(lambda s, x: _episode(s, x, False), state, None, length=num_episodes)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def collect_episodes(
+    state: TrainState, num_episodes: int
+) -> tuple[TrainState, EpisodeLog, Transition, jax.Array]:
+    """`train_episodes`, also returning every step: (state, log, trs, active).
+
+    `trs` is a Transition with leading axes (num_episodes, max_steps) and `active` (bool,
+    same axes) marks the real steps; `flatten_collected` turns them into the collected
+    transitions in order.
+    """
+    state, (log, trs, active) = jax.lax.scan(
+        lambda s, x: _episode(s, x, True), state, None, length=num_episodes
+    )
+    return state, log, trs, active
+
+
+def flatten_collected(trs: Transition, active: jax.Array) -> Transition:
+    """The real transitions of `collect_episodes` output, in collection order (NumPy)."""
+    import numpy as np
+
+    mask = np.asarray(active).reshape(-1)
+    return Transition(
+        *(np.asarray(f).reshape((mask.shape[0],) + np.shape(f)[2:])[mask] for f in trs)
+    ).to_numpy()
+
+
+def run_cell(
+    key: jax.Array,
+    p: float | jax.Array,
+    train_cfg: TrainConfig,
+    learner_cfg: LearnerConfig,
+    env_params: EnvParams,
+    buffer: ReplayBuffer | None = None,
+    demo_buffer: ReplayBuffer | None = None,
+    num_episodes: int | None = None,
+) -> tuple[TrainState, EpisodeLog]:
+    """A whole run as one pure function of (key, p, buffers): vmap it over seeds and ratios.
+
+    Example: `jax.vmap(lambda k, p, b: run_cell(k, p, tc, lc, ep, b))(keys, ps, bufs)`.
+    """
+    state = init_train(key, train_cfg, learner_cfg, env_params, buffer, demo_buffer, p)
+    return train_episodes(state, train_cfg.episodes if num_episodes is None else num_episodes)
+
+
+def save_train_state(path: str | Path, state: TrainState) -> str:
+    """Save a TrainState (flax msgpack, atomic); returns its sha256."""
+    data = flax.serialization.to_bytes(state)
+    atomic_write_bytes(path, data)
+    return sha256_bytes(data)
+
+
+def load_train_state(path: str | Path, template: TrainState) -> TrainState:
+    """Restore a TrainState saved by `save_train_state` into `template`'s structure.
+
+    `template` is `init_train(...)` with the same configs and buffer shapes.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise CheckpointError(f"{path}: cannot read training state ({e.strerror})") from e
+    try:
+        state = flax.serialization.from_bytes(template, data)
+    except Exception as e:
+        raise CheckpointError(f"{path}: training state does not match this run ({e})") from e
+    for a, b in zip(jax.tree.leaves(template), jax.tree.leaves(state), strict=True):
+        if jnp.shape(a) != jnp.shape(b):
+            raise CheckpointError(
+                f"{path}: training state has an array of shape {jnp.shape(b)}, expected "
+                f"{jnp.shape(a)} (different configuration?)"
+            )
+    return state
