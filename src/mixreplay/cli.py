@@ -11,6 +11,8 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "rollout": ("mixreplay.env.rollout", "Random-policy rollout over fixed layouts, with the oracle's bounds."),
     "explore": ("mixreplay.study.explore", "Self-exploration: train online, save what it collected."),
+    "study": ("mixreplay.study.study_cli", "The demonstration-ratio study, end to end."),
+    "report": ("mixreplay.study.report", "Figures, tables and claims from a study's results."),
 }
 
 

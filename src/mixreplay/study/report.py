@@ -1,0 +1,467 @@
+"""`mixreplay report RUN_DIR`: figures, tables and the paper's claims, from saved results only.
+
+`write_report(run_dir)` reads `study.json`, `stages/*.json` and every finished cell's
+`result.json` (format: `study.runner`) and writes into `run_dir/report/`:
+
+- `success.png`, `steps.png`, `success_solvable.png`, `steps_over_min.png`: the metric
+  against training episodes, one line per p (mean over seeds), with a 95% bootstrap
+  confidence band over seeds (scipy.stats.bootstrap, percentile method, seeds as the
+  resampled unit; no band with one seed).
+- `table.csv`, `table.md`: per p, the final value (mean over the last FINAL_WINDOW
+  checkpoints of each seed, then over seeds) and the area under the curve (trapezoid
+  over checkpoints divided by the episode span, i.e. the curve's mean height), each
+  with its 95% bootstrap interval over seeds.
+- `claims.json`: the paper's four claims, each with its test, numbers and verdict.
+- `report.md`: all of it, figures embedded.
+
+The claims and their tests (ALPHA = 0.05; a claim "holds" only if the effect has the
+claimed direction and the test is significant, except claim 1, a claim of similarity):
+
+1. p=0 and p=1 reach similar success: final success of the two ratios, Welch's t-test
+   (two-sided). Holds if p >= ALPHA and the difference of means is at most
+   SIMILAR_MARGIN percentage points.
+2. p=1 converges faster: per seed, episodes until the success rate first reaches
+   `success_fraction` x the lower of the two ratios' mean final success (a seed that
+   never does counts as episodes + checkpoint_every). One-sided Mann-Whitney U test
+   (p=1 fewer episodes).
+3. p=1 takes fewer steps: final mean steps over successes, one-sided Welch t-test.
+4. p=0.5 is the most volatile and the worst: volatility = mean absolute change of the
+   success rate between consecutive checkpoints (percentage points), per seed. Holds
+   if p=0.5 has the highest mean volatility, the lowest success AUC and the highest
+   final mean steps of all swept ratios, and one-sided Welch t-tests against p=0 and
+   p=1 are significant for volatility and success AUC.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FINAL_WINDOW = 3
+"""Checkpoints averaged for a seed's final value (the last 300 episodes by default)."""
+ALPHA = 0.05
+"""Significance level of the claim tests."""
+SIMILAR_MARGIN = 10.0
+"""Largest difference of final success (percentage points) still called similar."""
+N_RESAMPLES = 2000
+"""Bootstrap resamples per interval."""
+METRICS = {
+    "success_rate": ("Success rate (%)", "success.png"),
+    "mean_steps": ("Mean steps to the goal (successful episodes)", "steps.png"),
+    "success_rate_solvable": ("Success rate over solvable layouts (%)", "success_solvable.png"),
+    "steps_over_min": ("Steps / oracle lower bound (successful episodes)", "steps_over_min.png"),
+}
+
+
+class ReportError(RuntimeError):
+    """The run folder cannot be reported; the message says why."""
+
+
+def _read(path: Path) -> Any:
+    return json.loads(path.read_text())
+
+
+def bootstrap_ci(x: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
+    """(mean, low, high): the mean of the finite values of x and its 95% bootstrap interval."""
+    from scipy.stats import bootstrap
+
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return (math.nan, math.nan, math.nan)
+    m = float(x.mean())
+    if x.size == 1 or np.ptp(x) == 0:
+        return (m, m, m) if x.size > 1 else (m, math.nan, math.nan)
+    res = bootstrap((x,), np.mean, confidence_level=0.95, n_resamples=N_RESAMPLES,
+                    method="percentile", rng=np.random.default_rng(seed))
+    return (m, float(res.confidence_interval.low), float(res.confidence_interval.high))
+
+
+def collect(run_dir: str | Path) -> dict[str, Any]:
+    """Arrays of every metric: {p: {metric: (seeds, checkpoints)}}, plus config and episodes."""
+    from mixreplay.study.runner import StudyError, load_results
+
+    run_dir = Path(run_dir)
+    try:
+        results = load_results(run_dir)
+    except StudyError as e:
+        raise ReportError(str(e)) from None
+    if not results:
+        raise ReportError(f"{run_dir}: no finished cell yet (cells/*/result.json)")
+    config = _read(run_dir / "study.json")["config"]
+    episodes = [e["episode"] for e in results[0]["evaluation"]]
+    by_p: dict[float, dict[str, Any]] = {}
+    for r in results:
+        if [e["episode"] for e in r["evaluation"]] != episodes:
+            raise ReportError(f"{r['cell']}: checkpoints differ from the other cells'")
+        d = by_p.setdefault(float(r["p"]), {"seeds": [], **{m: [] for m in METRICS}})
+        d["seeds"].append(r["seed"])
+        for m in METRICS:
+            d[m].append([math.nan if e[m] is None else float(e[m]) for e in r["evaluation"]])
+    for d in by_p.values():
+        for m in METRICS:
+            d[m] = np.asarray(d[m], float)
+    return {"config": config, "episodes": np.asarray(episodes, float),
+            "by_p": dict(sorted(by_p.items())), "results": results}
+
+
+def _final(a: np.ndarray) -> np.ndarray:
+    """Per seed: the mean of the last FINAL_WINDOW checkpoints (NaNs ignored)."""
+    tail = a[:, -FINAL_WINDOW:]
+    with np.errstate(all="ignore"):
+        out = np.array([np.nanmean(r) if np.isfinite(r).any() else math.nan for r in tail])
+    return out
+
+
+def _auc(a: np.ndarray, episodes: np.ndarray) -> np.ndarray:
+    """Per seed: the mean height of the curve (trapezoid / episode span); NaN if any gap."""
+    if len(episodes) == 1:
+        return a[:, 0].copy()
+    span = episodes[-1] - episodes[0]
+    return np.trapezoid(a, episodes, axis=1) / span
+
+
+def _volatility(a: np.ndarray) -> np.ndarray:
+    """Per seed: mean |change| between consecutive checkpoints."""
+    if a.shape[1] < 2:
+        return np.full(a.shape[0], math.nan)
+    return np.nanmean(np.abs(np.diff(a, axis=1)), axis=1)
+
+
+def summary_table(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per p: final and AUC values of every metric with 95% intervals."""
+    rows = []
+    for p, d in data["by_p"].items():
+        row: dict[str, Any] = {"p": p, "seeds": len(d["seeds"])}
+        for m in METRICS:
+            for label, values in (("final", _final(d[m])), ("auc", _auc(d[m], data["episodes"]))):
+                mean, lo, hi = bootstrap_ci(values)
+                row[f"{m}_{label}"] = mean
+                row[f"{m}_{label}_lo"] = lo
+                row[f"{m}_{label}_hi"] = hi
+        mean, lo, hi = bootstrap_ci(_volatility(d["success_rate"]))
+        row.update(volatility=mean, volatility_lo=lo, volatility_hi=hi)
+        rows.append(row)
+    return rows
+
+
+def _welch(a: np.ndarray, b: np.ndarray, alternative: str) -> float:
+    from scipy.stats import ttest_ind
+
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    if a.size < 2 or b.size < 2:
+        return math.nan
+    if np.ptp(np.concatenate([a, b])) == 0:
+        return 1.0
+    return float(ttest_ind(a, b, equal_var=False, alternative=alternative).pvalue)
+
+
+def _fmt(x: float, nd: int = 1) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:.{nd}f}"
+
+
+def _verdict(direction: bool | None, pvalue: float) -> tuple[bool, str]:
+    if direction is None:
+        return False, "not testable"
+    if not direction:
+        return False, "does not hold"
+    if not math.isfinite(pvalue):
+        return False, "direction agrees, not testable (too few seeds)"
+    if pvalue < ALPHA:
+        return True, "holds"
+    return False, f"direction agrees, not significant (p = {pvalue:.3f} >= {ALPHA})"
+
+
+def check_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
+    """The paper's four claims, each with test, numbers, verdict (see the module docstring)."""
+    by_p, episodes = data["by_p"], data["episodes"]
+    cfg = data["config"]
+    claims: list[dict[str, Any]] = []
+    have = set(by_p)
+
+    def missing(title: str, need: list[float]) -> dict[str, Any]:
+        return {"claim": title, "holds": False, "verdict": "not testable",
+                "detail": f"needs ratios {need} in the sweep (have {sorted(have)})",
+                "test": "", "numbers": {}}
+
+    # 1. similar success
+    title = "p=0 and p=1 reach similar success"
+    if {0.0, 1.0} <= have:
+        a, b = _final(by_p[0.0]["success_rate"]), _final(by_p[1.0]["success_rate"])
+        pv = _welch(a, b, "two-sided")
+        diff = float(np.nanmean(b) - np.nanmean(a))
+        similar = abs(diff) <= SIMILAR_MARGIN
+        ok = similar and (not math.isfinite(pv) or pv >= ALPHA) and math.isfinite(pv)
+        verdict = "holds" if ok else (
+            "not testable (too few seeds)" if not math.isfinite(pv) else "does not hold")
+        claims.append({
+            "claim": title, "holds": ok, "verdict": verdict,
+            "test": (f"Welch t-test (two-sided) on final success (mean of the last "
+                     f"{FINAL_WINDOW} checkpoints per seed); similar = p >= {ALPHA} and "
+                     f"|difference| <= {SIMILAR_MARGIN} points"),
+            "numbers": {"final_success_p0": float(np.nanmean(a)),
+                        "final_success_p1": float(np.nanmean(b)),
+                        "difference": diff, "p_value": pv},
+            "detail": (f"final success {_fmt(np.nanmean(a))}% (p=0) vs {_fmt(np.nanmean(b))}% "
+                       f"(p=1), difference {_fmt(diff)} points, Welch p = {_fmt(pv, 3)}"),
+        })
+    else:
+        claims.append(missing(title, [0.0, 1.0]))
+
+    # 2. p=1 converges faster
+    title = "p=1 converges faster"
+    if {0.0, 1.0} <= have:
+        s0, s1 = by_p[0.0]["success_rate"], by_p[1.0]["success_rate"]
+        level = min(np.nanmean(_final(s0)), np.nanmean(_final(s1)))
+        threshold = cfg.get("success_fraction", 0.8) * level
+        never = float(episodes[-1] + cfg["checkpoint_every"])
+
+        def to_threshold(a: np.ndarray) -> np.ndarray:
+            out = []
+            for row in a:
+                hit = np.flatnonzero(row >= threshold)
+                out.append(float(episodes[hit[0]]) if hit.size else never)
+            return np.asarray(out)
+
+        e0, e1 = to_threshold(s0), to_threshold(s1)
+        if not threshold > 0:
+            pv, direction = math.nan, None
+        else:
+            from scipy.stats import mannwhitneyu
+
+            direction = bool(e1.mean() < e0.mean())
+            pv = (float(mannwhitneyu(e1, e0, alternative="less").pvalue)
+                  if len(e0) >= 2 and len(e1) >= 2 and np.ptp(np.r_[e0, e1]) > 0 else
+                  (1.0 if len(e0) >= 2 and len(e1) >= 2 else math.nan))
+        ok, verdict = _verdict(direction, pv)
+        if direction is None:
+            verdict = "not testable (no learning: final success is 0 for p=0 or p=1)"
+        auc0 = float(np.nanmean(_auc(s0, episodes)))
+        auc1 = float(np.nanmean(_auc(s1, episodes)))
+        claims.append({
+            "claim": title, "holds": ok, "verdict": verdict,
+            "test": (f"episodes until success first reaches {cfg.get('success_fraction', 0.8)}"
+                     f" x the lower final success of p=0 and p=1 ({_fmt(threshold)}%), per "
+                     f"seed (never = {int(never)}); one-sided Mann-Whitney U"),
+            "numbers": {"threshold": threshold, "episodes_p0": e0.tolist(),
+                        "episodes_p1": e1.tolist(), "p_value": pv,
+                        "success_auc_p0": auc0, "success_auc_p1": auc1},
+            "detail": (f"mean episodes to {_fmt(threshold)}%: {_fmt(e0.mean(), 0)} (p=0) vs "
+                       f"{_fmt(e1.mean(), 0)} (p=1), U-test p = {_fmt(pv, 3)}; success AUC "
+                       f"{_fmt(auc0)} vs {_fmt(auc1)}"),
+        })
+    else:
+        claims.append(missing(title, [0.0, 1.0]))
+
+    # 3. p=1 takes fewer steps
+    title = "p=1 takes fewer steps"
+    if {0.0, 1.0} <= have:
+        a, b = _final(by_p[0.0]["mean_steps"]), _final(by_p[1.0]["mean_steps"])
+        ma = float(np.nanmean(a)) if np.isfinite(a).any() else math.nan
+        mb = float(np.nanmean(b)) if np.isfinite(b).any() else math.nan
+        if np.isfinite(a).any() and np.isfinite(b).any():
+            direction = bool(np.nanmean(b) < np.nanmean(a))
+        else:
+            direction = None
+        pv = _welch(b, a, "less")
+        ok, verdict = _verdict(direction, pv)
+        r0 = float(np.nanmean(_final(by_p[0.0]["steps_over_min"])))
+        r1 = float(np.nanmean(_final(by_p[1.0]["steps_over_min"])))
+        claims.append({
+            "claim": title, "holds": ok, "verdict": verdict,
+            "test": (f"one-sided Welch t-test on final mean steps over successes (last "
+                     f"{FINAL_WINDOW} checkpoints per seed)"),
+            "numbers": {"final_steps_p0": ma, "final_steps_p1": mb,
+                        "p_value": pv, "steps_over_min_p0": r0, "steps_over_min_p1": r1},
+            "detail": (f"final mean steps {_fmt(ma)} (p=0) vs {_fmt(mb)} (p=1), Welch p = "
+                       f"{_fmt(pv, 3)}; steps / oracle bound {_fmt(r0, 2)} vs "
+                       f"{_fmt(r1, 2)}"),
+        })
+    else:
+        claims.append(missing(title, [0.0, 1.0]))
+
+    # 4. p=0.5 most volatile and worst
+    title = "p=0.5 is the most volatile and the worst"
+    if {0.0, 0.5, 1.0} <= have:
+        vol = {p: _volatility(d["success_rate"]) for p, d in by_p.items()}
+        auc = {p: _auc(d["success_rate"], episodes) for p, d in by_p.items()}
+        steps = {p: _final(d["mean_steps"]) for p, d in by_p.items()}
+
+        def m(x):
+            return float(np.nanmean(x)) if np.isfinite(x).any() else math.nan
+
+        most_volatile = max(vol, key=lambda p: m(vol[p]))
+        worst_auc = min(auc, key=lambda p: m(auc[p]))
+        finite_steps = {p: m(v) for p, v in steps.items() if math.isfinite(m(v))}
+        worst_steps = max(finite_steps, key=finite_steps.get) if finite_steps else None
+        direction = most_volatile == 0.5 and worst_auc == 0.5 and worst_steps == 0.5
+        pvals = {
+            "volatility_vs_p0": _welch(vol[0.0], vol[0.5], "less"),
+            "volatility_vs_p1": _welch(vol[1.0], vol[0.5], "less"),
+            "success_auc_vs_p0": _welch(auc[0.5], auc[0.0], "less"),
+            "success_auc_vs_p1": _welch(auc[0.5], auc[1.0], "less"),
+        }
+        worst_p = max(pvals.values()) if all(math.isfinite(v) for v in pvals.values()) \
+            else math.nan
+        ok, verdict = _verdict(direction, worst_p)
+        claims.append({
+            "claim": title, "holds": ok, "verdict": verdict,
+            "test": ("volatility = mean |change| of success between consecutive checkpoints; "
+                     "p=0.5 must rank most volatile, lowest success AUC and highest final "
+                     "steps of all ratios, and one-sided Welch t-tests vs p=0 and p=1 on "
+                     "volatility and success AUC must all be significant"),
+            "numbers": {"volatility": {str(p): m(v) for p, v in vol.items()},
+                        "success_auc": {str(p): m(v) for p, v in auc.items()},
+                        "final_steps": {str(p): m(v) for p, v in steps.items()},
+                        "p_values": pvals},
+            "detail": (f"most volatile p={most_volatile}, lowest success AUC p={worst_auc}, "
+                       f"most steps p={worst_steps}; volatility "
+                       + ", ".join(f"p={p}: {_fmt(m(v))}" for p, v in vol.items())
+                       + "; largest test p-value " + _fmt(worst_p, 3)),
+        })
+    else:
+        claims.append(missing(title, [0.0, 0.5, 1.0]))
+    return claims
+
+
+def plot_metric(data: dict[str, Any], metric: str, path: Path) -> Path:
+    """One PNG: the metric against episodes, a line per p and its 95% band over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    label, _ = METRICS[metric]
+    episodes = data["episodes"]
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    cmap = plt.get_cmap("viridis")
+    ps = list(data["by_p"])
+    for i, p in enumerate(ps):
+        a = data["by_p"][p][metric]
+        stats = np.array([bootstrap_ci(a[:, j], seed=j) for j in range(a.shape[1])])
+        color = cmap(0.9 * i / max(len(ps) - 1, 1))
+        ax.plot(episodes, stats[:, 0], marker="o", ms=3, color=color,
+                label=f"p = {p:g} ({a.shape[0]} seeds)")
+        if np.isfinite(stats[:, 1]).any():
+            ax.fill_between(episodes, stats[:, 1], stats[:, 2], color=color, alpha=0.2, lw=0)
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel(label)
+    if metric.startswith("success"):
+        ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(title="demonstration ratio", fontsize=8)
+    ax.set_title(f"{label}: mean over seeds, 95% bootstrap band", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def _ci(row: dict[str, Any], key: str, nd: int = 1) -> str:
+    m, lo, hi = row[key], row[f"{key}_lo"], row[f"{key}_hi"]
+    if m is None or not math.isfinite(m):
+        return "n/a"
+    if lo is None or not math.isfinite(lo):
+        return _fmt(m, nd)
+    return f"{_fmt(m, nd)} [{_fmt(lo, nd)}, {_fmt(hi, nd)}]"
+
+
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    """The summary table as Markdown (means with 95% intervals)."""
+    head = ("| p | seeds | final success % | final success % (solvable) | final mean steps | "
+            "final steps / bound | success AUC % | steps AUC | volatility (pp) |")
+    lines = [head, "|" + "---|" * 9]
+    for r in rows:
+        lines.append(
+            f"| {r['p']:g} | {r['seeds']} | {_ci(r, 'success_rate_final')} | "
+            f"{_ci(r, 'success_rate_solvable_final')} | {_ci(r, 'mean_steps_final')} | "
+            f"{_ci(r, 'steps_over_min_final', 2)} | {_ci(r, 'success_rate_auc')} | "
+            f"{_ci(r, 'mean_steps_auc')} | {_ci(r, 'volatility')} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_report(run_dir: str | Path) -> Path:
+    """Write run_dir/report/ (figures, table.csv/.md, claims.json, report.md); returns report.md."""
+    from mixreplay.study.runner import write_csv_atomic, write_json
+
+    run_dir = Path(run_dir)
+    data = collect(run_dir)
+    out = run_dir / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    figures = {m: plot_metric(data, m, out / fname) for m, (_, fname) in METRICS.items()}
+    rows = summary_table(data)
+    write_csv_atomic(out / "table.csv", rows)
+    table_md = markdown_table(rows)
+    from mixreplay.agent.checkpoint import atomic_write_bytes
+
+    atomic_write_bytes(out / "table.md", table_md.encode())
+    claims = check_claims(data)
+    write_json(out / "claims.json", claims)
+
+    cfg = data["config"]
+    expected = len(cfg["ratios"]) * cfg["seeds"]
+    stages = {n: _read(run_dir / "stages" / f"{n}.json")
+              for n in ("demos", "exploration", "eval_layouts")
+              if (run_dir / "stages" / f"{n}.json").exists()}
+    lines = ["# Demonstration-ratio study", ""]
+    lines.append(f"Run folder `{run_dir}`; {len(data['results'])} of {expected} cells finished.")
+    lines.append("")
+    lines.append(f"- ratios p: {', '.join(f'{p:g}' for p in cfg['ratios'])}; seeds: "
+                 f"{cfg['seeds']} (from {cfg['first_seed']}); {cfg['episodes']} episodes per "
+                 f"cell, a checkpoint every {cfg['checkpoint_every']}")
+    lines.append(f"- mixed buffer: {cfg['buffer_size']} slots; mode {cfg['mode']}; batch "
+                 f"mixing {cfg['batch_mixing']}; batch {cfg['batch_size']}, "
+                 f"{cfg['updates_per_episode']} updates per episode")
+    for name in ("demos", "exploration"):
+        if name in stages:
+            s = stages[name]
+            lines.append(f"- {name}: `{s['dataset_id']}` (digest {s['digest'][:12]}, "
+                         f"{'made by the study' if s.get('made_by_study') else 'given'})")
+    if "eval_layouts" in stages:
+        sol = stages["eval_layouts"]["solvable"]
+        lines.append(f"- evaluation: {len(sol)} fixed layouts, {sum(sol)} "
+                     f"({100 * sum(sol) / len(sol):.0f}%) solvable according to the oracle, "
+                     "deterministic policy")
+    lines += ["", "## Learning curves", ""]
+    for m, path in figures.items():
+        lines.append(f"![{METRICS[m][0]}]({path.name})")
+        lines.append("")
+    lines += ["## Final values and area under the curve", "",
+              f"Mean over seeds with 95% bootstrap intervals. *Final*: mean of each seed's last "
+              f"{FINAL_WINDOW} checkpoints. *AUC*: the curve's mean height over training "
+              "(trapezoid over checkpoints / episode span). *Volatility*: mean absolute change "
+              "of success between consecutive checkpoints.", "", table_md,
+              "## The paper's claims", "",
+              "| claim | verdict | numbers | test |", "|---|---|---|---|"]
+    for c in claims:
+        lines.append(f"| {c['claim']} | **{'HOLDS' if c['holds'] else 'does not hold'}** "
+                     f"({c['verdict']}) | {c['detail']} | {c['test']} |")
+    lines.append("")
+    atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
+    return out / "report.md"
+
+
+def add_arguments(parser: Any) -> None:
+    """Options of `mixreplay report`."""
+    parser.add_argument("run_dir", metavar="RUN_DIR", help="A study's run folder")
+
+
+def run(args: Any) -> int:
+    """Write RUN_DIR/report from the saved results."""
+    import sys
+
+    try:
+        path = write_report(args.run_dir)
+    except ReportError as e:
+        print(f"mixreplay report: error: {e}", file=sys.stderr)
+        return 1
+    print(f"report: {path}")
+    return 0

@@ -1,0 +1,71 @@
+"""`mixreplay study`: the whole demonstration-ratio study into one run folder.
+
+Stages: self-exploration dataset (unless --exploration), scripted demonstrations
+(unless --demos, e.g. a human recording from `mixreplay record`), one mixed buffer per
+ratio, training of every (p, seed) cell with a checkpoint every --checkpoint-every
+episodes, evaluation of every checkpoint, the report. Stages already in the run
+folder are reused; a killed study, run again with the same command, resumes where it
+stopped and ends with the same results. Settings come from --preset, then --config
+FILE.toml, then the options below; all are checked before anything runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from mixreplay.config import ConfigError, cli_overrides
+from mixreplay.config import add_arguments as add_config_arguments
+from mixreplay.study.config import PRESETS, StudyConfig, load_study_config
+
+
+def add_arguments_study(parser: argparse.ArgumentParser) -> None:
+    """Options of `mixreplay study`."""
+    parser.add_argument("--preset", choices=list(PRESETS), default="default",
+                        help="Starting settings: paper = p in {0, 0.5, 1} x 10 seeds; default "
+                             "= {0, 0.25, 0.5, 0.75, 1} x 5 seeds; quick = 2 ratios x 2 seeds, "
+                             "fewer episodes (default: default)")
+    parser.add_argument("--config", metavar="FILE.toml", default=None,
+                        help="TOML file of settings (keys as below, with underscores; optional "
+                             "[learner] table), applied over the preset")
+    parser.add_argument("--out", required=True, help="Run folder, e.g. runs/NAME")
+    parser.add_argument("--no-report", action="store_true",
+                        help="Skip the report at the end (make it later with `mixreplay report`)")
+    add_config_arguments(parser.add_argument_group("study settings (StudyConfig)"), StudyConfig)
+
+
+def run_study_cmd(args: argparse.Namespace) -> int:
+    """Build the config (refusing bad values before anything runs), then run the study."""
+    from mixreplay.study.runner import StudyError, run_study
+
+    try:
+        cfg = load_study_config(args.preset, args.config, cli_overrides(args, StudyConfig))
+    except ConfigError as e:
+        print(f"mixreplay study: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        out = run_study(cfg, args.out, make_report=not args.no_report)
+    except StudyError as e:
+        print(f"mixreplay study: error: {e}", file=sys.stderr)
+        return 1
+    except Exception as e:  # dataset, mixing and checkpoint errors name their file
+        from mixreplay.agent.checkpoint import CheckpointError
+        from mixreplay.data.datasets import DatasetError
+        from mixreplay.data.mixing import MixingError
+
+        if isinstance(e, DatasetError | MixingError | CheckpointError):
+            print(f"mixreplay study: error: {e}", file=sys.stderr)
+            return 1
+        raise
+    print(f"study finished: {out}")
+    if not args.no_report:
+        print(f"report: {out / 'report' / 'report.md'}")
+    return 0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `mixreplay study` (the cli.COMMANDS entry point)."""
+    add_arguments_study(parser)
+
+
+run = run_study_cmd
