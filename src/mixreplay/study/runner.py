@@ -576,17 +576,36 @@ def stage_demos(cfg: StudyConfig, out: Path, console: Any) -> DatasetRef:
         return DatasetRef(rec["dataset_id"], data_dir, rec["digest"])
     console.print(f"[bold]demonstrations[/]: {cfg.demo_transitions} transitions from the "
                   "scripted demonstrator")
-    from mixreplay.demos import scripted
-
-    info = scripted.record_scripted(
-        dataset_id, transitions=cfg.demo_transitions, seed=cfg.data_seed, data_dir=data_dir,
-        overwrite=True,
-    )
+    info = _scripted_demos(dataset_id, data_dir, cfg.demo_transitions, cfg.data_seed, console)
     digest = _digest_of(dataset_id, data_dir)
     write_json(out / "stages" / "demos.json",
                {"dataset_id": dataset_id, "data_dir": data_dir, "digest": digest,
                 "made_by_study": True, "settings": settings, "info": info})
     return DatasetRef(dataset_id, data_dir, digest)
+
+
+def _scripted_demos(dataset_id: str, data_dir: str, count: int, seed: int,
+                    console: Any) -> dict[str, Any]:
+    """Record (or finish recording) the scripted demonstrations; resumable by episode."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from mixreplay.data.datasets import EpisodeWriter
+    from mixreplay.demos import scripted
+    from mixreplay.env.core import EnvParams
+
+    settings = scripted.DemoSettings()
+    params = EnvParams()
+    meta = {"demonstrator": scripted.settings_dict(settings), "seed": seed}
+    with EpisodeWriter(dataset_id, source="scripted", metadata=meta, env_params=params,
+                       data_dir=data_dir) as writer, Progress(
+            "{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+            console=console) as bar:
+        task = bar.add_task("scripted demonstrations", total=count,
+                            completed=min(writer.num_steps, count))
+        scripted.generate(writer, count, seed, settings, params,
+                          progress=lambda n: bar.advance(task, n))
+        return {"transitions": writer.num_steps, "episodes": writer.num_episodes,
+                "settings": scripted.settings_dict(settings)}
 
 
 def stage_eval_layouts(cfg: StudyConfig, out: Path) -> dict[str, Any]:
