@@ -127,7 +127,10 @@ def _check_value(cls: type, name: str, tp: Any, value: Any, where: str) -> Any:
         return value
     if origin is tuple:
         if isinstance(value, str):
-            value = _parse_tuple_of_float(value)
+            try:
+                value = _parse_tuple_of_float(value)
+            except ValueError:
+                raise ConfigError(f"{label}: expected a list of numbers, got {value!r}") from None
         if not isinstance(value, list | tuple) or not all(
             isinstance(v, int | float) and not isinstance(v, bool) for v in value
         ):

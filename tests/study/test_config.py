@@ -1,0 +1,87 @@
+"""StudyConfig: presets, TOML and command-line values, refused before anything runs."""
+
+import argparse
+
+import pytest
+
+from mixreplay.config import ConfigError
+from mixreplay.study import study_cli
+from mixreplay.study.config import PRESETS, StudyConfig, load_study_config
+
+
+def test_presets():
+    paper = load_study_config("paper")
+    assert paper.ratios == (0.0, 0.5, 1.0) and paper.seeds == 10 and len(paper.cells()) == 30
+    default = load_study_config("default")
+    assert default.ratios == (0.0, 0.25, 0.5, 0.75, 1.0) and default.seeds == 5
+    assert default.episodes == 1000 and len(default.checkpoint_episodes()) == 10
+    quick = load_study_config("quick")
+    assert len(quick.ratios) == 2 and quick.seeds == 2 and quick.episodes < 1000
+    assert set(PRESETS) == {"paper", "default", "quick"}
+
+
+def test_precedence_and_round_trip(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text("seeds = 3\nratios = [0, 1]\n[learner]\nlr = 0.001\nhidden = [32, 32]\n")
+    cfg = load_study_config("paper", f, {"seeds": 4})
+    assert cfg.ratios == (0.0, 1.0) and cfg.seeds == 4
+    assert cfg.learner.lr == 0.001 and cfg.learner.hidden == (32, 32)
+    assert cfg.learner_config().batch_size == cfg.batch_size
+    assert StudyConfig.from_dict(cfg.to_dict()) == cfg
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("ratio = [0, 1]\n", r"s\.toml: ratio: unknown key"),
+        ("ratios = [0, 1.5]\n", r"s\.toml: ratios: 1\.5 is outside \[0, 1\]"),
+        ("ratios = [-0.1]\n", r"ratios: -0\.1 is outside"),
+        ("seeds = 0\n", r"s\.toml: seeds: must be at least 1"),
+        ("episodes = 0\n", r"episodes: must be at least 1"),
+        ("buffer_size = -5\n", r"buffer_size: must be at least 1"),
+        ("seeds = 2.5\n", r"s\.toml: seeds: expected an integer"),
+        ("seeds = \"two\"\n", r"seeds: expected an integer"),
+        ("ratios = \"abc\"\n", r"ratios"),
+        ("mode = \"offline\"\n", r"mode: 'offline' is not one of"),
+        ("checkpoint_every = 300\n", r"checkpoint_every: 300 does not divide episodes=1000"),
+        ("[learner]\nlr = -1.0\n", r"s\.toml: learner\.lr: invalid value"),
+        ("[learner]\nwidth = 3\n", r"s\.toml: learner\.width: unknown key"),
+        ("seeds = [\n", r"s\.toml: not valid TOML"),
+    ],
+)
+def test_bad_toml_is_refused_naming_the_key(tmp_path, text, message):
+    f = tmp_path / "s.toml"
+    f.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_study_config("default", f)
+
+
+def _parse(argv):
+    parser = argparse.ArgumentParser()
+    study_cli.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--ratios", "0,1.5"], "--ratios: 1.5 is outside [0, 1]"),
+        (["--seeds", "0"], "--seeds: must be at least 1"),
+        (["--eval-layouts", "0"], "--eval-layouts: must be at least 1"),
+        (["--address", "127.0.0.1:6379"], "--address: only meaningful with backend = 'ray'"),
+    ],
+)
+def test_bad_command_line_writes_nothing(tmp_path, capsys, argv, message):
+    out = tmp_path / "run"
+    assert study_cli.run(_parse([*argv, "--out", str(out)])) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_missing_config_file_and_ray_backend(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert study_cli.run(_parse(["--config", str(tmp_path / "nope.toml"), "--out", str(out)])) == 2
+    assert "config file not found" in capsys.readouterr().err
+    assert study_cli.run(_parse(["--backend", "ray", "--out", str(out)])) == 1
+    assert "--backend ray is not available yet" in capsys.readouterr().err
+    assert not out.exists()
