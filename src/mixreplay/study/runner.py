@@ -11,7 +11,7 @@ Public API:
   unit a backend distributes. `data` (a `CellData`) may hand it the source datasets
   already in memory (a Ray object store, say); otherwise it loads them from disk.
 - `make_backend(name, *, address=None, workers=0)`: 'local' (pinned processes, one
-  per core, via `study.parallel.map_pinned`) or 'ray' (not available yet).
+  per core, via `study.parallel.map_pinned`) or 'ray' (`study.ray_backend`, a task per cell).
 - `load_results(out) -> list[dict]`: the finished cells' `result.json`, for the report.
 
 Run folder (the results format; everything is JSON, CSV, safetensors or flax msgpack,
@@ -172,8 +172,10 @@ class CellJob:
     def fingerprint(self) -> dict[str, Any]:
         """The settings that decide this cell's result."""
         cfg = StudyConfig.from_dict(self.config)
+        # The datasets enter by content digest (not by id or folder).
         return {
-            **cfg.fingerprint(exclude=SWEEP_FIELDS),
+            **cfg.fingerprint(exclude=(*SWEEP_FIELDS, "demos", "exploration", "data_dir",
+                                       "demo_transitions", "exploration_transitions")),
             "p": self.p,
             "seed": self.seed,
             "demos_digest": self.demos.digest,
@@ -406,16 +408,15 @@ class LocalBackend:
 
 
 def make_backend(name: str, *, address: str | None = None, workers: int = 0):
-    """The backend called `name`: 'local' now; 'ray' is the seam for the cluster backend."""
+    """The backend called `name`: 'local' (pinned processes) or 'ray' (study.ray_backend)."""
     if name == "local":
         if address is not None:
             raise StudyError("--address is only used with --backend ray")
         return LocalBackend(workers)
     if name == "ray":
-        raise StudyError(
-            "--backend ray is not available yet (the Ray backend is being built, issue 6); "
-            "run with --backend local"
-        )
+        from mixreplay.study.ray_backend import RayBackend
+
+        return RayBackend(address)
     raise StudyError(f"--backend {name!r}: allowed values are 'local', 'ray'")
 
 
