@@ -16,6 +16,7 @@ from flax import struct
 OBS_DIM_BASE = 4  # velocity (2) + goal - agent (2)
 ACTION_DIM = 5  # [no-op, left, right, down, up]
 MAX_LAYOUT_SEED = 2**31 - 1
+SPAWN_CANDIDATES = 8  # agent starts drawn at once before falling back to a loop
 
 
 @struct.dataclass
@@ -112,8 +113,9 @@ def layout_from_seed(layout_seed: jax.Array, params: EnvParams) -> EnvState:
 
     def touches(pos):
         if params.num_obstacles == 0:
-            return jnp.bool_(False)
-        return jnp.any(jnp.linalg.norm(obstacles - pos, axis=-1) <= clearance)
+            return jnp.zeros(pos.shape[:-1], bool)
+        dist = jnp.linalg.norm(obstacles - pos[..., None, :], axis=-1)
+        return jnp.any(dist <= clearance, axis=-1)
 
     def cond(carry):
         i, pos = carry
@@ -123,7 +125,15 @@ def layout_from_seed(layout_seed: jax.Array, params: EnvParams) -> EnvState:
         i, _ = carry
         return i + 1, draw(i + 1)
 
-    _, agent = jax.lax.while_loop(cond, body, (jnp.int32(0), draw(0)))
+    # The first contact-free draw among draw(0), draw(1), ... (at most max_spawn_tries
+    # redraws). The first few candidates are drawn at once: a vmapped while_loop pays
+    # per iteration for the whole batch, which made resets ~20x dearer than this.
+    n_first = min(SPAWN_CANDIDATES, params.max_spawn_tries + 1)
+    candidates = jax.vmap(draw)(jnp.arange(n_first, dtype=jnp.int32))
+    free = ~touches(candidates)
+    first = jnp.argmax(free).astype(jnp.int32)
+    start = jnp.where(free.any(), first, jnp.int32(n_first - 1))
+    _, agent = jax.lax.while_loop(cond, body, (start, candidates[start]))
     return EnvState(
         agent_pos=agent,
         agent_vel=jnp.zeros(2),
@@ -220,5 +230,59 @@ def step_auto_reset(
     done = terminated | truncated
     next_state = jax.tree.map(lambda a, b: jnp.where(done, a, b), reset_state, new_state)
     next_obs = jnp.where(done, reset_obs, obs)
+    info = {**info, "final_obs": obs}
+    return next_obs, next_state, reward, terminated, truncated, info
+
+
+def step_auto_reset_batch(
+    keys: jax.Array,
+    state: EnvState,
+    action: jax.Array,
+    params: EnvParams,
+) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
+    """`vmap(step_auto_reset)` over a batch (keys (B,), state and action batched).
+
+    Same results, but only the environments whose episode ended are reset: a few
+    (up to B // 32 or B // 8) through a gather/scatter, all B when more ended at once
+    (a batch's episodes often truncate together). Meant to run un-vmapped: under an
+    outer vmap its `lax.switch` evaluates every branch.
+    """
+    n = keys.shape[0]
+    split = jax.vmap(jax.random.split)(keys)
+    key_step, key_reset = split[:, 0], split[:, 1]
+    obs, new_state, reward, terminated, truncated, info = jax.vmap(
+        step, in_axes=(0, 0, 0, None)
+    )(key_step, state, action, params)
+    done = terminated | truncated
+    n_done = jnp.sum(done)
+    batch_reset = jax.vmap(reset, in_axes=(0, None))
+
+    def none():
+        return obs, new_state
+
+    def few(slots):
+        def go():
+            (idx,) = jnp.nonzero(done, size=slots, fill_value=n)  # n: out of range, dropped
+            reset_obs, reset_state = batch_reset(key_reset[jnp.minimum(idx, n - 1)], params)
+            merged = jax.tree.map(
+                lambda full, part: full.at[idx].set(part, mode="drop"), new_state, reset_state
+            )
+            return obs.at[idx].set(reset_obs, mode="drop"), merged
+
+        return go
+
+    def every():
+        reset_obs, reset_state = batch_reset(key_reset, params)
+        merged = jax.tree.map(
+            lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+            reset_state,
+            new_state,
+        )
+        return jnp.where(done[:, None], reset_obs, obs), merged
+
+    sizes = sorted({s for s in (max(1, n // 32), max(1, n // 8)) if s < n})
+    branches = [none, *(few(s) for s in sizes), every]
+    branch = jnp.searchsorted(jnp.asarray([0, *sizes]), n_done, side="left")
+    next_obs, next_state = jax.lax.switch(branch, branches)
     info = {**info, "final_obs": obs}
     return next_obs, next_state, reward, terminated, truncated, info
