@@ -201,6 +201,15 @@ def plan(start: Any, goal: Any, obstacles: Any, params: Any) -> Plan:
         wp.setflags(write=False)
         return Plan(True, 0.0, wp, min_steps_for_length(0.0, params))
 
+    # No path is shorter than |start - goal| - rho: if that straight one is free, done.
+    to_goal = g - s
+    straight = float(np.linalg.norm(to_goal)) - rho
+    rim_point = s + to_goal * (straight / (straight + rho))
+    if _segments_free(s[None], rim_point[None], centres, r)[0]:
+        wp = np.stack([s, rim_point])
+        wp.setflags(write=False)
+        return Plan(True, straight, wp, min_steps_for_length(straight, params))
+
     # --- nodes: 0 = start; then points on circles (rim crossings and tangent points).
     pos = [s[None]]
     circ = [np.array([-1])]
@@ -346,7 +355,9 @@ def plan(start: Any, goal: Any, obstacles: Any, params: Any) -> Plan:
     keep = np.r_[True, (lo[1:] != lo[:-1]) | (hi[1:] != hi[:-1])] if len(lo) else lo.astype(bool)
     lo, hi, ew, kind, extra, eu = lo[keep], hi[keep], ew[keep], kind[keep], extra[keep], eu[keep]
     n_total = n_nodes + 1
-    graph = csr_matrix((ew + _TINY, (lo, hi)), shape=(n_total, n_total))
+    # (lo, hi) is sorted and unique, so the CSR arrays follow directly.
+    indptr = np.searchsorted(lo, np.arange(n_total + 1)).astype(np.int32)
+    graph = csr_matrix((ew + _TINY, hi.astype(np.int32), indptr), shape=(n_total, n_total))
     dist, pred = dijkstra(graph, directed=False, indices=0, return_predecessors=True)
     if not np.isfinite(dist[target]):
         return _unsolvable()
