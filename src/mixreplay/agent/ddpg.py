@@ -246,7 +246,7 @@ def update(
             polyak(state.target_actor_params, params, cfg.tau),
             polyak(state.target_critic_params, critic_params, cfg.tau),
             loss,
-            optax.global_norm(grads),
+            optax.tree.norm(grads),
         )
 
     if cfg.policy_delay == 1:
@@ -281,7 +281,7 @@ def update(
         "critic_loss": critic_loss,
         "actor_loss": actor_loss,
         "q_mean": q_mean,
-        "critic_grad_norm": optax.global_norm(critic_grads),
+        "critic_grad_norm": optax.tree.norm(critic_grads),
         "actor_grad_norm": actor_gn,
         "demo_fraction": jnp.mean(is_demo),
     }

@@ -1,0 +1,199 @@
+"""The learner update against hand-checked cases, clipping, Polyak, seeds, acting."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from mixreplay.agent.ddpg import (
+    LearnerConfig,
+    act,
+    actor_logits,
+    init_learner,
+    polyak,
+    td_target,
+    update,
+)
+from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
+
+OBS_DIM = 4
+
+
+def _constant_critic(params, value):
+    """Critic parameters whose output is `value` for every input (zero kernels)."""
+
+    def leaf(path, x):
+        name = jax.tree_util.keystr(path)
+        if "kernel" in name:
+            return jnp.zeros_like(x)
+        if "Dense_1" in name and "bias" in name:  # the output layer of a 1-hidden-layer MLP
+            return jnp.full_like(x, value)
+        return jnp.zeros_like(x)
+
+    return jax.tree_util.tree_map_with_path(leaf, params)
+
+
+def _batch(reward, terminated, truncated, source=None):
+    n = len(reward)
+    rng = np.random.default_rng(0)
+    return Transition(
+        obs=jnp.asarray(rng.normal(size=(n, OBS_DIM)), jnp.float32),
+        action=jnp.asarray(rng.dirichlet(np.ones(5), size=n), jnp.float32),
+        reward=jnp.asarray(reward, jnp.float32),
+        next_obs=jnp.asarray(rng.normal(size=(n, OBS_DIM)), jnp.float32),
+        terminated=jnp.asarray(terminated),
+        truncated=jnp.asarray(truncated),
+        source=jnp.asarray(source if source is not None else [SOURCE_SELF] * n, jnp.int8),
+    )
+
+
+CFG = LearnerConfig(hidden=(3,), batch_size=3)
+
+
+def test_defaults_are_openai_maddpg():
+    cfg = LearnerConfig()
+    assert cfg.hidden == (64, 64)
+    assert (cfg.lr, cfg.gamma, cfg.batch_size, cfg.tau, cfg.grad_clip, cfg.logit_penalty) == (
+        1e-2, 0.95, 1024, 0.01, 0.5, 1e-3)
+    assert not cfg.twin_critics and cfg.policy_delay == 1 and cfg.bc_weight == 0.0
+
+
+def test_td_target_terminal_mask_and_bootstrap_on_truncation():
+    state = init_learner(jax.random.PRNGKey(0), OBS_DIM, CFG)
+    q_next = 2.0
+    target_critic = _constant_critic(state.target_critic_params, q_next)
+    # rows: reached the goal / time limit / mid-episode
+    batch = _batch([-0.5, -1.0, -2.0], [True, False, False], [False, True, False])
+    target = td_target(CFG, state.target_actor_params, target_critic, batch, jax.random.PRNGKey(1))
+    np.testing.assert_allclose(
+        np.asarray(target), [-0.5, -1.0 + 0.95 * q_next, -2.0 + 0.95 * q_next], rtol=1e-6
+    )
+
+
+def test_update_hand_checked_critic_step():
+    state = init_learner(jax.random.PRNGKey(0), OBS_DIM, CFG)
+    q_now, q_next = 0.3, 2.0
+    state = state.replace(
+        critic_params=_constant_critic(state.critic_params, q_now),
+        target_critic_params=_constant_critic(state.target_critic_params, q_next),
+    )
+    state = state.replace(critic_opt_state=optax.chain(
+        optax.clip_by_global_norm(CFG.grad_clip), optax.adam(CFG.lr)).init(state.critic_params))
+    batch = _batch([-0.5, -1.0, -2.0], [True, False, False], [False, True, False])
+    target = np.array([-0.5, -1.0 + 0.95 * q_next, -2.0 + 0.95 * q_next])
+    new, metrics = update(state, batch, jax.random.PRNGKey(3))
+    expected_loss = np.mean((q_now - target) ** 2)
+    np.testing.assert_allclose(float(metrics["critic_loss"]), expected_loss, rtol=1e-5)
+    np.testing.assert_allclose(float(metrics["q_mean"]), q_now, rtol=1e-6)
+    # d loss / d output bias = 2 * mean(q - target); zero kernels get zero gradient except the
+    # output kernel (hidden activations are relu(0) = 0), so only the output bias moves, and
+    # Adam's first step moves it by lr against the sign of its gradient.
+    grad_bias = 2 * np.mean(q_now - target)
+    out_bias = new.critic_params["params"]["MLP_0"]["Dense_1"]["bias"]
+    np.testing.assert_allclose(float(out_bias[0]), q_now - CFG.lr * np.sign(grad_bias), rtol=1e-5)
+    np.testing.assert_allclose(float(metrics["critic_grad_norm"]), abs(grad_bias), rtol=1e-5)
+    assert int(new.step) == 1
+
+
+def test_gradient_clipping_applies_before_adam():
+    cfg = LearnerConfig(hidden=(8,), batch_size=3, grad_clip=0.5)
+    state = init_learner(jax.random.PRNGKey(0), OBS_DIM, cfg)
+    batch = _batch([-300.0, 100.0, -200.0], [True, True, True], [False, False, False])
+    new, metrics = update(state, batch, jax.random.PRNGKey(1))
+    raw = float(metrics["critic_grad_norm"])
+    assert raw > 10 * cfg.grad_clip
+    # After one step Adam's first moment is (1 - b1) * (the gradient it was given).
+    mu = new.critic_opt_state[1][0].mu
+    np.testing.assert_allclose(float(optax.tree.norm(mu)), 0.1 * cfg.grad_clip, rtol=1e-4)
+
+
+def test_polyak_targets():
+    state = init_learner(jax.random.PRNGKey(0), OBS_DIM, CFG)
+    batch = _batch([-0.5, -1.0, -2.0], [True, False, False], [False, True, False])
+    new, _ = update(state, batch, jax.random.PRNGKey(1))
+    for old_t, online, new_t in (
+        (state.target_actor_params, new.actor_params, new.target_actor_params),
+        (state.target_critic_params, new.critic_params, new.target_critic_params),
+    ):
+        expected = jax.tree.map(lambda t, o: 0.99 * t + 0.01 * o, old_t, online)
+        for a, b in zip(jax.tree.leaves(expected), jax.tree.leaves(new_t), strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+        # and the targets did move toward the online networks
+        assert any(not np.allclose(a, b) for a, b in zip(
+            jax.tree.leaves(old_t), jax.tree.leaves(new_t), strict=True))
+    p = polyak({"w": jnp.array(1.0)}, {"w": jnp.array(3.0)}, 0.25)
+    assert float(p["w"]) == pytest.approx(1.5)
+
+
+def test_actor_loss_has_logit_penalty():
+    cfg = LearnerConfig(hidden=(3,), batch_size=3, logit_penalty=1e-3)
+    state = init_learner(jax.random.PRNGKey(0), OBS_DIM, cfg)
+    state = state.replace(critic_params=_constant_critic(state.critic_params, 0.0))
+    batch = _batch([-0.5, -1.0, -2.0], [False] * 3, [False] * 3)
+    new, metrics = update(state, batch, jax.random.PRNGKey(1))
+    # The updated critic is still constant (its kernels get zero gradients), so the actor
+    # loss is -(its output bias) + 1e-3 * mean(logits^2) of the pre-update actor.
+    q = float(new.critic_params["params"]["MLP_0"]["Dense_1"]["bias"][0])
+    logits = actor_logits(cfg, state.actor_params, batch.obs)
+    penalty = 1e-3 * float(jnp.mean(logits**2))
+    assert penalty > 0
+    np.testing.assert_allclose(float(metrics["actor_loss"]), -q + penalty, rtol=1e-5, atol=1e-8)
+
+
+def test_seeds_differ_and_same_seed_repeats():
+    a = init_learner(jax.random.PRNGKey(0), OBS_DIM, CFG)
+    b = init_learner(jax.random.PRNGKey(0), OBS_DIM, CFG)
+    c = init_learner(jax.random.PRNGKey(1), OBS_DIM, CFG)
+    leaves = lambda s: jax.tree.leaves((s.actor_params, s.critic_params))  # noqa: E731
+    assert all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(b), strict=True))
+    assert not all(np.array_equal(x, y) for x, y in zip(leaves(a), leaves(c), strict=True))
+    batch = _batch([-0.5, -1.0, -2.0], [True, False, False], [False, True, False])
+    ua, _ = update(a, batch, jax.random.PRNGKey(5))
+    ub, _ = update(b, batch, jax.random.PRNGKey(5))
+    uc, _ = update(a, batch, jax.random.PRNGKey(6))
+    assert all(np.array_equal(x, y) for x, y in zip(leaves(ua), leaves(ub), strict=True))
+    assert not all(np.array_equal(x, y) for x, y in zip(leaves(ua), leaves(uc), strict=True))
+
+
+def test_act_deterministic_is_softmax_and_explore_samples():
+    state = init_learner(jax.random.PRNGKey(0), OBS_DIM, CFG)
+    obs = jnp.ones((2, OBS_DIM))
+    det = act(state.actor_params, obs, jax.random.PRNGKey(0), False, CFG)
+    det2 = act(state.actor_params, obs, jax.random.PRNGKey(9), False, CFG)
+    logits = actor_logits(CFG, state.actor_params, obs)
+    np.testing.assert_allclose(np.asarray(det), np.asarray(jax.nn.softmax(logits)), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(det), np.asarray(det2))
+    e1 = act(state.actor_params, obs, jax.random.PRNGKey(0), True, CFG)
+    e2 = act(state.actor_params, obs, jax.random.PRNGKey(1), True, CFG)
+    assert e1.shape == (2, 5)
+    assert not np.allclose(e1, e2)
+    for a in (det, e1, e2):
+        np.testing.assert_allclose(np.asarray(a).sum(-1), 1.0, rtol=1e-5)
+        assert np.all(np.asarray(a) >= 0) and np.all(np.asarray(a) <= 1)
+
+
+def test_options_twin_critics_delay_bc_run():
+    cfg = LearnerConfig(hidden=(8,), batch_size=3, twin_critics=True, policy_delay=2,
+                        critic_layer_norm=True, bc_weight=1.0)
+    state = init_learner(jax.random.PRNGKey(0), OBS_DIM, cfg)
+    assert jax.tree.leaves(state.critic_params)[0].shape[0] == 2
+    batch = _batch([-0.5, -1.0, -2.0], [True, False, False], [False, True, False],
+                   source=[SOURCE_DEMO, SOURCE_SELF, SOURCE_DEMO])
+    s1, m1 = update(state, batch, jax.random.PRNGKey(1))
+    # first update: actor delayed (step 1 of 2), so actor and targets unchanged
+    assert all(np.array_equal(a, b) for a, b in zip(
+        jax.tree.leaves(s1.actor_params), jax.tree.leaves(state.actor_params), strict=True))
+    s2, m2 = update(s1, batch, jax.random.PRNGKey(2))
+    assert not all(np.array_equal(a, b) for a, b in zip(
+        jax.tree.leaves(s2.actor_params), jax.tree.leaves(s1.actor_params), strict=True))
+    assert np.isnan(float(m1["actor_loss"])) and np.isfinite(float(m2["actor_loss"]))
+    assert float(m2["demo_fraction"]) == pytest.approx(2 / 3)
+
+
+def test_bad_config_names_field():
+    with pytest.raises(ValueError, match="LearnerConfig.tau"):
+        init_learner(jax.random.PRNGKey(0), OBS_DIM, LearnerConfig(tau=0.0))
+    with pytest.raises(ValueError, match="LearnerConfig.hidden"):
+        LearnerConfig(hidden=(64.5,))
+    assert LearnerConfig(hidden=(32.0, 16.0)).hidden == (32, 16)

@@ -1,0 +1,46 @@
+"""Pinned worker processes: order, pinning, one XLA thread, messages, errors."""
+
+import os
+
+import pytest
+
+from mixreplay.study.parallel import WorkerError, available_cores, map_pinned
+
+
+def probe(item, report):
+    """A job: report progress, return where and how it ran."""
+    report({"item": item, "stage": "start"})
+    if item == "boom":
+        raise RuntimeError("job failed on purpose")
+    return {
+        "item": item,
+        "pid": os.getpid(),
+        "affinity": sorted(os.sched_getaffinity(0)),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+
+
+def test_results_in_order_pinned_one_thread_with_messages():
+    items = [3, 1, 4, 1, 5]
+    messages = []
+    out = map_pinned(probe, items, on_message=lambda i, m: messages.append((i, m)))
+    assert [r["item"] for r in out] == items
+    cores = available_cores()
+    for r in out:
+        assert len(r["affinity"]) == 1 and r["affinity"][0] in cores
+        assert "intra_op_parallelism_threads=1" in r["xla_flags"]
+        assert "--xla_cpu_multi_thread_eigen=false" in r["xla_flags"]
+        assert r["pid"] != os.getpid()
+    # each worker process sits on its own core
+    core_of = {r["pid"]: r["affinity"][0] for r in out}
+    assert len(set(core_of.values())) == len(core_of) <= len(cores)
+    assert sorted(i for i, _ in messages) == list(range(len(items)))
+    assert all(m["stage"] == "start" and m["item"] == items[i] for i, m in messages)
+
+
+def test_error_names_the_item_and_lambdas_are_refused():
+    with pytest.raises(WorkerError, match=r"(?s)item .boom.*job failed on purpose"):
+        map_pinned(probe, ["ok", "boom"], workers=1)
+    with pytest.raises(ValueError, match="module-level"):
+        map_pinned(lambda item, report: item, [1])
+    assert map_pinned(probe, []) == []
