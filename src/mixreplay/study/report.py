@@ -109,6 +109,13 @@ def collect(run_dir: str | Path) -> dict[str, Any]:
             "by_p": dict(sorted(by_p.items())), "results": results}
 
 
+def _nanmean(x: np.ndarray) -> float:
+    """Mean of the finite values (NaN, without a warning, if there are none)."""
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    return float(x.mean()) if x.size else math.nan
+
+
 def _final(a: np.ndarray) -> np.ndarray:
     """Per seed: the mean of the last FINAL_WINDOW checkpoints (NaNs ignored)."""
     tail = a[:, -FINAL_WINDOW:]
@@ -129,7 +136,8 @@ def _volatility(a: np.ndarray) -> np.ndarray:
     """Per seed: mean |change| between consecutive checkpoints."""
     if a.shape[1] < 2:
         return np.full(a.shape[0], math.nan)
-    return np.nanmean(np.abs(np.diff(a, axis=1)), axis=1)
+    with np.errstate(all="ignore"):
+        return np.nanmean(np.abs(np.diff(a, axis=1)), axis=1)
 
 
 def summary_table(data: dict[str, Any]) -> list[dict[str, Any]]:
@@ -193,7 +201,7 @@ def check_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
     if {0.0, 1.0} <= have:
         a, b = _final(by_p[0.0]["success_rate"]), _final(by_p[1.0]["success_rate"])
         pv = _welch(a, b, "two-sided")
-        diff = float(np.nanmean(b) - np.nanmean(a))
+        diff = float(_nanmean(b) - _nanmean(a))
         similar = abs(diff) <= SIMILAR_MARGIN
         ok = similar and (not math.isfinite(pv) or pv >= ALPHA) and math.isfinite(pv)
         verdict = "holds" if ok else (
@@ -203,10 +211,10 @@ def check_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
             "test": (f"Welch t-test (two-sided) on final success (mean of the last "
                      f"{FINAL_WINDOW} checkpoints per seed); similar = p >= {ALPHA} and "
                      f"|difference| <= {SIMILAR_MARGIN} points"),
-            "numbers": {"final_success_p0": float(np.nanmean(a)),
-                        "final_success_p1": float(np.nanmean(b)),
+            "numbers": {"final_success_p0": float(_nanmean(a)),
+                        "final_success_p1": float(_nanmean(b)),
                         "difference": diff, "p_value": pv},
-            "detail": (f"final success {_fmt(np.nanmean(a))}% (p=0) vs {_fmt(np.nanmean(b))}% "
+            "detail": (f"final success {_fmt(_nanmean(a))}% (p=0) vs {_fmt(_nanmean(b))}% "
                        f"(p=1), difference {_fmt(diff)} points, Welch p = {_fmt(pv, 3)}"),
         })
     else:
@@ -216,7 +224,7 @@ def check_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
     title = "p=1 converges faster"
     if {0.0, 1.0} <= have:
         s0, s1 = by_p[0.0]["success_rate"], by_p[1.0]["success_rate"]
-        level = min(np.nanmean(_final(s0)), np.nanmean(_final(s1)))
+        level = min(_nanmean(_final(s0)), _nanmean(_final(s1)))
         threshold = cfg.get("success_fraction", 0.8) * level
         never = float(episodes[-1] + cfg["checkpoint_every"])
 
@@ -240,8 +248,8 @@ def check_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
         ok, verdict = _verdict(direction, pv)
         if direction is None:
             verdict = "not testable (no learning: final success is 0 for p=0 or p=1)"
-        auc0 = float(np.nanmean(_auc(s0, episodes)))
-        auc1 = float(np.nanmean(_auc(s1, episodes)))
+        auc0 = float(_nanmean(_auc(s0, episodes)))
+        auc1 = float(_nanmean(_auc(s1, episodes)))
         claims.append({
             "claim": title, "holds": ok, "verdict": verdict,
             "test": (f"episodes until success first reaches {cfg.get('success_fraction', 0.8)}"
@@ -269,8 +277,8 @@ def check_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
             direction = None
         pv = _welch(b, a, "less")
         ok, verdict = _verdict(direction, pv)
-        r0 = float(np.nanmean(_final(by_p[0.0]["steps_over_min"])))
-        r1 = float(np.nanmean(_final(by_p[1.0]["steps_over_min"])))
+        r0 = _nanmean(_final(by_p[0.0]["steps_over_min"]))
+        r1 = _nanmean(_final(by_p[1.0]["steps_over_min"]))
         claims.append({
             "claim": title, "holds": ok, "verdict": verdict,
             "test": (f"one-sided Welch t-test on final mean steps over successes (last "

@@ -69,3 +69,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 run = run_study_cmd
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m mixreplay.study.study_cli ...`: the study command on its own."""
+    parser = argparse.ArgumentParser(prog="mixreplay study", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

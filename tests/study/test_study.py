@@ -1,0 +1,156 @@
+"""The study end to end on tiny settings: every file of the run folder, the report, resume."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from mixreplay.study.config import load_study_config
+from mixreplay.study.runner import StudyError, run_study
+
+TINY = """
+ratios = [0.0, 1.0]
+seeds = 2
+episodes = 24
+checkpoint_every = 2
+exploration_transitions = 200
+demo_transitions = 200
+buffer_size = 200
+eval_layouts = 4
+batch_size = 16
+updates_per_episode = 2
+workers = 1
+[learner]
+hidden = [16, 16]
+"""
+
+
+def _results(run: Path) -> dict[str, str]:
+    return {p.parent.name: p.read_text() for p in sorted((run / "cells").glob("*/result.json"))}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    base = tmp_path_factory.mktemp("study")
+    toml = base / "tiny.toml"
+    toml.write_text(TINY)
+    cfg = load_study_config("quick", toml)
+    run = run_study(cfg, base / "run1", show_progress=False)
+    return base, toml, cfg, run
+
+
+def test_quick_run_folder_is_complete_and_readable(tiny):
+    from safetensors.numpy import load_file
+
+    from mixreplay.agent.checkpoint import load_checkpoint
+    from mixreplay.data.datasets import load_transitions
+    from mixreplay.data.mixing import load_mixed
+
+    base, toml, cfg, run = tiny
+    assert json.loads((run / "study.json").read_text())["config"]["seeds"] == 2
+    stages = {n: json.loads((run / "stages" / f"{n}.json").read_text())
+              for n in ("exploration", "demos", "eval_layouts")}
+    demos, _ = load_transitions(stages["demos"]["dataset_id"], data_dir=stages["demos"]["data_dir"])
+    expl, _ = load_transitions(stages["exploration"]["dataset_id"],
+                               data_dir=stages["exploration"]["data_dir"])
+    assert len(demos) >= 200 and len(expl) == 200
+    assert len(stages["eval_layouts"]["seeds"]) == 4
+    for p in (0.0, 1.0):
+        path = run / "mixed" / f"p{p:.4f}.safetensors"
+        assert set(load_file(str(path))) == {"slot_source", "slot_index"}
+        mixed = load_mixed(path, demos, expl)
+        assert mixed.demo_fraction == p
+    cells = sorted((run / "cells").iterdir())
+    assert [c.name for c in cells] == ["p0.0000_s0", "p0.0000_s1", "p1.0000_s0", "p1.0000_s1"]
+    for c in cells:
+        res = json.loads((c / "result.json").read_text())
+        assert [e["episode"] for e in res["evaluation"]] == list(range(2, 25, 2))
+        for e in res["evaluation"]:
+            assert 0 <= e["success_rate"] <= 100
+            assert (c / e["checkpoint"]).stat().st_size > 0
+        assert (c / "training.csv").read_text().count("\n") == 25  # header + 24 episodes
+        assert (c / "evaluation.csv").read_text().count("\n") == 13
+        assert not (c / "train_state.msgpack").exists()
+        assert len(list((c / "chunks").glob("*.json"))) == 12
+    # checkpoints load into the learner's structure (C's format, hash checked)
+    import jax
+
+    from mixreplay.agent.ddpg import init_learner
+
+    learner = init_learner(jax.random.PRNGKey(0), 22, cfg.learner_config())
+    params, meta = load_checkpoint(cells[0] / "checkpoints" / "ep000024.msgpack",
+                                   {"actor": learner.actor_params,
+                                    "critic": learner.critic_params})
+    assert meta["episode"] == 24
+    # different seeds give different results
+    r = _results(run)
+    ev = {k: json.loads(v)["evaluation"][-1]["checkpoint_sha256"] for k, v in r.items()}
+    assert ev["p0.0000_s0"] != ev["p0.0000_s1"]
+    report = run / "report"
+    for name in ("report.md", "table.csv", "table.md", "claims.json", "success.png",
+                 "steps.png"):
+        assert (report / name).stat().st_size > 0
+
+
+def test_rerun_reuses_everything(tiny):
+    base, toml, cfg, run = tiny
+    before = {p: p.stat().st_mtime_ns for p in run.rglob("result.json")}
+    t0 = time.time()
+    run_study(cfg, run, show_progress=False, make_report=False)
+    assert time.time() - t0 < 30
+    assert before == {p: p.stat().st_mtime_ns for p in run.rglob("result.json")}
+
+
+def test_mismatching_config_is_refused(tiny):
+    base, toml, cfg, run = tiny
+    import dataclasses
+
+    other = dataclasses.replace(cfg, batch_size=32)
+    before = sorted(str(p) for p in run.rglob("*"))
+    with pytest.raises(StudyError, match="batch_size: was 16, now 32"):
+        run_study(other, run, show_progress=False)
+    assert before == sorted(str(p) for p in run.rglob("*"))
+
+
+def test_killed_study_resumes_to_the_same_results(tiny):
+    base, toml, cfg, run = tiny
+    run2 = base / "run2"
+    stages = {n: json.loads((run / "stages" / f"{n}.json").read_text())
+              for n in ("exploration", "demos")}
+    # Reuse run1's datasets (given by id) so only the sweep is repeated.
+    data_dir = stages["demos"]["data_dir"]
+    args = [sys.executable, "-m", "mixreplay.study.study_cli", "--preset", "quick",
+            "--config", str(toml), "--out", str(run2), "--data-dir", data_dir,
+            "--demos", stages["demos"]["dataset_id"],
+            "--exploration", stages["exploration"]["dataset_id"]]
+    env = {**os.environ, "MIXREPLAY_PROGRESS": "0"}
+    proc = subprocess.Popen(args, env=env, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    target = run2 / "cells" / "p0.0000_s1" / "chunks" / "ep000002.json"
+    deadline = time.time() + 240
+    while not target.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.002)
+    assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+    os.killpg(proc.pid, signal.SIGKILL)  # the driver and its workers, mid-cell
+    proc.wait()
+    assert not (run2 / "cells" / "p0.0000_s1" / "result.json").exists()
+    assert (run2 / "cells" / "p0.0000_s0" / "result.json").exists()
+    kept = (run2 / "cells" / "p0.0000_s0" / "result.json").stat().st_mtime_ns
+    cfg2 = load_study_config("quick", toml, {
+        "data_dir": data_dir, "demos": stages["demos"]["dataset_id"],
+        "exploration": stages["exploration"]["dataset_id"]})
+    run_study(cfg2, run2, show_progress=False, make_report=False)
+    assert (run2 / "cells" / "p0.0000_s0" / "result.json").stat().st_mtime_ns == kept
+    a, b = _results(run), _results(run2)
+    assert list(a) == list(b)
+    for k in a:
+        ra, rb = json.loads(a[k]), json.loads(b[k])
+        assert ra == rb, k  # the fingerprint holds dataset digests, not ids
+        assert ra["train_success_last_100"] == rb["train_success_last_100"]
+        assert (run / "cells" / k / "training.csv").read_text() == \
+            (run2 / "cells" / k / "training.csv").read_text()
