@@ -1,0 +1,302 @@
+"""Seeded random-policy rollout over fixed layouts, with the path oracle's bounds.
+
+Draws `--layouts` layout seeds from `--seed`, runs one episode per layout in the
+batched JAX core with uniform random actions in [0, 1]^5, and asks the oracle about
+every layout. Prints the success rate, the mean steps of successful episodes, the
+solvable fraction and the oracle's mean step bound over solvable layouts; writes
+DIR/summary.json and DIR/layout.png (one solvable layout with its shortest path).
+Finished chunks of 1,024 layouts are kept in DIR/chunks/, so an interrupted run
+resumes where it stopped when started again with the same options.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import os
+import sys
+import tempfile
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mixreplay.env import core, oracle
+
+CHUNK = 1024
+FIELDS = ("layout_seed", "success", "steps", "solvable", "min_steps", "path_length")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `mixreplay rollout`."""
+    parser.add_argument("--out", required=True, type=Path, help="output directory")
+    parser.add_argument("--layouts", type=_positive_int, default=100,
+                        help="number of layouts, one episode each (default 100)")
+    parser.add_argument("--seed", type=_seed, default=0,
+                        help="seed of the layout draw and of the random actions (default 0)")
+    parser.add_argument("--max-steps", type=_positive_int, default=None,
+                        help="episode truncation length (default: EnvParams.max_steps, 25)")
+
+
+def layout_seeds_for(seed: int, count: int) -> np.ndarray:
+    """`count` distinct layout seeds drawn from `seed` (int64)."""
+    rng = np.random.default_rng(seed)
+    return rng.choice(core.MAX_LAYOUT_SEED, size=count, replace=False).astype(np.int64)
+
+
+@partial(jax.jit, static_argnums=2)
+def rollout_chunk(key: jax.Array, layout_seeds: jax.Array, params: core.EnvParams):
+    """One random-policy episode per layout: (success (B,) bool, steps (B,) int32)."""
+    states = jax.vmap(lambda sd: core.layout_from_seed(sd, params))(layout_seeds)
+    batch = layout_seeds.shape[0]
+    step = jax.vmap(core.step, in_axes=(0, 0, 0, None))
+
+    def body(carry, key_t):
+        state, done, success, steps = carry
+        key_act, key_env = jax.random.split(key_t)
+        action = jax.random.uniform(key_act, (batch, core.ACTION_DIM))
+        _, new_state, _, term, trunc, _ = step(
+            jax.random.split(key_env, batch), state, action, params
+        )
+        active = ~done
+        state = jax.tree.map(
+            lambda n, o: jnp.where(active.reshape((-1,) + (1,) * (n.ndim - 1)), n, o),
+            new_state,
+            state,
+        )
+        success = success | (active & term)
+        steps = jnp.where(active, new_state.time, steps)
+        done = done | (active & (term | trunc))
+        return (state, done, success, steps), None
+
+    zeros = jnp.zeros(batch, bool)
+    init = (states, zeros, zeros, jnp.zeros(batch, jnp.int32))
+    (_, _, success, steps), _ = jax.lax.scan(
+        body, init, jax.random.split(key, params.max_steps)
+    )
+    return success, steps
+
+
+def _umask_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, _umask_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.chmod(tmp, _umask_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _run_chunk(index: int, seeds: np.ndarray, key: jax.Array, params: core.EnvParams,
+               size: int) -> dict[str, np.ndarray]:
+    padded = np.zeros(size, np.int32)
+    padded[: len(seeds)] = seeds
+    success, steps = rollout_chunk(jax.random.fold_in(key, index), jnp.asarray(padded), params)
+    plans = oracle.plan_seeds(seeds, params)
+    return {
+        "layout_seed": seeds.astype(np.int64),
+        "success": np.asarray(success)[: len(seeds)],
+        "steps": np.asarray(steps)[: len(seeds)].astype(np.int64),
+        "solvable": np.array([p.solvable for p in plans], bool),
+        "min_steps": np.array([p.min_steps for p in plans], np.int64),
+        "path_length": np.array([p.length for p in plans], np.float64),
+    }
+
+
+def _load_chunk(path: Path, seeds: np.ndarray) -> dict[str, np.ndarray] | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in FIELDS}
+    except (OSError, ValueError, KeyError):
+        return None  # unreadable or partial: recompute it
+    if data["layout_seed"].shape != seeds.shape or not np.array_equal(data["layout_seed"], seeds):
+        return None
+    return data
+
+
+def summarize(data: dict[str, np.ndarray], options: dict[str, Any]) -> dict[str, Any]:
+    """The summary.json content of a finished rollout (None where undefined)."""
+    success, solvable = data["success"], data["solvable"]
+
+    def mean(x: np.ndarray) -> float | None:
+        return float(np.mean(x)) if len(x) else None
+
+    return {
+        **options,
+        "success_rate": float(np.mean(success)),
+        "success_rate_solvable": mean(success[solvable]),
+        "mean_steps_success": mean(data["steps"][success]),
+        "solvable_fraction": float(np.mean(solvable)),
+        "mean_min_steps_solvable": mean(data["min_steps"][solvable]),
+        "mean_path_length_solvable": mean(data["path_length"][solvable]),
+        "successes": int(np.sum(success)),
+    }
+
+
+def plot_layout(path: Path, layout_seed: int, params: core.EnvParams) -> None:
+    """PNG of one layout: obstacles, their inflated radii, goal, start, shortest path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    start, goal, obstacles = oracle.layout_arrays(layout_seed, params)
+    plan = oracle.plan(start, goal, obstacles, params)
+    inflated = params.obstacle_radius + params.agent_radius
+    fig, ax = plt.subplots(figsize=(6, 6), dpi=120)
+    for centre in obstacles:
+        ax.add_patch(Circle(centre, inflated, color="0.6", alpha=0.25, lw=0))
+        ax.add_patch(Circle(centre, params.obstacle_radius, color="black"))
+    ax.add_patch(Circle(goal, params.success_radius, color="tab:red", alpha=0.2, lw=0,
+                        label="success disk"))
+    ax.add_patch(Circle(goal, params.goal_radius, color="tab:red", label="goal"))
+    ax.add_patch(Circle(start, params.agent_radius, color="gold", ec="darkgoldenrod",
+                        label="agent start"))
+    if plan.solvable:
+        wp = plan.waypoints
+        ax.plot(wp[:, 0], wp[:, 1], color="tab:blue", lw=2,
+                label=f"shortest path ({plan.length:.3f})")
+    view = 1.2
+    ax.set_xlim(-view, view)
+    ax.set_ylim(-view, view)
+    ax.set_aspect("equal")
+    ax.set_title(f"layout {layout_seed}: min steps >= {plan.min_steps}"
+                 if plan.solvable else f"layout {layout_seed}: no path")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format="png")
+        os.chmod(tmp, _umask_mode())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    finally:
+        plt.close(fig)
+
+
+def _pick_layout(data: dict[str, np.ndarray], params: core.EnvParams) -> int | None:
+    """The solvable layout (among the first 200) whose shortest path bends the most."""
+    solvable = np.nonzero(data["solvable"])[0][:200]
+    if len(solvable) == 0:
+        return None
+    seeds = data["layout_seed"][solvable]
+    starts, goals, _ = oracle.layout_arrays_batch(seeds, params)
+    direct = np.linalg.norm(goals - starts, axis=1) - params.success_radius
+    detour = data["path_length"][solvable] - np.maximum(direct, 0.0)
+    return int(seeds[int(np.argmax(detour))])
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the rollout; 0 on success, 2 on bad options."""
+    from rich.progress import Progress
+
+    out: Path = args.out
+    if out.exists() and not out.is_dir():
+        print(f"error: --out {out} exists and is not a directory", file=sys.stderr)
+        return 2
+    params = core.EnvParams()
+    if args.max_steps is not None:
+        params = params.replace(max_steps=int(args.max_steps))
+    options = {
+        "layouts": int(args.layouts),
+        "seed": int(args.seed),
+        "max_steps": int(params.max_steps),
+        "policy": "uniform random actions in [0, 1]^5",
+        "env_params": params.to_dict(),
+    }
+    tag = hashlib.sha256(json.dumps(options, sort_keys=True).encode()).hexdigest()[:16]
+    chunk_dir = out / "chunks" / tag
+    chunk_dir.mkdir(parents=True, exist_ok=True)
+
+    seeds = layout_seeds_for(args.seed, args.layouts)
+    key = jax.random.PRNGKey(args.seed)
+    size = min(CHUNK, len(seeds))
+    n_chunks = math.ceil(len(seeds) / size)
+    parts: list[dict[str, np.ndarray]] = []
+    with Progress(transient=True) as progress:
+        task = progress.add_task("rollout + oracle", total=len(seeds))
+        for i in range(n_chunks):
+            chunk_seeds = seeds[i * size : (i + 1) * size]
+            path = chunk_dir / f"chunk_{i:05d}.npz"
+            data = _load_chunk(path, chunk_seeds) if path.exists() else None
+            if data is None:
+                data = _run_chunk(i, chunk_seeds, key, params, size)
+                _atomic_savez(path, data)
+            parts.append(data)
+            progress.advance(task, len(chunk_seeds))
+    data = {k: np.concatenate([p[k] for p in parts]) for k in FIELDS}
+    summary = summarize(data, options)
+
+    shown = _pick_layout(data, params)
+    summary["plotted_layout_seed"] = shown
+    out_png = out / "layout.png"
+    if shown is not None:
+        plot_layout(out_png, shown, params)
+    _atomic_write_bytes(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
+
+    def fmt(x: float | None, spec: str, scale: float = 1.0) -> str:
+        return "n/a" if x is None else format(x * scale, spec)
+
+    print(f"layouts:                        {summary['layouts']} (seed {summary['seed']}, "
+          f"max {summary['max_steps']} steps, random policy)")
+    print(f"success rate:                   {fmt(summary['success_rate'], '.1f', 100)}%  "
+          f"(over solvable layouts: {fmt(summary['success_rate_solvable'], '.1f', 100)}%)")
+    print(f"mean steps (successes):         {fmt(summary['mean_steps_success'], '.2f')}")
+    print(f"solvable fraction:              {fmt(summary['solvable_fraction'], '.1f', 100)}%")
+    print(f"oracle mean min steps (solv.):  {fmt(summary['mean_min_steps_solvable'], '.2f')}")
+    print(f"wrote {out / 'summary.json'}" + (f" and {out_png}" if shown is not None else ""))
+    return 0
