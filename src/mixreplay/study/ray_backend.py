@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import socket
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -92,6 +93,17 @@ def _store_cell_files(cell_dir: Path, files: dict[str, bytes], result_name: str)
         atomic_write_bytes(target, files[rel])
 
 
+def _probe(address: str, timeout: float = 5.0) -> None:
+    """Fail fast if nothing listens at HOST:PORT (Ray itself waits minutes)."""
+    if "://" in address or address == "auto" or ":" not in address:
+        return
+    host, _, port = address.rpartition(":")
+    if not port.isdigit():
+        raise ValueError(f"expected HOST:PORT, got {address!r}")
+    with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+        pass
+
+
 class RayBackend:
     """Cells as Ray tasks on a cluster (`address`) or on a local Ray instance (None)."""
 
@@ -112,8 +124,9 @@ class RayBackend:
         kwargs: dict[str, Any] = {"log_to_driver": False, "include_dashboard": False}
         if self.address:
             try:
+                _probe(self.address)
                 ray.init(address=self.address, **kwargs)
-            except (ConnectionError, RuntimeError, ValueError) as e:
+            except (ConnectionError, OSError, RuntimeError, ValueError) as e:
                 from mixreplay.study.runner import StudyError
 
                 raise StudyError(
