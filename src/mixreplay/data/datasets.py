@@ -143,10 +143,12 @@ def _spaces(params: EnvParams) -> tuple[gym.spaces.Box, gym.spaces.Box]:
 def _env_spec_json(params: EnvParams) -> str | None:
     register_envs()
     spec = gym.spec(ENV_ID)
-    if params != EnvParams():
-        spec = gym.envs.registration.EnvSpec(
-            **{**spec.__dict__, "kwargs": {**spec.kwargs, "params": params.to_dict()}}
-        )
+    # The env takes every EnvParams field as a keyword, so recover_environment() rebuilds
+    # the exact parameters the data was collected with.
+    # dataclasses.replace: EnvSpec's namespace/name/version are not __init__ arguments.
+    import dataclasses
+
+    spec = dataclasses.replace(spec, kwargs={**spec.kwargs, **params.to_dict()})
     try:
         return spec.to_json()
     except (TypeError, ValueError):
@@ -592,8 +594,10 @@ class EpisodeWriter:
         metadata: dict[str, Any] | None = None,
         env_params: EnvParams | None = None,
         data_dir: str | os.PathLike | None = None,
+        durable: bool = True,
     ):
         _check_source(source)
+        self._durable = durable
         self.dataset_id = dataset_id
         self.source = source
         self.params = env_params if env_params is not None else EnvParams()
@@ -744,7 +748,7 @@ class EpisodeWriter:
 
     def _save_meta(self) -> None:
         self._meta[META_KEY]["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-        _write_json(self._meta_file, self._meta, durable=True)
+        _write_json(self._meta_file, self._meta, durable=self._durable)
 
     # -- writing
 
@@ -763,34 +767,48 @@ class EpisodeWriter:
         `info` (JSON-serialisable: operator, layout_seed, layout_index, success, steps...)
         becomes the episode's metadata. Durable on return.
         """
+        self.add_episodes([(obs, actions, rewards, terminations, truncations, info)])
+
+    def add_episodes(self, episodes: list[tuple]) -> None:
+        """Append (obs, actions, rewards, terminations, truncations, info) episodes in order,
+        then count them with one metadata update (a kill midway keeps a prefix)."""
         if self._lock.closed:
             raise DatasetError(f"{self.path}: writer is closed")
-        where = f"{self.path} (new episode {self.num_episodes})"
-        obs, actions, rewards, terms, truncs = _check_episode_arrays(
-            obs, actions, rewards, terminations, truncations, self.params.obs_dim, where
-        )
         ours = self._meta[META_KEY]
-        seq = int(ours.get("episodes_written", 0))
-        index = self.num_episodes
-        ep_meta = {**info, "id": index, "total_steps": int(rewards.shape[0]), "write_seq": seq}
-        try:
-            json.dumps(ep_meta, default=_json_default)
-        except TypeError as e:
-            raise DatasetError(f"{where}: info: not JSON-serialisable ({e})") from None
-        staging = self._data / f".staging-{os.getpid()}-{seq}"
-        shutil.rmtree(staging, ignore_errors=True)
-        try:
-            size = _write_arrow_episode(staging, obs, actions, rewards, terms, truncs, None,
-                                        ep_meta, durable=True)
-            target = self._data / str(index)
-            if target.exists():
-                shutil.rmtree(target)
-            os.rename(staging, target)
-            _fsync_dir(self._data)
-        except BaseException:
+        prepared = []
+        for k, (obs, actions, rewards, terms, truncs, info) in enumerate(episodes):
+            where = f"{self.path} (new episode {self.num_episodes + k})"
+            arrays = _check_episode_arrays(
+                obs, actions, rewards, terms, truncs, self.params.obs_dim, where
+            )
+            ep_meta = {**info, "id": self.num_episodes + k,
+                       "total_steps": int(arrays[2].shape[0]),
+                       "write_seq": int(ours.get("episodes_written", 0)) + k}
+            try:
+                json.dumps(ep_meta, default=_json_default)
+            except TypeError as e:
+                raise DatasetError(f"{where}: info: not JSON-serialisable ({e})") from None
+            prepared.append((arrays, ep_meta))
+        size = 0
+        for arrays, ep_meta in prepared:
+            staging = self._data / f".staging-{os.getpid()}-{ep_meta['write_seq']}"
             shutil.rmtree(staging, ignore_errors=True)
-            raise
-        self._count(ep_meta)
+            try:
+                size += _write_arrow_episode(staging, *arrays, None, ep_meta,
+                                             durable=self._durable)
+                target = self._data / str(ep_meta["id"])
+                if target.exists():
+                    shutil.rmtree(target)
+                os.rename(staging, target)
+            except BaseException:
+                shutil.rmtree(staging, ignore_errors=True)
+                raise
+        if not prepared:
+            return
+        if self._durable:
+            _fsync_dir(self._data)
+        for _, ep_meta in prepared:
+            self._count(ep_meta)
         old_size = float(self._meta.get("dataset_size", 0.0))
         self._meta["dataset_size"] = round(old_size + size / 1e6, 3)
         self._save_meta()

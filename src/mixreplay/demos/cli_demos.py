@@ -1,0 +1,106 @@
+"""Scripted demonstrations: plan each layout with the oracle and press the keyboard's
+binary keys along the path, with human-like imperfections (reaction delay, key-hold
+persistence, random slips). The dataset is labelled `scripted`, never `human`.
+
+Episodes are saved batch by batch: interrupt it and run the same command again to
+resume; a run with other settings on the same dataset is refused (use --dataset or
+--overwrite).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import time
+
+from mixreplay.config import ConfigError, cli_overrides
+from mixreplay.config import add_arguments as add_config_arguments
+from mixreplay.data.datasets import DatasetError, EpisodeWriter, dataset_path, default_data_dir
+from mixreplay.demos.scripted import DemoSettings, generate, settings_dict
+from mixreplay.env.core import EnvParams
+
+DEFAULT_DATASET = "mixreplay/scripted-v0"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `mixreplay demos`."""
+    parser.add_argument("--count", type=int, default=100_000,
+                        help="transitions to reach; whole episodes are kept (default: 100000)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the layout sequence and of the slips (default: 0)")
+    parser.add_argument("--dataset", default=DEFAULT_DATASET,
+                        help=f"dataset id, [namespace/]name-vN (default: {DEFAULT_DATASET})")
+    parser.add_argument("--data-dir", default=None,
+                        help="data directory (default: $MIXREPLAY_DATA_DIR or ./data)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="delete an existing dataset of that id first")
+    parser.add_argument("--batch", type=int, default=256,
+                        help="layouts played at once (default: 256)")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                        help="processes planning layouts with the oracle meanwhile; 0 plans "
+                        "in this process (default: min(2, CPU count))")
+    add_config_arguments(parser.add_argument_group("demonstrator settings"), DemoSettings)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Generate (or resume) a scripted demonstration dataset."""
+    try:
+        settings = DemoSettings(**cli_overrides(args, DemoSettings))
+        settings.validate()
+    except ConfigError as e:
+        print(f"error: --{str(e).split(':')[0].replace('_', '-')}: {e}", file=sys.stderr)
+        return 2
+    if args.count < 1:
+        print(f"error: --count: must be >= 1, got {args.count}", file=sys.stderr)
+        return 2
+    if args.workers < 0:
+        print(f"error: --workers: must be >= 0, got {args.workers}", file=sys.stderr)
+        return 2
+    if args.batch < 1:
+        print(f"error: --batch: must be >= 1, got {args.batch}", file=sys.stderr)
+        return 2
+    params = EnvParams()
+    data_dir = args.data_dir if args.data_dir is not None else default_data_dir()
+    try:
+        path = dataset_path(args.dataset, data_dir)
+        if args.overwrite and path.exists():
+            shutil.rmtree(path)
+        writer = EpisodeWriter(
+            args.dataset, source="scripted", env_params=params, data_dir=data_dir, durable=False,
+            metadata={"operator": "scripted", "demonstrator": settings_dict(settings),
+                      "layout_sequence_seed": args.seed},
+        )
+    except DatasetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    start_steps = writer.num_steps
+    t0 = time.perf_counter()
+    try:
+        with Progress("[progress.description]{task.description}", BarColumn(),
+                      MofNCompleteColumn(), TimeRemainingColumn(), transient=False) as bar:
+            task = bar.add_task("scripted demos", total=args.count, completed=min(start_steps,
+                                                                                 args.count))
+            generate(writer, args.count, args.seed, settings, params, batch=args.batch,
+                     workers=args.workers, progress=lambda n: bar.advance(task, n))
+    finally:
+        writer.close()
+    elapsed = time.perf_counter() - t0
+    summary = {
+        "dataset": args.dataset,
+        "path": str(path),
+        "episodes": writer.num_episodes,
+        "transitions": writer.num_steps,
+        "added": writer.num_steps - start_steps,
+        "seconds": round(elapsed, 2),
+        "source": "scripted",
+    }
+    print(f"saved {summary['transitions']} transitions ({summary['episodes']} episodes) "
+          f"to {path}")
+    print(json.dumps(summary))
+    return 0
