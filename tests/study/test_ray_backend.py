@@ -199,3 +199,19 @@ def test_ray_backend_bad_address_is_a_clear_error(tmp_path):
     backend = RayBackend(f"{HEAD_IP}:{port}")
     with pytest.raises(runner.StudyError, match="--address"):
         backend._init()
+
+
+def test_without_ray_the_backend_says_how_to_install_it():
+    code = (
+        "import sys; sys.modules['ray'] = None\n"  # as if Ray were not installed
+        "from mixreplay.study.runner import StudyError, make_backend\n"
+        "try:\n"
+        "    make_backend('ray')\n"
+        "except StudyError as e:\n"
+        "    print(e)\n"
+        "    raise SystemExit(3)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 3, proc.stderr
+    assert "pip install 'mixreplay[ray]'" in proc.stdout
