@@ -149,3 +149,47 @@ def test_run_cell_vmaps_over_seeds_and_ratios():
     alone, alone_log = run_cell(keys[1], ps[1], tc, LC, EP0, own, demo, num_episodes=4)
     np.testing.assert_allclose(np.asarray(alone_log.episode_return),
                                np.asarray(logs.episode_return[1]), rtol=1e-5, atol=1e-5)
+
+
+def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
+    from mixreplay.agent.checkpoint import load_checkpoint
+    from mixreplay.data.datasets import load_transitions
+    from mixreplay.study import train as train_mod
+    from mixreplay.study.explore import run_explore
+
+    tc = TrainConfig(updates_per_episode=2, learning_starts=64, checkpoint_every=8,
+                     buffer_capacity=500)
+    lc = LearnerConfig(batch_size=32)
+    kw = dict(transitions=300, seed=4, train_cfg=tc, learner_cfg=lc, eval_layouts=5,
+              data_dir=tmp_path / "data", progress=False)
+    whole = run_explore(dataset_id="test/explore-a-v0", work_dir=tmp_path / "a", **kw)
+
+    real, calls = train_mod.collect_episodes, []
+
+    def flaky(state, n):
+        calls.append(n)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(state, n)
+
+    monkeypatch.setattr(train_mod, "collect_episodes", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        run_explore(dataset_id="test/explore-b-v0", work_dir=tmp_path / "b", **kw)
+    monkeypatch.setattr(train_mod, "collect_episodes", real)
+    resumed = run_explore(dataset_id="test/explore-b-v0", work_dir=tmp_path / "b", **kw)
+
+    assert resumed.agent_sha256 == whole.agent_sha256
+    assert (resumed.success_rate, resumed.episodes) == (whole.success_rate, whole.episodes)
+    a, meta = load_transitions("test/explore-a-v0", data_dir=tmp_path / "data")
+    b, _ = load_transitions("test/explore-b-v0", data_dir=tmp_path / "data")
+    assert len(a) == 300
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert meta["source"] == "self-exploration" and meta["agent_sha256"] == whole.agent_sha256
+    template = init_train(jax.random.PRNGKey(0), tc, lc, EnvParams()).learner.actor_params
+    _, ckpt_meta = load_checkpoint(whole.checkpoint, template)
+    assert ckpt_meta["params_sha256"] == whole.agent_sha256
+    # an existing dataset is refused before anything runs
+    with pytest.raises(FileExistsError, match="explore-a-v0"):
+        run_explore(dataset_id="test/explore-a-v0", work_dir=tmp_path / "c", **kw)
+    assert not (tmp_path / "c").exists()

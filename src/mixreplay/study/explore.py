@@ -191,8 +191,8 @@ def run_explore(
     success_rate, mean_steps = result.success_rate(), result.mean_steps()
     meta = {
         "seed": seed,
-        "episodes": int(state.episode),
-        "updates": int(state.updates),
+        "train_episodes": int(state.episode),
+        "train_updates": int(state.updates),
         "transitions_collected": collected,
         "train_config": train_cfg.to_dict(),
         "learner_config": learner_cfg.to_dict(),

@@ -1,0 +1,231 @@
+"""Gradient updates per second of our learner vs Stable-Baselines3 DDPG, side by side.
+
+Measured in one run, every figure in worker processes pinned one per core with one
+XLA / torch thread (mixreplay.study.parallel.map_pinned):
+
+- ours: `agent.update` (critic, actor, Polyak) plus the uniform replay sample, many
+  updates inside one jitted `lax.scan`, at batch 1024 and 256; for one process, for
+  one process per core (the per-process rates summed), and for 8 seeds vmapped in one
+  process;
+- Stable-Baselines3 DDPG with the same network (2 x 64 ReLU actor and critic), Adam
+  lr 1e-2, gamma 0.95, tau 0.01 and batch, on our Gymnasium env
+  `mixreplay/ObstacleNav-v0`, its `train()` on a pre-filled replay buffer; one process
+  and one per core summed;
+- the fp32 matrix-multiply peak of one core (a large `jnp.dot`), measured in the same
+  process as ours; the update's FLOPs come from XLA's cost analysis, so the achieved
+  FLOP/s is a fraction of that peak.
+
+    python benchmarks/train_throughput.py [--seconds 4]
+
+Last line: one JSON object with the figures and the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+SCAN = 50  # updates per jitted call
+
+
+def _random_transitions(n: int, obs_dim: int, seed: int):
+    import numpy as np
+
+    from mixreplay.data.transition import Transition
+
+    rng = np.random.default_rng(seed)
+    return Transition(
+        obs=rng.normal(size=(n, obs_dim)).astype(np.float32),
+        action=rng.dirichlet(np.ones(5), size=n).astype(np.float32),
+        reward=-rng.uniform(0, 2, size=n).astype(np.float32),
+        next_obs=rng.normal(size=(n, obs_dim)).astype(np.float32),
+        terminated=rng.uniform(size=n) < 0.05,
+        truncated=rng.uniform(size=n) < 0.04,
+        source=np.zeros(n, np.int8),
+    )
+
+
+def matmul_peak(seconds: float, n: int = 2048) -> float:
+    """fp32 FLOP/s of a large jnp.dot on this process's core."""
+    import jax
+    import jax.numpy as jnp
+
+    a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
+    b = jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32)
+    f = jax.jit(jnp.dot)
+    f(a, b).block_until_ready()
+    reps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        f(a, b).block_until_ready()
+        reps += 1
+    return 2.0 * n**3 * reps / (time.perf_counter() - start)
+
+
+def ours_job(item: dict, report) -> dict:
+    """Our update rate (optionally `seeds` vmapped) at `batch`, and this core's matmul peak."""
+    import jax
+
+    from mixreplay.agent.ddpg import LearnerConfig, init_learner, update
+    from mixreplay.data.replay import buffer_from_transitions, buffer_sample
+    from mixreplay.env.core import EnvParams
+
+    batch, seeds, seconds = item["batch"], item.get("seeds", 1), item["seconds"]
+    obs_dim = EnvParams().obs_dim
+    cfg = LearnerConfig(batch_size=batch)
+    buf = buffer_from_transitions(_random_transitions(100_000, obs_dim, 0))
+
+    def one(state, key):
+        key_sample, key_update = jax.random.split(key)
+        state, metrics = update(state, buffer_sample(key_sample, buf, batch), key_update)
+        return state, metrics["critic_loss"]
+
+    def many(state, key):
+        return jax.lax.scan(one, state, jax.random.split(key, SCAN))
+
+    keys = jax.random.split(jax.random.PRNGKey(item.get("seed", 0)), seeds)
+    if seeds == 1:
+        state = init_learner(keys[0], obs_dim, cfg)
+        run = jax.jit(many)
+        single_flops = _flops(jax.jit(one), state, keys[0])
+    else:
+        state = jax.vmap(lambda k: init_learner(k, obs_dim, cfg))(keys)
+        run = jax.jit(jax.vmap(many))
+        single_flops = None
+    key = jax.random.PRNGKey(1)
+    step_keys = key if seeds == 1 else jax.random.split(key, seeds)
+    state, out = run(state, step_keys)  # compile + warm up
+    jax.block_until_ready(out)
+    calls, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        state, out = run(state, step_keys)
+        jax.block_until_ready(out)
+        calls += 1
+    elapsed = time.perf_counter() - start
+    rate = calls * SCAN * seeds / elapsed
+    peak = matmul_peak(min(2.0, seconds)) if item.get("peak") else None
+    report({"done": f"ours batch {batch} x{seeds}"})
+    return {"updates_per_s": rate, "flops_per_update": single_flops, "matmul_peak": peak}
+
+
+def _flops(fn, *args) -> float | None:
+    try:
+        cost = fn.lower(*args).compile().cost_analysis()
+        if isinstance(cost, list):
+            cost = cost[0]
+        return float(cost["flops"])
+    except Exception:  # cost analysis is best effort across XLA versions
+        return None
+
+
+def sb3_job(item: dict, report) -> dict:
+    """Stable-Baselines3 DDPG `train()` rate at `batch` on our Gymnasium env."""
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import DDPG
+
+    from mixreplay.env.registration import ENV_ID, register_envs
+
+    torch.set_num_threads(1)
+    register_envs()
+    env = gym.make(ENV_ID)
+    batch, seconds = item["batch"], item["seconds"]
+    model = DDPG(
+        "MlpPolicy",
+        env,
+        learning_rate=1e-2,
+        buffer_size=100_000,
+        batch_size=batch,
+        tau=0.01,
+        gamma=0.95,
+        policy_kwargs={"net_arch": [64, 64], "activation_fn": torch.nn.ReLU},
+        device="cpu",
+        seed=item.get("seed", 0),
+        verbose=0,
+    )
+    rb = model.replay_buffer
+    tr = _random_transitions(rb.buffer_size, env.observation_space.shape[0], 0)
+    rb.observations[:, 0] = tr.obs
+    rb.next_observations[:, 0] = tr.next_obs
+    rb.actions[:, 0] = tr.action
+    rb.rewards[:, 0] = tr.reward
+    rb.dones[:, 0] = tr.terminated
+    rb.timeouts[:, 0] = tr.truncated
+    rb.full, rb.pos = True, 0
+    model._setup_learn(total_timesteps=1)  # logger and progress bookkeeping train() uses
+    steps = 20
+    model.train(gradient_steps=steps, batch_size=batch)  # warm up
+    calls, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        model.train(gradient_steps=steps, batch_size=batch)
+        calls += 1
+    rate = calls * steps / (time.perf_counter() - start)
+    report({"done": f"sb3 batch {batch}"})
+    return {"updates_per_s": rate, "torch": torch.__version__}
+
+
+def main(argv: list[str] | None = None) -> int:
+    import importlib
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=4.0, help="timing per figure")
+    parser.add_argument("--skip-sb3", action="store_true", help="only our learner")
+    args = parser.parse_args(argv)
+
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    bench = importlib.import_module("train_throughput")  # importable by name in workers
+    from mixreplay.study.parallel import available_cores, map_pinned
+
+    cores = len(available_cores())
+    t = args.seconds
+    log = lambda i, m: print(f"  {m['done']}", file=sys.stderr, flush=True)  # noqa: E731
+    res: dict = {"cores": cores, "seconds_per_figure": t}
+    for batch in (1024, 256):
+        one = map_pinned(bench.ours_job, [{"batch": batch, "seconds": t, "peak": True}],
+                         workers=1, on_message=log)[0]
+        per_core = map_pinned(bench.ours_job, [{"batch": batch, "seconds": t, "seed": i}
+                                               for i in range(cores)], on_message=log)
+        vm = map_pinned(bench.ours_job, [{"batch": batch, "seconds": t, "seeds": 8}],
+                        workers=1, on_message=log)[0]
+        res[f"ours_{batch}_1proc"] = one["updates_per_s"]
+        res[f"ours_{batch}_per_core_total"] = sum(r["updates_per_s"] for r in per_core)
+        res[f"ours_{batch}_vmap8_total"] = vm["updates_per_s"]
+        res[f"ours_{batch}_vmap8_per_seed"] = vm["updates_per_s"] / 8
+        res[f"flops_per_update_{batch}"] = one["flops_per_update"]
+        res[f"matmul_peak_flops_{batch}_run"] = one["matmul_peak"]
+        if one["flops_per_update"] and one["matmul_peak"]:
+            achieved = one["flops_per_update"] * one["updates_per_s"]
+            res[f"ours_{batch}_achieved_flops"] = achieved
+            res[f"ours_{batch}_fraction_of_matmul_peak"] = achieved / one["matmul_peak"]
+        if not args.skip_sb3:
+            s1 = map_pinned(bench.sb3_job, [{"batch": batch, "seconds": t}], workers=1,
+                            on_message=log)[0]
+            sp = map_pinned(bench.sb3_job, [{"batch": batch, "seconds": t, "seed": i}
+                                            for i in range(cores)], on_message=log)
+            res[f"sb3_{batch}_1proc"] = s1["updates_per_s"]
+            res[f"sb3_{batch}_per_core_total"] = sum(r["updates_per_s"] for r in sp)
+            res["torch"] = s1["torch"]
+            best = max(res[f"ours_{batch}_1proc"] * 1.0, res[f"ours_{batch}_per_core_total"],
+                       res[f"ours_{batch}_vmap8_total"])
+            res[f"ratio_{batch}_1proc"] = res[f"ours_{batch}_1proc"] / res[f"sb3_{batch}_1proc"]
+            res[f"ratio_{batch}_per_core_total"] = (
+                res[f"ours_{batch}_per_core_total"] / res[f"sb3_{batch}_per_core_total"]
+            )
+            res[f"ratio_{batch}_best_layouts"] = best / max(
+                res[f"sb3_{batch}_1proc"], res[f"sb3_{batch}_per_core_total"])
+    peaks = [v for k, v in res.items() if k.startswith("matmul_peak") and v]
+    res["matmul_peak_flops"] = max(peaks) if peaks else None
+
+    def fmt(v):
+        return f"{v:,.0f}" if isinstance(v, float) and v > 100 else v
+
+    for k, v in res.items():
+        print(f"{k:40s} {fmt(v)}")
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
