@@ -180,12 +180,14 @@ def contact_forces(agent_pos: jax.Array, obstacle_pos: jax.Array, params: EnvPar
     if obstacle_pos.shape[0] == 0:
         return jnp.zeros(2)
     delta = agent_pos - obstacle_pos  # (n, 2)
-    dist = jnp.sqrt(jnp.sum(delta**2, axis=-1))
+    sq = jnp.sum(delta**2, axis=-1)
+    coincident = sq < 1e-24
+    # sqrt only of safe values, so gradients stay finite at coincident centres too
+    safe_dist = jnp.sqrt(jnp.where(coincident, 1.0, sq))
+    dist = jnp.where(coincident, 0.0, safe_dist)
     d_min = params.agent_radius + params.obstacle_radius
     k = params.contact_margin
     penetration = k * jax.nn.softplus(-(dist - d_min) / k)
-    coincident = dist < 1e-12
-    safe_dist = jnp.where(coincident, 1.0, dist)
     direction = jnp.where(
         coincident[:, None], jnp.array([1.0, 0.0]), delta / safe_dist[:, None]
     )
@@ -242,47 +244,35 @@ def step_auto_reset_batch(
 ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, jax.Array]]:
     """`vmap(step_auto_reset)` over a batch (keys (B,), state and action batched).
 
-    Same results, but only the environments whose episode ended are reset: a few
-    (up to B // 32 or B // 8) through a gather/scatter, all B when more ended at once
-    (a batch's episodes often truncate together). Meant to run un-vmapped: under an
-    outer vmap its `lax.switch` evaluates every branch.
+    Same results, but only the environments whose episode ended are reset, B // 32 at
+    a time through a gather/scatter (vmapped, every environment pays for a reset at
+    every step). Meant to run un-vmapped: under an outer vmap its loop runs as many
+    rounds as the fullest batch needs.
     """
     n = keys.shape[0]
+    slots = max(1, n // 32)
     split = jax.vmap(jax.random.split)(keys)
     key_step, key_reset = split[:, 0], split[:, 1]
     obs, new_state, reward, terminated, truncated, info = jax.vmap(
         step, in_axes=(0, 0, 0, None)
     )(key_step, state, action, params)
     done = terminated | truncated
-    n_done = jnp.sum(done)
+    rounds = (jnp.sum(done) + slots - 1) // slots
+    (ended,) = jnp.nonzero(done, size=n, fill_value=n)  # n: out of range, dropped below
+    ended = jnp.concatenate([ended, jnp.full(slots, n, ended.dtype)])
     batch_reset = jax.vmap(reset, in_axes=(0, None))
 
-    def none():
-        return obs, new_state
-
-    def few(slots):
-        def go():
-            (idx,) = jnp.nonzero(done, size=slots, fill_value=n)  # n: out of range, dropped
-            reset_obs, reset_state = batch_reset(key_reset[jnp.minimum(idx, n - 1)], params)
-            merged = jax.tree.map(
-                lambda full, part: full.at[idx].set(part, mode="drop"), new_state, reset_state
-            )
-            return obs.at[idx].set(reset_obs, mode="drop"), merged
-
-        return go
-
-    def every():
-        reset_obs, reset_state = batch_reset(key_reset, params)
-        merged = jax.tree.map(
-            lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
-            reset_state,
-            new_state,
+    def body(carry):
+        j, obs_c, state_c = carry
+        idx = jax.lax.dynamic_slice(ended, (j * slots,), (slots,))
+        reset_obs, reset_state = batch_reset(key_reset[jnp.minimum(idx, n - 1)], params)
+        state_c = jax.tree.map(
+            lambda full, part: full.at[idx].set(part, mode="drop"), state_c, reset_state
         )
-        return jnp.where(done[:, None], reset_obs, obs), merged
+        return j + 1, obs_c.at[idx].set(reset_obs, mode="drop"), state_c
 
-    sizes = sorted({s for s in (max(1, n // 32), max(1, n // 8)) if s < n})
-    branches = [none, *(few(s) for s in sizes), every]
-    branch = jnp.searchsorted(jnp.asarray([0, *sizes]), n_done, side="left")
-    next_obs, next_state = jax.lax.switch(branch, branches)
+    _, next_obs, next_state = jax.lax.while_loop(
+        lambda c: c[0] < rounds, body, (jnp.int32(0), obs, new_state)
+    )
     info = {**info, "final_obs": obs}
     return next_obs, next_state, reward, terminated, truncated, info
