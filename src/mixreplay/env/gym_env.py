@@ -255,10 +255,10 @@ class ObstacleNavEnv(gym.Env):
             raise ValueError(f"unknown reset option(s) {sorted(options)}; allowed: ['layout_seed']")
         if layout_seed is not None:
             ok = isinstance(layout_seed, int | np.integer) and not isinstance(layout_seed, bool)
-            if not ok or not 0 <= int(layout_seed) <= core.MAX_LAYOUT_SEED:
+            if not ok or not -(2**31) <= int(layout_seed) <= core.MAX_LAYOUT_SEED:
                 raise ValueError(
-                    f"options['layout_seed'] must be an integer in [0, {core.MAX_LAYOUT_SEED}], "
-                    f"got {layout_seed!r}"
+                    "options['layout_seed'] must be an int32 integer "
+                    f"in [-2**31, {core.MAX_LAYOUT_SEED}], got {layout_seed!r}"
                 )
             self._load_layout(int(layout_seed))
         else:
