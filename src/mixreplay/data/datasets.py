@@ -602,6 +602,7 @@ class EpisodeWriter:
         self.source = source
         self.params = env_params if env_params is not None else EnvParams()
         self.path = dataset_path(dataset_id, data_dir)
+        self.data_dir = Path(data_dir) if data_dir is not None else default_data_dir()
         self._data = self.path / "data"
         self._meta_file = self._data / METADATA_FILE
         extra = dict(metadata or {})

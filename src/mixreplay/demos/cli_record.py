@@ -1,0 +1,74 @@
+"""Record keyboard demonstrations in a pygame window.
+
+Hold the arrow keys or WASD to push the agent (gold) to the goal (red) around the
+obstacles (black); two orthogonal keys give a diagonal, no key is the no-op. Each
+episode starts with your first direction key and runs at a fixed step rate. Space
+pauses, R restarts the episode (not saved), Backspace discards the last saved episode,
+Esc, Q or closing the window quits. Every finished episode is on disk before the next
+starts; running the command again appends to the same dataset and continues the layout
+sequence.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from mixreplay.data.datasets import DatasetError, EpisodeWriter, default_data_dir
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `mixreplay record`."""
+    parser.add_argument("--operator", required=True,
+                        help="your name; stored with every episode")
+    parser.add_argument("--dataset", default=None,
+                        help="dataset id, [namespace/]name-vN "
+                        "(default: mixreplay/human-OPERATOR-v0)")
+    parser.add_argument("--target", type=int, default=100_000,
+                        help="transitions to collect in the dataset (default: 100000)")
+    parser.add_argument("--fps", type=float, default=10.0,
+                        help="environment steps per second (default: 10)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the layout sequence (default: 0)")
+    parser.add_argument("--data-dir", default=None,
+                        help="data directory (default: $MIXREPLAY_DATA_DIR or ./data)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Open the window and record until the target or quit; print where the data went."""
+    from mixreplay.demos.recorder import Recorder, operator_slug, run_window
+
+    operator = (args.operator or "").strip()
+    if not operator:
+        print("error: --operator: give a non-empty name", file=sys.stderr)
+        return 2
+    if not args.fps > 0 or args.fps > 240:
+        print(f"error: --fps: must be in (0, 240], got {args.fps}", file=sys.stderr)
+        return 2
+    if args.target < 1:
+        print(f"error: --target: must be >= 1, got {args.target}", file=sys.stderr)
+        return 2
+    dataset = args.dataset or f"mixreplay/human-{operator_slug(operator)}-v0"
+    data_dir = args.data_dir if args.data_dir is not None else default_data_dir()
+    try:
+        writer = EpisodeWriter(
+            dataset, source="human", data_dir=data_dir,
+            metadata={"operator": operator, "layout_sequence_seed": args.seed},
+        )
+    except DatasetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    try:
+        recorder = Recorder(writer, operator=operator, seed=args.seed, target=args.target,
+                            fps=args.fps)
+        if recorder.target_reached:
+            print(f"dataset {dataset} already holds {writer.num_steps} >= {args.target} "
+                  "transitions; raise --target to record more")
+        else:
+            print(f"recording into {writer.path} ({writer.num_steps} transitions so far)",
+                  flush=True)
+            run_window(recorder, title=f"mixreplay record: {operator}")
+        print(recorder.summary(), flush=True)
+    finally:
+        writer.close()
+    return 0
