@@ -34,7 +34,7 @@ test: $(STAMP) system-deps
 	$(VENV)/bin/pytest
 
 reproduce: $(STAMP)
-	$(VENV)/bin/mixreplay rollout --out runs/rollout
+	$(VENV)/bin/mixreplay study --preset default --out runs/default
 
 bench: $(STAMP)
 	$(PY) -m pip install -q torch==2.13.0

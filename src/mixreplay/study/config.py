@@ -32,6 +32,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "seeds": 2,
         "episodes": 200,
         "checkpoint_every": 20,
+        "updates_per_episode": 5,
         "exploration_transitions": 20_000,
         "demo_transitions": 20_000,
         "buffer_size": 20_000,
@@ -84,10 +85,11 @@ class StudyConfig:
     batch_mixing: Literal["none", "bernoulli", "exact"] = "none"
     """none: sample the mixed buffer uniformly (the paper); bernoulli / exact: per-batch
     ratio p from the two source datasets instead of a mixed buffer."""
-    batch_size: int = 256
-    """Transitions per gradient update."""
-    updates_per_episode: int = 25
-    """Gradient updates after every training episode."""
+    batch_size: int = 1024
+    """Transitions per gradient update (openai/maddpg's 1024)."""
+    updates_per_episode: int = 1
+    """Gradient updates after every training episode (openai/maddpg: one every 100 steps,
+    i.e. every 4 full episodes; one per episode lets 1,000 episodes learn to convergence)."""
     learner: LearnerConfig = field(default_factory=LearnerConfig, metadata={"cli": False})
     """Learner hyper-parameters (TOML table [learner]); its batch_size is replaced by the
     study's batch_size."""
