@@ -9,7 +9,7 @@ core each (pinned; one XLA / torch thread). SB3 runs on our Gymnasium env
 first cell (including the jit compilation) and a second, warm one; the study's
 workers compile once per process and run many cells.
 
-    python benchmarks/study_wallclock.py [--episodes 1000] [--updates 25] [--batch 256]
+    python benchmarks/study_wallclock.py [--episodes 1000] [--updates 1] [--batch 1024]
 
 Last line: one JSON object with both times and the ratios.
 """
@@ -127,8 +127,8 @@ def time_sb3(tr, episodes: int, updates: int, batch: int) -> tuple[float, int, i
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=1000)
-    ap.add_argument("--updates", type=int, default=25, help="updates per episode")
-    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--updates", type=int, default=1, help="updates per episode (study default)")
+    ap.add_argument("--batch", type=int, default=1024, help="batch size (study default)")
     ap.add_argument("--buffer", type=int, default=100_000)
     ap.add_argument("--chunk", type=int, default=100, help="episodes per jitted chunk")
     args = ap.parse_args()
