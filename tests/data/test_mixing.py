@@ -114,3 +114,20 @@ def test_save_and_load_round_trip(tmp_path):
     changed = Transition(*(f + 1 if n == "reward" else f for n, f in fields))
     with pytest.raises(MixingError, match="self_exploration"):
         load_mixed(path, DEMOS, changed)
+
+
+@pytest.mark.parametrize("p", [0.0, 0.3, 0.5, 1.0])
+def test_per_batch_samplers_count_sources(p):
+    """C's per-batch modes: Bernoulli counts within binomial bounds, exact split exact."""
+    from mixreplay.data.replay import buffer_from_transitions, sample_two_sources
+
+    own, demo = buffer_from_transitions(SELF), buffer_from_transitions(DEMOS)
+    n = 20_000
+    batch = sample_two_sources(jax.random.PRNGKey(8), own, demo, p, n, "bernoulli")
+    count = int(np.sum(np.asarray(batch.source) == SOURCE_DEMO))
+    assert _binomial_ok(count, n, p)
+    # the flag tells the truth: demo rows have obs[:, 0] >= 1e6
+    np.testing.assert_array_equal(np.asarray(batch.obs)[:, 0] >= 1e6,
+                                  np.asarray(batch.source) == SOURCE_DEMO)
+    exact = sample_two_sources(jax.random.PRNGKey(9), own, demo, p, 1000, "exact")
+    assert int(np.sum(np.asarray(exact.source) == SOURCE_DEMO)) == round(p * 1000)
