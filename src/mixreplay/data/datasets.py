@@ -349,7 +349,7 @@ def _read_arrow_episode(ep_dir: Path, obs_dim: int) -> dict[str, np.ndarray]:
     tables = []
     for file in files:
         try:
-            with pa.memory_map(str(file)) as src:
+            with pa.OSFile(str(file), "rb") as src:  # read, not mmap: the arrays outlive it
                 tables.append(ipc.open_file(src).read_all())
         except (pa.ArrowException, OSError) as e:
             raise DatasetError(
