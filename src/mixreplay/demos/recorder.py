@@ -40,6 +40,7 @@ KEY_HELP = (
     ("Backspace", "discard the last saved episode"),
     ("Esc / Q", "quit (saved episodes are kept)"),
 )
+START_PROMPT = "press an arrow key to start"
 PANEL_BG = (34, 36, 44)
 PANEL_FG = (230, 230, 230)
 PANEL_DIM = (150, 155, 170)
@@ -98,7 +99,7 @@ class Recorder:
         self.paused = False
         self.quit_requested = False
         self.target_reached = writer.num_steps >= self.target
-        self.message = "press an arrow key to start" if wait_for_key else ""
+        self.message = START_PROMPT if wait_for_key else ""
         self.session_episodes = 0
         self.session_steps = 0
         self.session_discarded = 0
@@ -146,9 +147,7 @@ class Recorder:
         elif event.type == pygame.KEYDOWN:
             if event.key in DIRECTION_KEYS:
                 self.held.add(DIRECTION_KEYS[event.key])
-                if not self._started:
-                    self._started = True
-                    self.message = ""
+                self._started = True
             elif event.key == pygame.K_SPACE:
                 self.paused = not self.paused
                 self.message = "paused: Space to resume" if self.paused else ""
@@ -189,8 +188,14 @@ class Recorder:
 
     def tick(self) -> bool:
         """Advance one step with the keys held now; True if a step was taken."""
-        if self.done or self.paused or not self.started:
+        if self.done or self.paused:
             return False
+        if not self.started and self.held:
+            self._started = True  # keys held across a restart or a saved episode
+        if not self.started:
+            return False
+        if self.message == START_PROMPT:
+            self.message = ""
         ep = self.episode
         action = self.action()
         obs, state, reward, term, trunc, _ = self._step(ep.state, action)
@@ -222,8 +227,6 @@ class Recorder:
             self.message = "target reached"
         else:
             self.episode = self._new_episode()
-            if self.wait_for_key and self.held:
-                self._started = True  # keys still down: carry on without a pause
 
     # -- drawing
 
