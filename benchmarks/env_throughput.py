@@ -7,7 +7,8 @@
    random actions, reset when an episode ends; each reset runs the path oracle);
 3. the peer: Farama `mpe2`'s `simple` scenario given nine colliding obstacles of
    radius 0.2 (built through mpe2's public Scenario/World API, parallel API, continuous
-   actions, reset when the episode ends).
+   actions, reset when the episode ends);
+4. (extra) the exact path oracle, layouts per second.
 
     python benchmarks/env_throughput.py [--seconds 5] [--num-envs 1024] [--steps 1000]
 """
@@ -83,6 +84,21 @@ def bench_gym(seconds: float) -> float:
                 env.reset()
         actions = np.roll(actions, 256, axis=0)
     return steps / (time.perf_counter() - t0)
+
+
+def bench_oracle(seconds: float) -> float:
+    """Layouts per second of the exact path oracle (one core, NumPy + scipy)."""
+    from mixreplay.env import oracle
+
+    params = core.EnvParams()
+    starts, goals, obstacles = oracle.layout_arrays_batch(np.arange(2000), params)
+    done = 0
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        i = done % len(starts)
+        oracle.plan(starts[i], goals[i], obstacles[i], params)
+        done += 1
+    return done / (time.perf_counter() - t0)
 
 
 def make_mpe2_env():
@@ -171,12 +187,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"ours Gymnasium shell, batch 1:               {gym_rate:,.0f} steps/s")
     mpe2_rate = bench_mpe2(args.seconds)
     print(f"mpe2 simple + 9 colliding obstacles:          {mpe2_rate:,.0f} steps/s")
+    oracle_rate = bench_oracle(args.seconds)
+    print(f"ours path oracle:                            {oracle_rate:,.0f} layouts/s")
     result = {
         "batched_steps_per_s": round(batched, 1),
         "gym_steps_per_s": round(gym_rate, 1),
         "mpe2_steps_per_s": round(mpe2_rate, 1),
         "batched_vs_mpe2": round(batched / mpe2_rate, 1),
         "gym_vs_mpe2": round(gym_rate / mpe2_rate, 2),
+        "oracle_layouts_per_s": round(oracle_rate, 1),
     }
     print(json.dumps(result))
     return 0
