@@ -430,11 +430,14 @@ def layout_arrays_batch(
         raise ValueError(f"layout_arrays_batch: layout_seeds must be integers, got {seeds.dtype}")
     if len(seeds) and (seeds.min() < -(2**31) or seeds.max() > core.MAX_LAYOUT_SEED):
         raise ValueError(f"layout seeds must be int32 in [-2**31, {core.MAX_LAYOUT_SEED}]")
-    state = _layouts_jit(seeds.astype(np.int32), _host_params(params))
+    n = len(seeds)
+    padded = np.zeros(max(8, 1 << max(n - 1, 0).bit_length()), np.int32)  # few compiles
+    padded[:n] = seeds
+    state = _layouts_jit(padded, _host_params(params))
     return (
-        np.asarray(state.agent_pos, np.float64),
-        np.asarray(state.goal_pos, np.float64),
-        np.asarray(state.obstacle_pos, np.float64),
+        np.asarray(state.agent_pos, np.float64)[:n],
+        np.asarray(state.goal_pos, np.float64)[:n],
+        np.asarray(state.obstacle_pos, np.float64)[:n],
     )
 
 
