@@ -1,0 +1,100 @@
+"""The scripted demonstrator: quality on 500 fixed layouts, keyboard actions, resuming."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+
+from mixreplay.config import ConfigError
+from mixreplay.data.datasets import load_transitions
+from mixreplay.demos import cli_demos
+from mixreplay.demos.common import layout_seeds
+from mixreplay.demos.scripted import DemoSettings, play_layouts, quality
+from mixreplay.env.core import EnvParams
+
+P = EnvParams()
+BATCH = 500  # one compilation shared by every test here
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    return play_layouts(0, np.arange(500), DemoSettings(), P, batch=BATCH)
+
+
+def test_quality_on_500_fixed_layouts(episodes):
+    q = quality(episodes, P.max_steps)
+    assert q["layouts"] == 500 and q["fitting"] > 350
+    assert q["success_rate"] >= 0.95, q
+    assert q["step_ratio"] <= 1.3, q  # mean steps over mean oracle bound, on successes
+    assert q["mean_episode_ratio"] <= 1.3, q
+    for e in episodes:  # never faster than the physical bound
+        if e.info["success"]:
+            assert e.info["steps"] >= e.info["min_steps"]
+
+
+def test_actions_are_keyboard_vectors_and_episodes_are_whole(episodes):
+    for e in episodes[:100]:
+        a = e.actions
+        assert set(np.unique(a)) <= {0.0, 1.0}
+        assert not (a[:, 1] * a[:, 2]).any() and not (a[:, 3] * a[:, 4]).any()
+        np.testing.assert_array_equal(a[:, 0], a[:, 1:].sum(1) == 0)  # no-op iff no key
+        t = len(e.rewards)
+        assert e.obs.shape == (t + 1, P.obs_dim) and 1 <= t <= P.max_steps
+        assert e.terminations[-1] or e.truncations[-1]
+        assert not (e.terminations[:-1] | e.truncations[:-1]).any()
+        assert e.info["layout_seed"] == int(layout_seeds(0, e.info["layout_index"], 1)[0])
+
+
+def test_same_layout_same_play_whatever_the_batch_and_seeds_differ(episodes):
+    again = play_layouts(0, np.array([7, 3]), DemoSettings(), P, batch=BATCH)
+    for e in again:
+        ref = episodes[e.info["layout_index"]]
+        np.testing.assert_array_equal(e.actions, ref.actions)
+        np.testing.assert_array_equal(e.obs, ref.obs)
+    other = play_layouts(1, np.array([7]), DemoSettings(), P, batch=BATCH)[0]
+    assert other.info["layout_seed"] != episodes[7].info["layout_seed"]
+
+
+def test_imperfections_change_the_play(episodes):
+    # No slips and no delay: a different key sequence somewhere among these layouts.
+    clean = play_layouts(0, np.arange(40), DemoSettings(reaction_delay=0, slip=0.0), P,
+                         batch=BATCH)
+    pairs = zip(clean, episodes[:40], strict=True)
+    assert any(not np.array_equal(c.actions, e.actions) for c, e in pairs)
+    with pytest.raises(ConfigError, match="slip"):
+        DemoSettings(slip=1.5).validate()
+    with pytest.raises(ConfigError, match="hold"):
+        DemoSettings(hold=0).validate()
+
+
+def run_cli(*argv: str) -> int:
+    parser = argparse.ArgumentParser()
+    cli_demos.add_arguments(parser)
+    return cli_demos.run(parser.parse_args(list(argv)))
+
+
+def test_cli_writes_a_scripted_dataset_and_resumes(tmp_path, capsys):
+    common = ["--data-dir", str(tmp_path), "--batch", str(BATCH), "--workers", "0"]
+    assert run_cli("--count", "300", *common) == 0
+    tr, meta = load_transitions("mixreplay/scripted-v0", data_dir=tmp_path)
+    assert meta["source"] == "scripted" and meta["operators"] == ["scripted"]
+    assert meta["demonstrator"] == {"reaction_delay": 1, "hold": 1, "slip": 0.01,
+                                    "lookahead": 0.2, "deadband": 0.2}
+    assert 300 <= len(tr) < 300 + P.max_steps  # whole episodes up to the count
+    first = meta["total_episodes"]
+    assert run_cli("--count", "600", *common) == 0  # resume: continue the layout sequence
+    tr2, meta2 = load_transitions("mixreplay/scripted-v0", data_dir=tmp_path)
+    np.testing.assert_array_equal(tr2.obs[: len(tr)], tr.obs)
+    assert [e["layout_index"] for e in meta2["episodes"]] == list(range(meta2["total_episodes"]))
+    assert meta2["total_episodes"] > first and len(tr2) >= 600
+    capsys.readouterr()
+    # Other settings on the same dataset are refused and nothing is touched.
+    assert run_cli("--count", "900", "--slip", "0.2", *common) == 2
+    assert "demonstrator" in capsys.readouterr().err
+    assert run_cli("--count", "900", "--slip", "7", *common) == 2
+    assert "--slip" in capsys.readouterr().err
+    assert run_cli("--count", "0", *common) == 2
+    after = load_transitions("mixreplay/scripted-v0", data_dir=tmp_path)[1]
+    assert after["total_steps"] == len(tr2)
