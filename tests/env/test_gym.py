@@ -60,6 +60,7 @@ def test_layout_matches_the_core_and_the_oracle():
     np.testing.assert_allclose(obs, np.asarray(core.get_obs(state)), atol=1e-6)
     plan = oracle.plan_seed(777, P)
     u = env.unwrapped
+    assert u.plan is plan  # the shell shares the oracle's per-seed cache
     assert u.layout_seed == 777 == info["layout_seed"]
     assert u.plan.solvable == plan.solvable == info["solvable"]
     assert info["shortest_path_length"] == pytest.approx(plan.length)

@@ -241,7 +241,9 @@ class ObstacleNavEnv(gym.Env):
         self._obstacle_list = [tuple(o) for o in self._obstacles.tolist()]
         self._time = 0
         self.layout_seed = int(layout_seed)
-        self.plan = oracle.plan(self._pos, self._goal, self._obstacles, self.params)
+        self.plan = oracle.plan_seed_layout(
+            self.layout_seed, self._pos, self._goal, self._obstacles, self.params
+        )
 
     # -- gymnasium API -----------------------------------------------------------------
     def reset(

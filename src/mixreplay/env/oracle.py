@@ -451,7 +451,7 @@ def _check_seed(layout_seed: Any) -> None:
 
 
 _CACHE: OrderedDict[tuple[int, tuple], Plan] = OrderedDict()
-_CACHE_SIZE = 65536
+_CACHE_SIZE = 16384  # plans kept (about 1 kB each)
 
 
 def _cache_put(key: tuple[int, tuple], value: Plan) -> None:
@@ -468,6 +468,19 @@ def plan_seed(layout_seed: int, params: Any) -> Plan:
     hit = _CACHE.get(key)
     if hit is None:
         hit = plan(*layout_arrays(key[0], params), params)
+        _cache_put(key, hit)
+    return hit
+
+
+def plan_seed_layout(
+    layout_seed: int, start: Any, goal: Any, obstacles: Any, params: Any
+) -> Plan:
+    """`plan_seed` when the caller already holds the layout's arrays (shares the cache)."""
+    _check_seed(layout_seed)
+    key = (int(layout_seed), tuple(sorted(params.to_dict().items())))
+    hit = _CACHE.get(key)
+    if hit is None:
+        hit = plan(start, goal, obstacles, params)
         _cache_put(key, hit)
     return hit
 
