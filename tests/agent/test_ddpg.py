@@ -13,11 +13,12 @@ from mixreplay.agent.ddpg import (
     init_learner,
     polyak,
     td_target,
-    update,
 )
+from mixreplay.agent.ddpg import update as _update
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
 
 OBS_DIM = 4
+update = jax.jit(_update)  # eager op-by-op dispatch is much slower than one compile
 
 
 def _constant_critic(params, value):
@@ -65,7 +66,9 @@ def test_td_target_terminal_mask_and_bootstrap_on_truncation():
     target_critic = _constant_critic(state.target_critic_params, q_next)
     # rows: reached the goal / time limit / mid-episode
     batch = _batch([-0.5, -1.0, -2.0], [True, False, False], [False, True, False])
-    target = td_target(CFG, state.target_actor_params, target_critic, batch, jax.random.PRNGKey(1))
+    target = jax.jit(td_target, static_argnums=0)(
+        CFG, state.target_actor_params, target_critic, batch, jax.random.PRNGKey(1)
+    )
     np.testing.assert_allclose(
         np.asarray(target), [-0.5, -1.0 + 0.95 * q_next, -2.0 + 0.95 * q_next], rtol=1e-6
     )

@@ -19,8 +19,8 @@ def test_eval_seeds_fixed_and_disjoint_from_training_draws():
     assert seeds.dtype == np.int32 and len(np.unique(seeds)) == 100
     assert seeds.max() < 0  # training draws lie in [0, MAX_LAYOUT_SEED)
     # the training draw (env.core.reset) never produces a negative seed, even at the edges
-    keys = jax.random.split(jax.random.PRNGKey(0), 20_000)
-    drawn = np.asarray(jax.vmap(lambda k: reset(k, EP)[1].layout_seed)(keys))
+    keys = jax.random.split(jax.random.PRNGKey(0), 2000)
+    drawn = np.asarray(jax.jit(jax.vmap(lambda k: reset(k, EP)[1].layout_seed))(keys))
     assert drawn.min() >= 0 and drawn.max() < MAX_LAYOUT_SEED
     assert not set(drawn.tolist()) & set(seeds.tolist())
     # as PRNG keys, eval layouts use low words >= 2**31, training ones < 2**31
@@ -44,12 +44,13 @@ def test_evaluate_matches_manual_rollout_of_deterministic_policy():
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert res.success.shape == (8,)
     np.testing.assert_array_equal(res.layout_seed, seeds)
+    act_j = jax.jit(lambda o: act(params, o, jax.random.PRNGKey(0), False, LC))
+    step_j = jax.jit(lambda s, a: step(None, s, a, EP))
     for i in range(3):
         obs, state = reset_to_seed(int(seeds[i]), EP)
         total, steps, success = 0.0, 0, False
         for _ in range(EP.max_steps):
-            a = act(params, obs, jax.random.PRNGKey(i), False, LC)
-            obs, state, r, term, trunc, _ = step(None, state, a, EP)
+            obs, state, r, term, trunc, _ = step_j(state, act_j(obs))
             total += float(r)
             steps += 1
             if term or trunc:

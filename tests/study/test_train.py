@@ -25,8 +25,9 @@ from mixreplay.study.train import (
 
 EP0 = EnvParams(num_obstacles=0)
 LC = LearnerConfig(batch_size=128)
-TC = TrainConfig(updates_per_episode=25, learning_starts=256, buffer_capacity=20_000)
 CHUNK = 25
+TC = TrainConfig(updates_per_episode=25, learning_starts=256, buffer_capacity=20_000,
+                 checkpoint_every=CHUNK)
 TC_FIXED = dataclasses.replace(TC, mode="fixed", batch_mixing="exact", updates_per_episode=2)
 
 
@@ -157,11 +158,9 @@ def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
     from mixreplay.study import train as train_mod
     from mixreplay.study.explore import run_explore
 
-    tc = TrainConfig(updates_per_episode=2, learning_starts=64, checkpoint_every=8,
-                     buffer_capacity=500)
-    lc = LearnerConfig(batch_size=32)
-    kw = dict(transitions=300, seed=4, train_cfg=tc, learner_cfg=lc, eval_layouts=5,
-              data_dir=tmp_path / "data", progress=False)
+    tc, lc = TC, LC  # the configs compiled above: no new compilation
+    kw = dict(transitions=700, seed=4, train_cfg=tc, learner_cfg=lc, env_params=EP0,
+              eval_layouts=100, data_dir=tmp_path / "data", progress=False)
     whole = run_explore(dataset_id="test/explore-a-v0", work_dir=tmp_path / "a", **kw)
 
     real, calls = train_mod.collect_episodes, []
@@ -180,13 +179,14 @@ def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
 
     assert resumed.agent_sha256 == whole.agent_sha256
     assert (resumed.success_rate, resumed.episodes) == (whole.success_rate, whole.episodes)
-    a, meta = load_transitions("test/explore-a-v0", data_dir=tmp_path / "data")
-    b, _ = load_transitions("test/explore-b-v0", data_dir=tmp_path / "data")
-    assert len(a) == 300
+    assert len(calls) >= 2  # the interruption happened after a saved chunk
+    a, meta = load_transitions("test/explore-a-v0", data_dir=tmp_path / "data", env_params=EP0)
+    b, _ = load_transitions("test/explore-b-v0", data_dir=tmp_path / "data", env_params=EP0)
+    assert len(a) == 700
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x, y)
     assert meta["source"] == "self-exploration" and meta["agent_sha256"] == whole.agent_sha256
-    template = init_train(jax.random.PRNGKey(0), tc, lc, EnvParams()).learner.actor_params
+    template = init_train(jax.random.PRNGKey(0), tc, lc, EP0).learner.actor_params
     _, ckpt_meta = load_checkpoint(whole.checkpoint, template)
     assert ckpt_meta["params_sha256"] == whole.agent_sha256
     # an existing dataset is refused before anything runs

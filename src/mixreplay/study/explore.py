@@ -45,6 +45,8 @@ class ExploreResult:
     success_rate: float  # % of evaluation layouts solved
     mean_steps: float  # over the solved ones
     eval_layouts: int
+    solvable_layouts: int  # of the evaluation layouts, by the oracle
+    success_rate_solvable: float | None  # % of the solvable ones solved
 
 
 def _state_file(chunks: int) -> str:
@@ -138,7 +140,7 @@ def run_explore(
     }
     progress_path = work / PROGRESS_FILE
     template = init_train(jax.random.PRNGKey(seed), train_cfg, learner_cfg, env_params)
-    state, chunks, collected = template, 0, 0
+    state, chunks, collected, history = template, 0, 0, []
     if progress_path.exists():
         saved = json.loads(progress_path.read_text())
         if saved.get("run") != json.loads(json.dumps(run_key)):
@@ -147,6 +149,7 @@ def run_explore(
                 "use another --out or delete it"
             )
         chunks, collected = int(saved["chunks"]), int(saved["collected"])
+        history = list(saved.get("history", []))
         state = load_train_state(work / _state_file(chunks), template)
 
     chunk_eps = train_cfg.checkpoint_every
@@ -164,8 +167,17 @@ def run_explore(
             save_train_state(work / _state_file(chunks + 1), state)
             chunks += 1
             collected += len(flat)
+            history.append({
+                "episodes": int(state.episode),
+                "updates": int(state.updates),
+                "collected": collected,
+                "train_success": float(np.mean(log.success)),
+                "mean_return": float(np.mean(log.episode_return)),
+                "critic_loss": float(np.nanmean(log.critic_loss)) if log.updates.any() else None,
+            })
             record = {"run": run_key, "chunks": chunks, "collected": collected,
-                      "episodes": int(state.episode), "updates": int(state.updates)}
+                      "episodes": int(state.episode), "updates": int(state.updates),
+                      "history": history}
             atomic_write_bytes(progress_path, json.dumps(record, indent=1).encode())
             old = work / _state_file(chunks - 1)
             if old.exists():
@@ -189,6 +201,10 @@ def run_explore(
     seeds = eval_layout_seeds(eval_layouts)
     result = evaluate(state.learner.actor_params, seeds, env_params, learner_cfg)
     success_rate, mean_steps = result.success_rate(), result.mean_steps()
+    solvable = _solvable(seeds, env_params)
+    solvable_rate = (
+        float(100 * np.mean(np.asarray(result.success)[solvable])) if solvable.any() else None
+    )
     meta = {
         "seed": seed,
         "train_episodes": int(state.episode),
@@ -199,6 +215,8 @@ def run_explore(
         "eval_layouts": eval_layouts,
         "eval_success_rate": success_rate,
         "eval_mean_steps": mean_steps,
+        "eval_solvable_layouts": int(solvable.sum()),
+        "eval_success_rate_solvable": solvable_rate,
     }
     work_ckpt = work / AGENT_FILE
     digest = save_checkpoint(work_ckpt, state.learner.actor_params, {**meta, "kind": "actor"})
@@ -225,7 +243,15 @@ def run_explore(
         success_rate=success_rate,
         mean_steps=mean_steps,
         eval_layouts=eval_layouts,
+        solvable_layouts=int(solvable.sum()),
+        success_rate_solvable=solvable_rate,
     )
+
+
+def _solvable(seeds: np.ndarray, env_params: EnvParams) -> np.ndarray:
+    from mixreplay.env.oracle import plan_seeds
+
+    return np.array([p.solvable for p in plan_seeds(seeds, env_params)], bool)
 
 
 def _progress(enabled: bool, total: int):
@@ -305,4 +331,7 @@ def run(args: argparse.Namespace) -> int:
           f"{res.transitions_collected} transitions collected")
     print(f"evaluation on {res.eval_layouts} fixed layouts: success {res.success_rate:.1f}%, "
           f"mean steps to goal {res.mean_steps:.2f}")
+    if res.success_rate_solvable is not None:
+        print(f"  on the {res.solvable_layouts} solvable ones (oracle): success "
+              f"{res.success_rate_solvable:.1f}%")
     return 0
