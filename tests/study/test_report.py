@@ -65,9 +65,9 @@ def test_report_files_and_paper_like_data(tmp_path):
     assert claims["p=1 converges faster"]["holds"]
     assert claims["p=1 takes fewer steps"]["holds"]
     assert claims["p=0.5 is the most volatile and the worst"]["holds"]
-    # final success of p=0 (slow) reached ~55 vs p=1 ~60: within the margin, not significant?
+    # final success ~58 (p=0, slow) vs ~60 (p=1): shown equivalent within 10 points
     c1 = claims["p=0 and p=1 reach similar success"]
-    assert abs(c1["numbers"]["difference"]) < 10
+    assert abs(c1["numbers"]["difference"]) < 10 and c1["holds"], c1
 
 
 def test_claims_fail_when_the_data_disagree(tmp_path):

@@ -154,3 +154,28 @@ def test_killed_study_resumes_to_the_same_results(tiny):
         assert ra["train_success_last_100"] == rb["train_success_last_100"]
         assert (run / "cells" / k / "training.csv").read_text() == \
             (run2 / "cells" / k / "training.csv").read_text()
+
+
+def test_per_batch_and_online_cells(tiny, tmp_path):
+    import dataclasses
+
+    from mixreplay.study.runner import DatasetRef, cell_jobs, stage_mixing, train_cell
+
+    base, toml, cfg, run = tiny
+    st = {n: json.loads((run / "stages" / f"{n}.json").read_text())
+          for n in ("exploration", "demos", "eval_layouts")}
+    demos = DatasetRef(st["demos"]["dataset_id"], st["demos"]["data_dir"], st["demos"]["digest"])
+    expl = DatasetRef(st["exploration"]["dataset_id"], st["exploration"]["data_dir"],
+                      st["exploration"]["digest"])
+    short = dict(ratios=(0.5,), seeds=1, episodes=4, checkpoint_every=2)
+    exact = dataclasses.replace(cfg, batch_mixing="exact", **short)
+    res = train_cell(cell_jobs(exact, tmp_path / "exact", demos, expl, st["eval_layouts"])[0])
+    assert res["train_demo_fraction"] == 0.5  # batch 16: exactly 8 demonstrations each
+    assert res["mixed_demo_fraction"] is None
+    online = dataclasses.replace(cfg, mode="online", **short)
+    stage_mixing(online, tmp_path / "online", demos, expl)
+    job = cell_jobs(online, tmp_path / "online", demos, expl, st["eval_layouts"])[0]
+    res = train_cell(job)
+    assert 0 < res["mixed_demo_fraction"] < 1
+    assert [e["episode"] for e in res["evaluation"]] == [2, 4]
+    assert (job.cell_dir / "result.json").exists()

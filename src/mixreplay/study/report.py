@@ -17,16 +17,18 @@
 The claims and their tests (ALPHA = 0.05; a claim "holds" only if the effect has the
 claimed direction and the test is significant, except claim 1, a claim of similarity):
 
-1. p=0 and p=1 reach similar success: final success of the two ratios, Welch's t-test
-   (two-sided). Holds if p >= ALPHA and the difference of means is at most
-   SIMILAR_MARGIN percentage points.
+1. p=0 and p=1 reach similar success: final success of the two ratios, an equivalence
+   test (TOST, two one-sided Welch t-tests) with margin SIMILAR_MARGIN percentage
+   points. Holds if both one-sided tests reject at ALPHA (the difference is shown to
+   lie within the margin; a mere failure to find a difference does not count).
 2. p=1 converges faster: per seed, episodes until the success rate first reaches
    `success_fraction` x the lower of the two ratios' mean final success (a seed that
    never does counts as episodes + checkpoint_every). One-sided Mann-Whitney U test
    (p=1 fewer episodes).
 3. p=1 takes fewer steps: final mean steps over successes, one-sided Welch t-test.
 4. p=0.5 is the most volatile and the worst: volatility = mean absolute change of the
-   success rate between consecutive checkpoints (percentage points), per seed. Holds
+   success rate between consecutive checkpoints of the second half of training
+   (percentage points; the first half is the learning rise), per seed. Holds
    if p=0.5 has the highest mean volatility, the lowest success AUC and the highest
    final mean steps of all swept ratios, and one-sided Welch t-tests against p=0 and
    p=1 are significant for volatility and success AUC.
@@ -133,11 +135,13 @@ def _auc(a: np.ndarray, episodes: np.ndarray) -> np.ndarray:
 
 
 def _volatility(a: np.ndarray) -> np.ndarray:
-    """Per seed: mean |change| between consecutive checkpoints."""
-    if a.shape[1] < 2:
+    """Per seed: mean |change| between consecutive checkpoints of the second half of
+    training (after the initial rise, which is learning, not volatility)."""
+    tail = a[:, a.shape[1] // 2:]
+    if tail.shape[1] < 2:
         return np.full(a.shape[0], math.nan)
-    with np.errstate(all="ignore"):
-        return np.nanmean(np.abs(np.diff(a, axis=1)), axis=1)
+    d = np.abs(np.diff(tail, axis=1))
+    return np.array([_nanmean(r) for r in d])
 
 
 def summary_table(data: dict[str, Any]) -> list[dict[str, Any]]:
@@ -196,26 +200,27 @@ def check_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
                 "detail": f"needs ratios {need} in the sweep (have {sorted(have)})",
                 "test": "", "numbers": {}}
 
-    # 1. similar success
+    # 1. similar success: equivalence (TOST) within +-SIMILAR_MARGIN points
     title = "p=0 and p=1 reach similar success"
     if {0.0, 1.0} <= have:
         a, b = _final(by_p[0.0]["success_rate"]), _final(by_p[1.0]["success_rate"])
-        pv = _welch(a, b, "two-sided")
-        diff = float(_nanmean(b) - _nanmean(a))
-        similar = abs(diff) <= SIMILAR_MARGIN
-        ok = similar and (not math.isfinite(pv) or pv >= ALPHA) and math.isfinite(pv)
-        verdict = "holds" if ok else (
-            "not testable (too few seeds)" if not math.isfinite(pv) else "does not hold")
+        diff = _nanmean(b) - _nanmean(a)
+        p_low = _welch(b + SIMILAR_MARGIN, a, "greater")  # H0: diff <= -margin
+        p_high = _welch(b - SIMILAR_MARGIN, a, "less")  # H0: diff >= +margin
+        pv = max(p_low, p_high)
+        ok, verdict = _verdict(abs(diff) < SIMILAR_MARGIN, pv)
         claims.append({
             "claim": title, "holds": ok, "verdict": verdict,
-            "test": (f"Welch t-test (two-sided) on final success (mean of the last "
-                     f"{FINAL_WINDOW} checkpoints per seed); similar = p >= {ALPHA} and "
-                     f"|difference| <= {SIMILAR_MARGIN} points"),
-            "numbers": {"final_success_p0": float(_nanmean(a)),
-                        "final_success_p1": float(_nanmean(b)),
-                        "difference": diff, "p_value": pv},
+            "test": (f"equivalence test (TOST: two one-sided Welch t-tests) on final success "
+                     f"(mean of the last {FINAL_WINDOW} checkpoints per seed) with margin "
+                     f"+-{SIMILAR_MARGIN:g} points; similar = TOST p < {ALPHA}"),
+            "numbers": {"final_success_p0": _nanmean(a), "final_success_p1": _nanmean(b),
+                        "difference": diff, "p_value": pv,
+                        "welch_difference_p_value": _welch(a, b, "two-sided")},
             "detail": (f"final success {_fmt(_nanmean(a))}% (p=0) vs {_fmt(_nanmean(b))}% "
-                       f"(p=1), difference {_fmt(diff)} points, Welch p = {_fmt(pv, 3)}"),
+                       f"(p=1), difference {_fmt(diff)} points, TOST p = {_fmt(pv, 3)} "
+                       f"(Welch test of a difference: p = "
+                       f"{_fmt(_welch(a, b, 'two-sided'), 3)})"),
         })
     else:
         claims.append(missing(title, [0.0, 1.0]))
@@ -318,7 +323,8 @@ def check_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
         ok, verdict = _verdict(direction, worst_p)
         claims.append({
             "claim": title, "holds": ok, "verdict": verdict,
-            "test": ("volatility = mean |change| of success between consecutive checkpoints; "
+            "test": ("volatility = mean |change| of success between consecutive checkpoints "
+                     "(second half of training); "
                      "p=0.5 must rank most volatile, lowest success AUC and highest final "
                      "steps of all ratios, and one-sided Welch t-tests vs p=0 and p=1 on "
                      "volatility and success AUC must all be significant"),
@@ -446,12 +452,14 @@ def write_report(run_dir: str | Path) -> Path:
               f"Mean over seeds with 95% bootstrap intervals. *Final*: mean of each seed's last "
               f"{FINAL_WINDOW} checkpoints. *AUC*: the curve's mean height over training "
               "(trapezoid over checkpoints / episode span). *Volatility*: mean absolute change "
-              "of success between consecutive checkpoints.", "", table_md,
+              "of success between consecutive checkpoints of the second half of training.",
+              "", table_md,
               "## The paper's claims", "",
               "| claim | verdict | numbers | test |", "|---|---|---|---|"]
     for c in claims:
-        lines.append(f"| {c['claim']} | **{'HOLDS' if c['holds'] else 'does not hold'}** "
-                     f"({c['verdict']}) | {c['detail']} | {c['test']} |")
+        note = "" if c["verdict"] in ("holds", "does not hold") else f" ({c['verdict']})"
+        lines.append(f"| {c['claim']} | **{'HOLDS' if c['holds'] else 'does not hold'}**"
+                     f"{note} | {c['detail']} | {c['test']} |")
     lines.append("")
     atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
     return out / "report.md"
