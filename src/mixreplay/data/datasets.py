@@ -279,13 +279,17 @@ def _write_arrow_episode(
     import pyarrow as pa
     import pyarrow.ipc as ipc
 
-    pad = 1
+    def padded(x: np.ndarray) -> np.ndarray:  # one zero row more, as Minari stores them
+        out = np.zeros((x.shape[0] + 1, *x.shape[1:]), x.dtype)
+        out[:-1] = x
+        return out
+
     columns = {
         "observations": _fixed_list(obs),
-        "actions": _fixed_list(np.pad(actions, ((0, pad), (0, 0)))),
-        "rewards": pa.array(np.pad(rewards, (0, pad))),
-        "terminations": pa.array(np.pad(terms, (0, pad))),
-        "truncations": pa.array(np.pad(truncs, (0, pad))),
+        "actions": _fixed_list(padded(actions)),
+        "rewards": pa.array(padded(rewards)),
+        "terminations": pa.array(padded(terms)),
+        "truncations": pa.array(padded(truncs)),
     }
     if source_steps is not None:
         src = np.asarray(source_steps, dtype=np.int8)
@@ -343,7 +347,10 @@ def _read_arrow_episode(ep_dir: Path, obs_dim: int) -> dict[str, np.ndarray]:
     import pyarrow as pa
     import pyarrow.ipc as ipc
 
-    files = sorted(p for p in ep_dir.glob("*.arrow")) if ep_dir.is_dir() else []
+    if (ep_dir / EPISODE_FILE).is_file():
+        files = [ep_dir / EPISODE_FILE]
+    else:
+        files = sorted(ep_dir.glob("*.arrow")) if ep_dir.is_dir() else []
     if not files:
         raise DatasetError(f"{ep_dir}: observations: episode directory has no .arrow file")
     tables = []
