@@ -36,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Open the window and record until the target or quit; print where the data went."""
+    import pygame
+
     from mixreplay.demos.recorder import Recorder, operator_slug, run_window
 
     operator = (args.operator or "").strip()
@@ -67,7 +69,13 @@ def run(args: argparse.Namespace) -> int:
         else:
             print(f"recording into {writer.path} ({writer.num_steps} transitions so far)",
                   flush=True)
-            run_window(recorder, title=f"mixreplay record: {operator}")
+            try:
+                run_window(recorder, title=f"mixreplay record: {operator}")
+            except pygame.error as e:
+                print(f"error: cannot open the recorder window ({e}); it needs a display "
+                      "(DISPLAY, or SDL_VIDEODRIVER)", file=sys.stderr)
+                print(recorder.summary(), flush=True)
+                return 2
         print(recorder.summary(), flush=True)
     finally:
         writer.close()
