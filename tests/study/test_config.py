@@ -78,10 +78,8 @@ def test_bad_command_line_writes_nothing(tmp_path, capsys, argv, message):
     assert not out.exists()
 
 
-def test_missing_config_file_and_ray_backend(tmp_path, capsys):
+def test_missing_config_file(tmp_path, capsys):
     out = tmp_path / "run"
     assert study_cli.run(_parse(["--config", str(tmp_path / "nope.toml"), "--out", str(out)])) == 2
     assert "config file not found" in capsys.readouterr().err
-    assert study_cli.run(_parse(["--backend", "ray", "--out", str(out)])) == 1
-    assert "--backend ray is not available yet" in capsys.readouterr().err
     assert not out.exists()
