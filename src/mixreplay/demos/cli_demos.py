@@ -39,10 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="delete an existing dataset of that id first")
     parser.add_argument("--batch", type=int, default=256,
                         help="layouts played at once (default: 256)")
-    parser.add_argument("--workers", type=int, default=1 if (os.cpu_count() or 1) > 1 else 0,
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="processes planning the next layouts with the oracle while this "
-                        "one plays and saves; 0 plans in this process (default: 1 if there "
-                        "are several CPUs, else 0)")
+                        "one plays and saves; 0 plans in this process (default: min(2, CPUs))")
     add_config_arguments(parser.add_argument_group("demonstrator settings"), DemoSettings)
 
 
