@@ -9,10 +9,12 @@ import sys
 # name -> (module, one-line summary). Each module defines `add_arguments(parser)`
 # and `run(args) -> int`.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "rollout": ("mixreplay.env.rollout", "Random-policy rollout over fixed layouts, with the oracle's bounds."),
+    "rollout": ("mixreplay.env.rollout",
+                "Random-policy rollout over fixed layouts, with the oracle's bounds."),
     "record": ("mixreplay.demos.cli_record", "Record keyboard demonstrations in a pygame window."),
     "demos": ("mixreplay.demos.cli_demos", "Scripted demonstrations along the oracle's paths."),
-    "explore": ("mixreplay.study.explore", "Self-exploration: train online, save what it collected."),
+    "explore": ("mixreplay.study.explore",
+                "Self-exploration: train online, save what it collected."),
     "study": ("mixreplay.study.study_cli", "The demonstration-ratio study, end to end."),
     "report": ("mixreplay.study.report", "Figures, tables and claims from a study's results."),
 }

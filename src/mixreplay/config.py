@@ -159,7 +159,9 @@ def _check_value(cls: type, name: str, tp: Any, value: Any, where: str) -> Any:
     return value
 
 
-def from_mapping(cls: type[T], data: dict[str, Any], *, where: str = "", base: T | None = None) -> T:
+def from_mapping(
+    cls: type[T], data: dict[str, Any], *, where: str = "", base: T | None = None
+) -> T:
     """Build `cls` from a mapping (e.g. a TOML table) over `base` (or the defaults).
 
     Unknown keys and wrongly typed values raise ConfigError naming `where` + key.
