@@ -26,6 +26,7 @@ all written atomically, nothing pickled):
     mixed/p0.2500.safetensors  slot -> (source, index) map of the mixed buffer (see
     mixed/p0.2500.json         data.mixing) and its manifest
     cells/p0.2500_s0/          one folder per cell:
+        cell.json              the cell's fingerprint (settings deciding its result)
         checkpoints/ep000100.msgpack   actor and critic parameters (agent.checkpoint)
         chunks/ep000100.json   per chunk of checkpoint_every episodes: the training log
                                of its episodes and the evaluation of its checkpoint
@@ -655,7 +656,8 @@ def stage_mixing(cfg: StudyConfig, out: Path, demos: DatasetRef,
             mixed = mix_buffers(key, demo_tr, exploration_tr, p, cfg.buffer_size,
                                 exhausted=cfg.exhausted)
         except MixingError as e:
-            raise StudyError(f"mixing p={p}: {e}") from None
+            raise StudyError(f"mixing p={p}: {e} (options: --buffer-size, --exhausted cycle)"
+                             ) from None
         save_mixed(path, mixed, demos_id=demos.dataset_id, demos_digest=demos.digest,
                    exploration_id=exploration.dataset_id,
                    exploration_digest=exploration.digest,
