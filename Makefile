@@ -36,7 +36,12 @@ test: $(STAMP) system-deps
 reproduce: $(STAMP)
 	$(VENV)/bin/mixreplay study --preset default --out runs/default
 
+# The peers (mpe2, Stable-Baselines3) come with the bench extra; torch first, from
+# the local CPU wheel, so nothing pulls a CUDA build.
 bench: $(STAMP)
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e ".[bench]"
 	$(PY) benchmarks/env_throughput.py
+	$(PY) benchmarks/train_throughput.py
+	$(PY) benchmarks/study_wallclock.py
+	$(PY) benchmarks/demos_throughput.py

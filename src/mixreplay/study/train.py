@@ -47,9 +47,9 @@ class TrainConfig:
 
     episodes: int = 1000
     """Training episodes of a run (each at most max_steps environment steps)."""
-    updates_per_episode: int = 25
-    """Learner updates after every episode (25 = one update per environment step of a
-    full-length episode)."""
+    updates_per_episode: int = 1
+    """Learner updates after every episode (1, close to openai/maddpg's one update per
+    100 steps; 25 = one per step of a full episode, which over-fits, see the README)."""
     learning_starts: int = 1024
     """Online mode: no updates until the agent's own buffer holds this many transitions."""
     buffer_capacity: int = 100_000
