@@ -58,12 +58,13 @@ def _evaluate_one(
     actor_params: Any, layout_seed: jax.Array, env_params: EnvParams, learner_cfg: LearnerConfig
 ):
     obs, state = reset_to_seed(layout_seed, env_params)
-    key = jax.random.PRNGKey(0)  # unused: deterministic actions, deterministic dynamics
+    # Neither key is consumed (deterministic actions and dynamics); the calls take one.
+    key_act, key_env = jax.random.split(jax.random.PRNGKey(0))
 
     def body(carry, _):
         obs, state, active, ret, steps, success = carry
-        action = act(actor_params, obs, key, False, learner_cfg)
-        obs, state, reward, terminated, truncated, _ = step(key, state, action, env_params)
+        action = act(actor_params, obs, key_act, False, learner_cfg)
+        obs, state, reward, terminated, truncated, _ = step(key_env, state, action, env_params)
         ret = ret + jnp.where(active, reward, 0.0)
         steps = steps + active.astype(jnp.int32)
         success = success | (active & terminated)

@@ -179,13 +179,13 @@ def rollout_episode(
 
     def body(carry, step_key):
         obs, env_state, active = carry
-        key_act, key_eps, key_key = jax.random.split(step_key, 3)
+        key_act, key_eps, key_key, key_env = jax.random.split(step_key, 4)
         action = act(actor_params, obs, key_act, explore, learner_cfg)
         if epsilon > 0:
             random_key = jax.nn.one_hot(jax.random.randint(key_key, (), 0, ACTION_DIM), ACTION_DIM)
             action = jnp.where(jax.random.uniform(key_eps) < epsilon, random_key, action)
         next_obs, next_state, reward, terminated, truncated, _ = step(
-            key_act, env_state, action, env_params
+            key_env, env_state, action, env_params
         )
         tr = Transition(
             obs=obs,
