@@ -35,6 +35,7 @@ import numpy as np
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
 from mixreplay.env.core import ACTION_DIM, EnvParams
 from mixreplay.env.registration import ENV_ID, register_envs
+from mixreplay.fileio import atomic_write_bytes
 
 SOURCES = ("human", "scripted", "self-exploration", "mixed")
 """Allowed values of a dataset's `source`."""
@@ -111,13 +112,7 @@ def _fsync_dir(path: Path) -> None:
 def _write_json(path: Path, obj: Any, *, durable: bool) -> int:
     """Write JSON atomically (temp file in the same directory, then os.replace)."""
     data = json.dumps(obj, default=_json_default, indent=1).encode()
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        if durable:
-            fh.flush()
-            os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    atomic_write_bytes(path, data, durable=durable)
     return len(data)
 
 

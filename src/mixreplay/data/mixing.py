@@ -29,8 +29,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -41,6 +39,7 @@ import numpy as np
 from safetensors.numpy import load_file, save_file
 
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
+from mixreplay.fileio import atomic_target, atomic_write_bytes
 
 Exhausted = Literal["error", "cycle"]
 
@@ -188,14 +187,8 @@ def save_mixed(
         **(extra or {}),
     }
     tensors = {"slot_source": mixed.slot_source, "slot_index": mixed.slot_index}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        save_file(tensors, tmp, metadata={"manifest": json.dumps(manifest)})
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_target(path) as tmp:
+        save_file(tensors, str(tmp), metadata={"manifest": json.dumps(manifest)})
     write_json_atomic(path.with_suffix(".json"), manifest)
     return path
 
@@ -229,14 +222,6 @@ def load_mixed(path: str | Path, demos: Transition, exploration: Transition) -> 
 def write_json_atomic(path: str | Path, obj: Any) -> Path:
     """Write `obj` as JSON to `path` through a temp file in the same folder."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2, sort_keys=True, allow_nan=True)
-            f.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    text = json.dumps(obj, indent=2, sort_keys=True, allow_nan=True) + "\n"
+    atomic_write_bytes(path, text.encode())
     return path

@@ -14,17 +14,17 @@ import argparse
 import dataclasses
 import json
 import os
-import shutil
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from mixreplay import config as cfgmod
-from mixreplay.agent.checkpoint import atomic_write_bytes, save_checkpoint
+from mixreplay.agent.checkpoint import save_checkpoint
 from mixreplay.agent.ddpg import LearnerConfig
 from mixreplay.data.transition import FIELD_DTYPES, Transition
 from mixreplay.env.core import EnvParams
+from mixreplay.fileio import atomic_write_bytes
 from mixreplay.study.train import TrainConfig
 
 DEFAULT_DATASET = "mixreplay/self-exploration-v0"
@@ -230,9 +230,7 @@ def run_explore(
         overwrite=overwrite,
     )
     checkpoint = Path(out_dir) / AGENT_FILE
-    tmp = checkpoint.with_name(f".{AGENT_FILE}.tmp")
-    shutil.copyfile(work_ckpt, tmp)
-    os.replace(tmp, checkpoint)
+    atomic_write_bytes(checkpoint, Path(work_ckpt).read_bytes())
     return ExploreResult(
         dataset_dir=Path(out_dir),
         checkpoint=checkpoint,

@@ -83,7 +83,7 @@ def _run_cell_task(fn_ref: tuple[str, str], job: Any, data: Any, queue: Any) -> 
 
 def _store_cell_files(cell_dir: Path, files: dict[str, bytes], result_name: str) -> None:
     """Write a finished cell's files atomically, the result file last."""
-    from mixreplay.agent.checkpoint import atomic_write_bytes
+    from mixreplay.fileio import atomic_write_bytes
 
     for rel in sorted(files, key=lambda r: r == result_name):
         target = (cell_dir / rel).resolve()

@@ -414,7 +414,7 @@ def write_report(run_dir: str | Path) -> Path:
     rows = summary_table(data)
     write_csv_atomic(out / "table.csv", rows)
     table_md = markdown_table(rows)
-    from mixreplay.agent.checkpoint import atomic_write_bytes
+    from mixreplay.fileio import atomic_write_bytes
 
     atomic_write_bytes(out / "table.md", table_md.encode())
     claims = check_claims(data)

@@ -114,7 +114,7 @@ def write_csv_atomic(path: Path, rows: list[dict[str, Any]]) -> Path:
         w.writeheader()
         for r in rows:
             w.writerow({k: ("" if v is None else v) for k, v in _clean(r).items()})
-    from mixreplay.agent.checkpoint import atomic_write_bytes
+    from mixreplay.fileio import atomic_write_bytes
 
     atomic_write_bytes(path, buf.getvalue().encode())
     return Path(path)
