@@ -210,10 +210,14 @@ def _load_ref(ref: DatasetRef) -> Any:
                 f"dataset {ref.dataset_id!r} in {ref.data_dir}: its content changed since the "
                 "study started; start a new run folder (or restore the dataset)"
             )
-        while len(_DATA_CACHE) >= 2:  # keep at most one demos + exploration pair
-            _DATA_CACHE.pop(next(iter(_DATA_CACHE)))
-        _DATA_CACHE[key] = tr
+        _cache_put(key, tr)
     return _DATA_CACHE[key]
+
+
+def _cache_put(key: tuple, tr: Any) -> None:
+    while len(_DATA_CACHE) >= 2:  # keep at most one demos + exploration pair
+        _DATA_CACHE.pop(next(iter(_DATA_CACHE)))
+    _DATA_CACHE[key] = tr
 
 
 def cell_finished(job: CellJob) -> bool:
@@ -515,7 +519,9 @@ def _digest_of(dataset_id: str, data_dir: str | None) -> str:
         tr, _ = load_transitions(dataset_id, data_dir=data_dir)
     except DatasetError as e:
         raise StudyError(str(e)) from None
-    return transitions_digest(tr)
+    digest = transitions_digest(tr)
+    _cache_put((dataset_id, data_dir, digest), tr)  # mixing reads it next: load once
+    return digest
 
 
 def _given_dataset(out: Path, name: str, dataset_id: str, data_dir: str | None) -> DatasetRef:
