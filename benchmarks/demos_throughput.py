@@ -63,7 +63,7 @@ def bench_minari_write(tr: Transition, root: str) -> float:
     os.environ["MINARI_DATASETS_PATH"] = root
     steps = 25
     buffers = []
-    for e in range(len(tr) // steps):
+    for e in range(tr.size // steps):
         s = slice(e * steps, (e + 1) * steps)
         obs = np.concatenate([tr.obs[s], tr.next_obs[s][-1:]])
         buffers.append(EpisodeBuffer(observations=obs, actions=tr.action[s],

@@ -84,7 +84,7 @@ def time_sb3(tr, episodes: int, updates: int, batch: int) -> tuple[float, int, i
     torch.set_num_threads(1)
     register_envs()
     env = gym.make("mixreplay/ObstacleNav-v0")
-    n = len(tr)
+    n = tr.size
     model = DDPG(
         "MlpPolicy", env, learning_rate=1e-2, buffer_size=n, learning_starts=0,
         batch_size=batch, tau=0.01, gamma=0.95, train_freq=(1, "episode"),

@@ -6,6 +6,8 @@ import argparse
 import importlib
 import sys
 
+from mixreplay.errors import MixreplayError
+
 # name -> (module, one-line summary). Each module defines `add_arguments(parser)`
 # and `run(args) -> int`.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -41,6 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args._run(args) or 0)
+    except MixreplayError as e:  # bad input or a refused state; anything else is a bug
+        print(f"mixreplay {args.command}: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted; finished work is saved", file=sys.stderr)
         return 130

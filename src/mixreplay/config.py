@@ -17,10 +17,12 @@ import typing
 from functools import cache
 from typing import Any, TypeVar
 
+from mixreplay.errors import MixreplayError
+
 T = TypeVar("T")
 
 
-class ConfigError(ValueError):
+class ConfigError(MixreplayError, ValueError):
     """A config value or key is invalid; the message names it."""
 
 

@@ -1,16 +1,26 @@
-"""Atomic file writes: a temporary file in the target's folder, then os.replace.
+"""Atomic file writes, and the project's one JSON and CSV writer and reader.
 
 Every result, checkpoint, manifest and metadata file of the project is written
-through here, so a kill at any instant leaves either the old file or the new one.
+through here (a temporary file in the target's folder, then os.replace), so a kill
+at any instant leaves either the old file or the new one.
 """
 
 from __future__ import annotations
 
 import contextlib
+import csv
+import io
+import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mixreplay.errors import MixreplayError
 
 
 def _file_mode() -> int:
@@ -43,3 +53,81 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, durable: bool = 
         if durable:
             f.flush()
             os.fsync(f.fileno())
+
+
+# ----------------------------------------------------------------------------- JSON and CSV
+
+
+def to_json_safe(obj: Any) -> Any:
+    """`obj` as plain JSON types: NumPy scalars/arrays -> Python, tuples/sets -> lists,
+    dict keys -> str, and NaN/inf -> None.
+
+    The project's rule for a metric with no value (e.g. mean steps with no success):
+    NaN in memory (floats, arrays), null in JSON; `read_json` callers that need arrays
+    turn null back into NaN.
+    """
+    if isinstance(obj, dict):
+        return {str(k): to_json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple | set):
+        return [to_json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def json_bytes(obj: Any, *, indent: int = 2, sort_keys: bool = True,
+               trailing_newline: bool = True) -> bytes:
+    """The bytes `write_json` writes for `obj` (see `to_json_safe`)."""
+    text = json.dumps(to_json_safe(obj), indent=indent, sort_keys=sort_keys, allow_nan=False)
+    return (text + "\n" if trailing_newline else text).encode()
+
+
+def write_json(path: str | os.PathLike, obj: Any, *, indent: int = 2, sort_keys: bool = True,
+               trailing_newline: bool = True, durable: bool = True) -> int:
+    """Write `obj` as JSON to `path` atomically (NaN as null); returns the bytes written.
+
+    The defaults are the run folder's format; Minari metadata files pass
+    `indent=1, sort_keys=False, trailing_newline=False` (Minari's own layout).
+    """
+    data = json_bytes(obj, indent=indent, sort_keys=sort_keys,
+                      trailing_newline=trailing_newline)
+    atomic_write_bytes(path, data, durable=durable)
+    return len(data)
+
+
+class FileFormatError(MixreplayError, ValueError):
+    """A file the project reads is missing or not what it should be; names the file."""
+
+
+def read_json(path: str | os.PathLike, what: str = "JSON file", *,
+              error: type[Exception] = FileFormatError) -> Any:
+    """The JSON value in `path`; a missing or unreadable file raises `error` naming it."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return json.load(fh)
+    except FileNotFoundError:
+        raise error(f"{path}: {what}: file is missing") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise error(f"{path}: {what}: not valid JSON ({e})") from None
+
+
+def write_csv(path: str | os.PathLike, rows: list[dict[str, Any]]) -> None:
+    """Write `rows` as CSV atomically (keys of the first row are the header; None and
+    NaN as empty cells)."""
+    buf = io.StringIO()
+    if rows:
+        writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: ("" if v is None else v) for k, v in to_json_safe(row).items()})
+    atomic_write_bytes(path, buf.getvalue().encode())
+
+
+def read_csv(path: str | os.PathLike) -> list[dict[str, str]]:
+    """The rows of a CSV file written by `write_csv` (values as strings)."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))

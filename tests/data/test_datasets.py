@@ -69,13 +69,13 @@ def test_round_trip_and_minari_reads_it(tmp_path, monkeypatch, fmt):
     assert meta["source"] == "self-exploration" and meta["agent_hash"] == "abc123"
     assert meta["env_params"] == P.to_dict()
     assert meta["package_version"] == mixreplay.__version__
-    assert meta["total_episodes"] == 7 and meta["total_steps"] == len(tr)
+    assert meta["total_episodes"] == 7 and meta["total_steps"] == tr.size
 
     import minari
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     ds = minari.load_dataset("mixreplay/self-v0")
-    assert ds.total_episodes == 7 and ds.total_steps == len(tr)
+    assert ds.total_episodes == 7 and ds.total_steps == tr.size
     ep = ds[1]
     np.testing.assert_array_equal(ep.observations[:-1], tr.obs[7:14])
     np.testing.assert_array_equal(ep.actions, tr.action[7:14])
@@ -102,7 +102,7 @@ def test_demo_sources_get_the_demo_flag_and_bad_source_is_refused(tmp_path):
 
 def test_mixed_keeps_per_step_source_even_when_shuffled(tmp_path):
     tr = Transition.concatenate([fake_transitions(3, source=SOURCE_DEMO), fake_transitions(3)])
-    shuffled = tr.take(np.random.default_rng(1).permutation(len(tr)))
+    shuffled = tr.take(np.random.default_rng(1).permutation(tr.size))
     write_transitions("mixreplay/mixed-v0", shuffled, source="mixed", data_dir=tmp_path)
     back, _ = load_transitions("mixreplay/mixed-v0", data_dir=tmp_path)
     assert_same(shuffled, back)
@@ -130,7 +130,7 @@ def test_bad_ids_and_missing_dataset(tmp_path):
 
 def test_write_is_atomic_when_validation_fails(tmp_path):
     tr = fake_transitions()
-    bad = tr._replace(reward=np.where(np.arange(len(tr)) == 5, np.nan, tr.reward))
+    bad = tr._replace(reward=np.where(np.arange(tr.size) == 5, np.nan, tr.reward))
     with pytest.raises(DatasetError, match="reward"):
         write_transitions("mixreplay/bad-v0", bad, source="self-exploration", data_dir=tmp_path)
     assert not dataset_path("mixreplay/bad-v0", tmp_path).exists()
@@ -240,7 +240,7 @@ def test_episode_writer_appends_discards_and_resumes(tmp_path):
         assert (w.num_episodes, w.next_layout_index) == (2, 3)
         w.add_episode(*_episode(2, 9), info={"layout_index": 3})
     tr, m = load_transitions("mixreplay/human-ann-v0", data_dir=tmp_path)
-    assert len(tr) == 11 and (tr.source == SOURCE_DEMO).all()
+    assert tr.size == 11 and (tr.source == SOURCE_DEMO).all()
     assert m["operators"] == ["ann", "ben"] and m["source"] == "human"
     assert [e["layout_index"] for e in m["episodes"]] == [0, 1, 3]
     np.testing.assert_array_equal(tr.obs[-2:], _episode(2, 9)[0][:-1])
@@ -298,7 +298,7 @@ def test_sigkill_at_any_instant_leaves_earlier_episodes_readable(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         tr, meta = load_transitions("mixreplay/kill-v0", data_dir=tmp_path)
-        assert len(tr) == meta["total_steps"] > 0
+        assert tr.size == meta["total_steps"] > 0
         assert len(meta["episodes"]) == meta["total_episodes"]
         counts.append(meta["total_episodes"])
     assert counts == sorted(counts) and counts[-1] > counts[0]  # every run appended

@@ -109,9 +109,7 @@ def test_save_and_load_round_trip(tmp_path):
     for a, b in zip(back.transitions, mixed.transitions, strict=True):
         np.testing.assert_array_equal(a, b)
     assert back.p == pytest.approx(0.3)
-    # Transition overrides __len__, so NamedTuple._replace does not work on it
-    fields = zip(SELF._fields, SELF, strict=True)
-    changed = Transition(*(f + 1 if n == "reward" else f for n, f in fields))
+    changed = SELF._replace(reward=SELF.reward + 1)
     with pytest.raises(MixingError, match="self_exploration"):
         load_mixed(path, DEMOS, changed)
 

@@ -114,11 +114,11 @@ def test_pause_restart_discard_and_quit_saves(tmp_path, display):
     assert str(writer.path) in summary and "not saved" in summary
     writer.close()
     tr, meta = load_transitions(ID, data_dir=tmp_path)
-    assert len(tr) == meta["total_steps"] < steps_two
+    assert tr.size == meta["total_steps"] < steps_two
     ep = meta["episodes"][0]
     assert ep["operator"] == "tess" and ep["layout_index"] == first_layout
     assert ep["layout_seed"] == int(layout_seeds(0, first_layout, 1)[0])
-    assert ep["steps"] == len(tr) and isinstance(ep["success"], bool)
+    assert ep["steps"] == tr.size and isinstance(ep["success"], bool)
     assert (tr.action[:, 2] == 1).all()  # RIGHT throughout
     # A new session continues the layout sequence after the discarded one.
     writer2, rec2 = make(tmp_path)

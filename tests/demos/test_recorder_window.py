@@ -109,7 +109,7 @@ def test_real_window_kill_mid_episode_then_append(tmp_path, xdisplay):
             proc.kill()
     tr, meta = load_transitions(ID, data_dir=tmp_path)
     first = meta["total_episodes"]
-    assert first >= 2 and len(tr) == meta["total_steps"]
+    assert first >= 2 and tr.size == meta["total_steps"]
     assert (tr.action == [0, 1, 0, 0, 0]).all()  # LEFT held throughout, recorded as LEFT
     assert meta["source"] == "human" and meta["operators"] == ["Xena"]
     starts = np.r_[0, np.flatnonzero(tr.terminated | tr.truncated)[:-1] + 1]
@@ -132,7 +132,7 @@ def test_real_window_kill_mid_episode_then_append(tmp_path, xdisplay):
     assert str(dataset_path(ID, tmp_path)) in out and "MINARI_DATASETS_PATH" in out
     tr2, meta2 = load_transitions(ID, data_dir=tmp_path)
     assert meta2["total_episodes"] >= first + 2
-    np.testing.assert_array_equal(tr2.obs[: len(tr)], tr.obs)  # the first session is intact
-    new = tr2.take(np.arange(len(tr), len(tr2)))
+    np.testing.assert_array_equal(tr2.obs[: tr.size], tr.obs)  # the first session is intact
+    new = tr2.take(np.arange(tr.size, tr2.size))
     assert (new.action[:, 4] == 1).any() and not new.action[:, 1].any()  # UP, never LEFT
     assert [e["layout_index"] for e in meta2["episodes"]] == list(range(meta2["total_episodes"]))

@@ -82,13 +82,13 @@ def test_cli_writes_a_scripted_dataset_and_resumes(tmp_path, capsys):
     assert meta["source"] == "scripted" and meta["operators"] == ["scripted"]
     assert meta["demonstrator"] == {"reaction_delay": 1, "hold": 1, "slip": 0.01,
                                     "lookahead": 0.2, "deadband": 0.2}
-    assert 300 <= len(tr) < 300 + P.max_steps  # whole episodes up to the count
+    assert 300 <= tr.size < 300 + P.max_steps  # whole episodes up to the count
     first = meta["total_episodes"]
     assert run_cli("--count", "600", *common) == 0  # resume: continue the layout sequence
     tr2, meta2 = load_transitions("mixreplay/scripted-v0", data_dir=tmp_path)
-    np.testing.assert_array_equal(tr2.obs[: len(tr)], tr.obs)
+    np.testing.assert_array_equal(tr2.obs[: tr.size], tr.obs)
     assert [e["layout_index"] for e in meta2["episodes"]] == list(range(meta2["total_episodes"]))
-    assert meta2["total_episodes"] > first and len(tr2) >= 600
+    assert meta2["total_episodes"] > first and tr2.size >= 600
     capsys.readouterr()
     # Other settings on the same dataset are refused and nothing is touched.
     assert run_cli("--count", "900", "--slip", "0.2", *common) == 2
@@ -97,4 +97,4 @@ def test_cli_writes_a_scripted_dataset_and_resumes(tmp_path, capsys):
     assert "--slip" in capsys.readouterr().err
     assert run_cli("--count", "0", *common) == 2
     after = load_transitions("mixreplay/scripted-v0", data_dir=tmp_path)[1]
-    assert after["total_steps"] == len(tr2)
+    assert after["total_steps"] == tr2.size

@@ -164,7 +164,7 @@ class _KillingBackend(RayBackend):
         super().__init__(*args, **kwargs)
         self.killed: list[int] = []
 
-    def map(self, fn, jobs, on_message=None):
+    def map(self, fn, jobs, on_message=None, *, data=None):
         def spy(index, msg):
             if not self.killed and msg.get("phase") == "train" and msg["episode"] >= 10:
                 self.killed.append(msg["worker_pid"])
@@ -172,7 +172,7 @@ class _KillingBackend(RayBackend):
             if on_message is not None:
                 on_message(index, msg)
 
-        return super().map(fn, jobs, spy)
+        return super().map(fn, jobs, spy, data=data)
 
 
 def test_worker_killed_mid_cell_is_retried(cluster, local_run, tmp_path, monkeypatch):
@@ -204,7 +204,7 @@ def test_ray_backend_bad_address_is_a_clear_error(tmp_path):
 def test_without_ray_the_backend_says_how_to_install_it():
     code = (
         "import sys; sys.modules['ray'] = None\n"  # as if Ray were not installed
-        "from mixreplay.study.runner import StudyError, make_backend\n"
+        "from mixreplay.study.backends import StudyError, make_backend\n"
         "try:\n"
         "    make_backend('ray')\n"
         "except StudyError as e:\n"

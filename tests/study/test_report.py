@@ -5,9 +5,10 @@ import json
 import numpy as np
 import pytest
 
+from mixreplay.fileio import write_json
 from mixreplay.study.config import StudyConfig
 from mixreplay.study.report import ReportError, bootstrap_ci, write_report
-from mixreplay.study.runner import cell_name, write_json
+from mixreplay.study.run_folder import cell_name
 
 
 def _fake_run(tmp_path, curves):

@@ -6,12 +6,14 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
-from mixreplay.study.config import load_study_config
-from mixreplay.study.runner import StudyError, run_study
+from mixreplay.study.config import StudyConfig, load_study_config
+from mixreplay.study.run_folder import StudyError
+from mixreplay.study.runner import run_study
 
 TINY = """
 ratios = [0.0, 1.0]
@@ -34,14 +36,23 @@ def _results(run: Path) -> dict[str, str]:
     return {p.parent.name: p.read_text() for p in sorted((run / "cells").glob("*/result.json"))}
 
 
+@dataclass(frozen=True)
+class TinyStudy:
+    """A finished tiny study: its scratch folder, settings file, config and run folder."""
+
+    base: Path
+    toml: Path
+    cfg: StudyConfig
+    run: Path
+
+
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
+def tiny(tmp_path_factory) -> TinyStudy:
     base = tmp_path_factory.mktemp("study")
     toml = base / "tiny.toml"
     toml.write_text(TINY)
     cfg = load_study_config("quick", toml)
-    run = run_study(cfg, base / "run1", show_progress=False)
-    return base, toml, cfg, run
+    return TinyStudy(base, toml, cfg, run_study(cfg, base / "run1", show_progress=False))
 
 
 def test_quick_run_folder_is_complete_and_readable(tiny):
@@ -51,14 +62,15 @@ def test_quick_run_folder_is_complete_and_readable(tiny):
     from mixreplay.data.datasets import load_transitions
     from mixreplay.data.mixing import load_mixed
 
-    base, toml, cfg, run = tiny
+    cfg = tiny.cfg
+    run = tiny.run
     assert json.loads((run / "study.json").read_text())["config"]["seeds"] == 2
     stages = {n: json.loads((run / "stages" / f"{n}.json").read_text())
               for n in ("exploration", "demos", "eval_layouts")}
     demos, _ = load_transitions(stages["demos"]["dataset_id"], data_dir=stages["demos"]["data_dir"])
     expl, _ = load_transitions(stages["exploration"]["dataset_id"],
                                data_dir=stages["exploration"]["data_dir"])
-    assert len(demos) >= 200 and len(expl) == 200
+    assert demos.size >= 200 and expl.size == 200
     assert len(stages["eval_layouts"]["seeds"]) == 4
     for p in (0.0, 1.0):
         path = run / "mixed" / f"p{p:.4f}.safetensors"
@@ -98,7 +110,8 @@ def test_quick_run_folder_is_complete_and_readable(tiny):
 
 
 def test_rerun_reuses_everything(tiny):
-    base, toml, cfg, run = tiny
+    cfg = tiny.cfg
+    run = tiny.run
     before = {p: p.stat().st_mtime_ns for p in run.rglob("result.json")}
     t0 = time.time()
     run_study(cfg, run, show_progress=False, make_report=False)
@@ -107,7 +120,8 @@ def test_rerun_reuses_everything(tiny):
 
 
 def test_mismatching_config_is_refused(tiny):
-    base, toml, cfg, run = tiny
+    cfg = tiny.cfg
+    run = tiny.run
     import dataclasses
 
     other = dataclasses.replace(cfg, batch_size=32)
@@ -118,7 +132,9 @@ def test_mismatching_config_is_refused(tiny):
 
 
 def test_killed_study_resumes_to_the_same_results(tiny):
-    base, toml, cfg, run = tiny
+    base = tiny.base
+    toml = tiny.toml
+    run = tiny.run
     run2 = base / "run2"
     stages = {n: json.loads((run / "stages" / f"{n}.json").read_text())
               for n in ("exploration", "demos")}
@@ -159,9 +175,13 @@ def test_killed_study_resumes_to_the_same_results(tiny):
 def test_per_batch_and_online_cells(tiny, tmp_path):
     import dataclasses
 
-    from mixreplay.study.runner import DatasetRef, cell_jobs, stage_mixing, train_cell
+    from mixreplay.study.cell import train_cell
+    from mixreplay.study.run_folder import DatasetRef
+    from mixreplay.study.runner import cell_jobs
+    from mixreplay.study.stages import SourceDataset, stage_mixing
 
-    base, toml, cfg, run = tiny
+    cfg = tiny.cfg
+    run = tiny.run
     st = {n: json.loads((run / "stages" / f"{n}.json").read_text())
           for n in ("exploration", "demos", "eval_layouts")}
     demos = DatasetRef(st["demos"]["dataset_id"], st["demos"]["data_dir"], st["demos"]["digest"])
@@ -173,7 +193,7 @@ def test_per_batch_and_online_cells(tiny, tmp_path):
     assert res["train_demo_fraction"] == 0.5  # batch 16: exactly 8 demonstrations each
     assert res["mixed_demo_fraction"] is None
     online = dataclasses.replace(cfg, mode="online", **short)
-    stage_mixing(online, tmp_path / "online", demos, expl)
+    stage_mixing(online, tmp_path / "online", SourceDataset(demos), SourceDataset(expl))
     job = cell_jobs(online, tmp_path / "online", demos, expl, st["eval_layouts"])[0]
     res = train_cell(job)
     assert 0 < res["mixed_demo_fraction"] < 1

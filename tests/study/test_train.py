@@ -64,7 +64,7 @@ def test_learns_without_obstacles_and_keeps_every_transition():
 
     # Collection: every transition, in order, the same as the buffer holds.
     flat = Transition.concatenate(flats)
-    assert len(flat) == int(state.env_steps)
+    assert flat.size == int(state.env_steps)
     held = buffer_to_transitions(state.buffer)
     for a, b in zip(flat, held, strict=True):
         np.testing.assert_array_equal(a, b)
@@ -182,7 +182,7 @@ def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
     assert len(calls) >= 2  # the interruption happened after a saved chunk
     a, meta = load_transitions("test/explore-a-v0", data_dir=tmp_path / "data", env_params=EP0)
     b, _ = load_transitions("test/explore-b-v0", data_dir=tmp_path / "data", env_params=EP0)
-    assert len(a) == 700
+    assert a.size == 700
     for x, y in zip(a, b, strict=True):
         np.testing.assert_array_equal(x, y)
     assert meta["source"] == "self-exploration" and meta["agent_sha256"] == whole.agent_sha256

@@ -17,12 +17,13 @@ from typing import Any
 import flax.serialization
 import msgpack
 
+from mixreplay.errors import MixreplayError
 from mixreplay.fileio import atomic_write_bytes
 
 FORMAT = "mixreplay-checkpoint-v1"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(MixreplayError, ValueError):
     """A checkpoint file is missing, corrupt, or does not match the template."""
 
 

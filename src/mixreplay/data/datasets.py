@@ -35,7 +35,8 @@ import numpy as np
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
 from mixreplay.env.core import ACTION_DIM, EnvParams
 from mixreplay.env.registration import ENV_ID, register_envs
-from mixreplay.fileio import atomic_write_bytes
+from mixreplay.errors import MixreplayError
+from mixreplay.fileio import json_bytes, read_json, to_json_safe, write_json
 
 SOURCES = ("human", "scripted", "self-exploration", "mixed")
 """Allowed values of a dataset's `source`."""
@@ -51,7 +52,7 @@ _RESERVED = {"source", "operators", "env_params", "package_version", "created", 
              "episodes_written", "next_layout_index"}
 
 
-class DatasetError(ValueError):
+class DatasetError(MixreplayError, ValueError):
     """A dataset is missing, malformed or incompatible; the message names the file and field."""
 
 
@@ -87,20 +88,6 @@ def dataset_path(dataset_id: str, data_dir: str | os.PathLike | None = None) -> 
 # ----------------------------------------------------------------------------- helpers
 
 
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, set | tuple):
-        return list(obj)
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
-
-
 def _fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -110,20 +97,13 @@ def _fsync_dir(path: Path) -> None:
 
 
 def _write_json(path: Path, obj: Any, *, durable: bool) -> int:
-    """Write JSON atomically (temp file in the same directory, then os.replace)."""
-    data = json.dumps(obj, default=_json_default, indent=1).encode()
-    atomic_write_bytes(path, data, durable=durable)
-    return len(data)
+    """Write a Minari metadata file atomically (Minari's layout); returns its size."""
+    return write_json(path, obj, indent=1, sort_keys=False, trailing_newline=False,
+                      durable=durable)
 
 
 def _read_json(path: Path, what: str) -> dict[str, Any]:
-    try:
-        with open(path, encoding="utf-8") as fh:
-            obj = json.load(fh)
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: {what}: file is missing") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise DatasetError(f"{path}: {what}: not valid JSON ({e})") from None
+    obj = read_json(path, what, error=DatasetError)
     if not isinstance(obj, dict):
         raise DatasetError(f"{path}: {what}: expected a JSON object")
     return obj
@@ -464,7 +444,7 @@ def _split_episodes(tr: Transition) -> tuple[np.ndarray, np.ndarray]:
     continue from this one's next_obs (so a shuffled buffer still round-trips), and at
     the last transition (an unfinished episode is kept).
     """
-    n = len(tr)
+    n = tr.size
     done = tr.terminated | tr.truncated
     breaks = done.copy()
     if n > 1:
@@ -481,7 +461,7 @@ def _validate_transitions(tr: Transition, params: EnvParams, where: str) -> Tran
         tr = Transition(*tr).to_numpy()
     except (TypeError, ValueError) as e:
         raise DatasetError(f"{where}: transitions: not convertible to arrays ({e})") from None
-    n = len(tr)
+    n = tr.size
     if n < 1:
         raise DatasetError(f"{where}: transitions: empty")
     shapes = {
@@ -563,7 +543,7 @@ def write_transitions(
             _write_hdf5(data / HDF5_FILE, episodes(), mixed=mixed)
             size = (data / HDF5_FILE).stat().st_size
         meta["total_episodes"] = len(starts)
-        meta["total_steps"] = len(tr)
+        meta["total_steps"] = tr.size
         meta["dataset_size"] = round(size / 1e6, 1)
         meta[META_KEY]["episodes_written"] = len(starts)
         _write_json(data / METADATA_FILE, meta, durable=False)
@@ -675,7 +655,7 @@ class EpisodeWriter:
         for key, value in extra.items():
             if key == "operator":
                 continue
-            if key in ours and json.loads(json.dumps(value, default=_json_default)) != ours[key]:
+            if key in ours and to_json_safe(value) != ours[key]:
                 raise DatasetError(
                     f"{f}: {META_KEY}.{key}: dataset has {ours[key]!r}, this run has {value!r}"
                 )
@@ -788,7 +768,7 @@ class EpisodeWriter:
                        "total_steps": int(arrays[2].shape[0]),
                        "write_seq": int(ours.get("episodes_written", 0)) + k}
             try:
-                json.dumps(ep_meta, default=_json_default)
+                json_bytes(ep_meta)
             except TypeError as e:
                 raise DatasetError(f"{where}: info: not JSON-serialisable ({e})") from None
             prepared.append((arrays, ep_meta))
@@ -961,9 +941,9 @@ def load_transitions(
         parts["source"].append(src)
         infos.append(ep["meta"])
     tr = Transition(*(np.concatenate(parts[k]) for k in Transition._fields)).to_numpy()
-    if len(tr) != meta["total_steps"]:
+    if tr.size != meta["total_steps"]:
         raise DatasetError(
-            f"{meta_file}: total_steps: says {meta['total_steps']}, episodes hold {len(tr)}"
+            f"{meta_file}: total_steps: says {meta['total_steps']}, episodes hold {tr.size}"
         )
     out = dataset_metadata(dataset_id, data_dir)
     out["episodes"] = infos

@@ -39,12 +39,13 @@ import numpy as np
 from safetensors.numpy import load_file, save_file
 
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
-from mixreplay.fileio import atomic_target, atomic_write_bytes
+from mixreplay.errors import MixreplayError
+from mixreplay.fileio import atomic_target, read_json, write_json
 
 Exhausted = Literal["error", "cycle"]
 
 
-class MixingError(ValueError):
+class MixingError(MixreplayError, ValueError):
     """A mixture cannot be built or loaded as asked; the message says why."""
 
 
@@ -111,7 +112,7 @@ def mix_buffers(
         raise MixingError(f"size={size}: a mixed buffer needs at least 1 slot")
     if exhausted not in ("error", "cycle"):
         raise MixingError(f"exhausted={exhausted!r}: allowed values are 'error', 'cycle'")
-    n_demo, n_self = len(demos), len(exploration)
+    n_demo, n_self = demos.size, exploration.size
     is_demo, index = jax.device_get(mix_indices(key, p, size, n_demo, n_self))
     is_demo = np.asarray(is_demo, bool)
     slot_index = np.asarray(index, np.int64)
@@ -189,7 +190,7 @@ def save_mixed(
     tensors = {"slot_source": mixed.slot_source, "slot_index": mixed.slot_index}
     with atomic_target(path) as tmp:
         save_file(tensors, str(tmp), metadata={"manifest": json.dumps(manifest)})
-    write_json_atomic(path.with_suffix(".json"), manifest)
+    write_json(path.with_suffix(".json"), manifest)
     return path
 
 
@@ -199,7 +200,7 @@ def load_mixed(path: str | Path, demos: Transition, exploration: Transition) -> 
     manifest_path = path.with_suffix(".json")
     if not path.exists() or not manifest_path.exists():
         raise MixingError(f"{path}: mixed buffer or its manifest {manifest_path.name} missing")
-    manifest = json.loads(manifest_path.read_text())
+    manifest = read_json(manifest_path, "mixed buffer manifest", error=MixingError)
     for role, data in (("demonstrations", demos), ("self_exploration", exploration)):
         want = manifest["sources"][role]["digest"]
         if transitions_digest(data) != want:
@@ -210,18 +211,10 @@ def load_mixed(path: str | Path, demos: Transition, exploration: Transition) -> 
     tensors = load_file(str(path))
     slot_source = tensors["slot_source"].astype(np.int8)
     slot_index = tensors["slot_index"].astype(np.int64)
-    n = {SOURCE_DEMO: len(demos), SOURCE_SELF: len(exploration)}
+    n = {SOURCE_DEMO: demos.size, SOURCE_SELF: exploration.size}
     for flag, have in n.items():
         sel = slot_index[slot_source == flag]
         if sel.size and (sel.min() < 0 or sel.max() >= have):
             raise MixingError(f"{path}: slot_index out of range for source {flag}")
     transitions = _gather(demos, exploration, slot_source, slot_index)
     return MixedBuffer(transitions, slot_source, slot_index, float(manifest["p"]))
-
-
-def write_json_atomic(path: str | Path, obj: Any) -> Path:
-    """Write `obj` as JSON to `path` through a temp file in the same folder."""
-    path = Path(path)
-    text = json.dumps(obj, indent=2, sort_keys=True, allow_nan=True) + "\n"
-    atomic_write_bytes(path, text.encode())
-    return path

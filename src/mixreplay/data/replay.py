@@ -63,7 +63,7 @@ def _as_jax(tr: Transition) -> Transition:
 
 
 def buffer_from_transitions(tr: Transition, capacity: int | None = None) -> ReplayBuffer:
-    """A buffer holding `tr` in order (capacity defaults to len(tr); must be >= len(tr))."""
+    """A buffer holding `tr` in order (capacity defaults to tr.size; must be >= tr.size)."""
     n = int(np.shape(tr.reward)[0])
     capacity = n if capacity is None else int(capacity)
     if n < 1:

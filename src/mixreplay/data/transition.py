@@ -33,7 +33,9 @@ class Transition(NamedTuple):
     truncated: np.ndarray  # (N,) bool: time limit; bootstrap as usual
     source: np.ndarray  # (N,) int8: SOURCE_SELF or SOURCE_DEMO
 
-    def __len__(self) -> int:  # type: ignore[override]
+    @property
+    def size(self) -> int:
+        """The number of transitions (the leading axis; `len()` is the field count)."""
         return int(self.reward.shape[0])
 
     @staticmethod
@@ -51,14 +53,3 @@ class Transition(NamedTuple):
             *(np.asarray(v, dtype=FIELD_DTYPES[k]) for k, v in zip(self._fields, self, strict=True))
         )
 
-
-def _replace(self: Transition, **fields) -> Transition:
-    """A copy with `fields` replaced (NamedTuple's own `_replace` checks len(), which
-    Transition overrides to mean the batch size, so it fails on every real batch)."""
-    unknown = set(fields) - set(self._fields)
-    if unknown:
-        raise ValueError(f"unknown Transition field(s): {sorted(unknown)}")
-    return Transition(*(fields.get(k, v) for k, v in zip(self._fields, self, strict=True)))
-
-
-Transition._replace = _replace  # type: ignore[method-assign]  # not allowed in a NamedTuple body

@@ -19,6 +19,7 @@ import numpy as np
 
 from mixreplay.agent.ddpg import LearnerConfig, act
 from mixreplay.env.core import EnvParams, reset_to_seed, step
+from mixreplay.study import metrics
 
 MAX_EVAL_SEEDS = 2**31 - 1
 
@@ -32,13 +33,12 @@ class EvalResult(NamedTuple):
     episode_return: jax.Array  # float32, sum of rewards until the episode ended
 
     def success_rate(self) -> float:
-        """Percentage of layouts solved."""
-        return float(100.0 * np.mean(np.asarray(self.success)))
+        """Percentage of layouts solved (`study.metrics.success_rate`)."""
+        return metrics.success_rate(np.asarray(self.success))
 
     def mean_steps(self) -> float:
-        """Mean steps to the goal over successful layouts (NaN if none succeeded)."""
-        ok = np.asarray(self.success)
-        return float(np.mean(np.asarray(self.steps)[ok])) if ok.any() else float("nan")
+        """Mean steps to the goal over solved layouts, NaN if none (`study.metrics`)."""
+        return metrics.mean_steps(np.asarray(self.success), np.asarray(self.steps))
 
 
 def eval_layout_seeds(n: int = 100, offset: int = 0) -> np.ndarray:

@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
+import math
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -24,7 +25,9 @@ from mixreplay.agent.checkpoint import save_checkpoint
 from mixreplay.agent.ddpg import LearnerConfig
 from mixreplay.data.transition import FIELD_DTYPES, Transition
 from mixreplay.env.core import EnvParams
-from mixreplay.fileio import atomic_write_bytes
+from mixreplay.errors import MixreplayError
+from mixreplay.fileio import atomic_write_bytes, read_json, to_json_safe, write_json
+from mixreplay.study.metrics import eval_metrics
 from mixreplay.study.train import TrainConfig
 
 DEFAULT_DATASET = "mixreplay/self-exploration-v0"
@@ -43,10 +46,34 @@ class ExploreResult:
     updates: int
     transitions_collected: int
     success_rate: float  # % of evaluation layouts solved
-    mean_steps: float  # over the solved ones
+    mean_steps: float  # over the solved ones (NaN if none; see study.metrics)
     eval_layouts: int
     solvable_layouts: int  # of the evaluation layouts, by the oracle
-    success_rate_solvable: float | None  # % of the solvable ones solved
+    success_rate_solvable: float  # % of the solvable ones solved (NaN if none is solvable)
+
+
+class ExploreError(MixreplayError, ValueError):
+    """The exploration stage cannot run as asked; the message says why."""
+
+
+@dataclasses.dataclass
+class _Collected:
+    """How far a (possibly resumed) exploration run got: committed chunks, transitions."""
+
+    chunks: int = 0
+    collected: int = 0
+    history: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+
+
+def _history_entry(state: Any, log: Any, collected: int) -> dict[str, Any]:
+    return {
+        "episodes": int(state.episode),
+        "updates": int(state.updates),
+        "collected": collected,
+        "train_success": float(np.mean(log.success)),
+        "mean_return": float(np.mean(log.episode_return)),
+        "critic_loss": float(np.nanmean(log.critic_loss)) if log.updates.any() else None,
+    }
 
 
 def _state_file(chunks: int) -> str:
@@ -77,7 +104,7 @@ def _load_chunk(path: Path) -> Transition:
             *(arrays[k].astype(FIELD_DTYPES[k]) for k in Transition._fields)
         )
     except Exception as e:
-        raise RuntimeError(f"{path}: unreadable collected-transitions chunk ({e})") from e
+        raise ExploreError(f"{path}: unreadable collected-transitions chunk ({e})") from e
 
 
 def run_explore(
@@ -103,6 +130,8 @@ def run_explore(
     import jax
 
     from mixreplay.data.datasets import dataset_path, write_transitions
+    from mixreplay.env.oracle import plan_seeds
+    from mixreplay.study.chunks import run_chunks
     from mixreplay.study.evaluate import eval_layout_seeds, evaluate
     from mixreplay.study.train import (
         collect_episodes,
@@ -140,71 +169,76 @@ def run_explore(
     }
     progress_path = work / PROGRESS_FILE
     template = init_train(jax.random.PRNGKey(seed), train_cfg, learner_cfg, env_params)
-    state, chunks, collected, history = template, 0, 0, []
+    state, done = template, _Collected()
     if progress_path.exists():
-        saved = json.loads(progress_path.read_text())
-        if saved.get("run") != json.loads(json.dumps(run_key)):
-            raise ValueError(
+        saved = read_json(progress_path, "exploration progress", error=ExploreError)
+        if saved.get("run") != to_json_safe(run_key):
+            raise ExploreError(
                 f"{work}: holds a different exploration run (other settings); "
                 "use another --out or delete it"
             )
-        chunks, collected = int(saved["chunks"]), int(saved["collected"])
-        history = list(saved.get("history", []))
-        state = load_train_state(work / _state_file(chunks), template)
+        done = _Collected(int(saved["chunks"]), int(saved["collected"]),
+                          list(saved.get("history", [])))
+        state = load_train_state(work / _state_file(done.chunks), template)
 
-    chunk_eps = train_cfg.checkpoint_every
+    def write_chunk(state: Any, chunk: tuple[Any, Transition]) -> None:
+        _save_chunk(_chunk_file(work, done.chunks), chunk[1])
+
+    def commit(state: Any, chunk: tuple[Any, Transition]) -> None:
+        # The state first, then the progress record that commits chunk and state.
+        log, flat = chunk
+        save_train_state(work / _state_file(done.chunks + 1), state)
+        done.chunks += 1
+        done.collected += flat.size
+        done.history.append(_history_entry(state, log, done.collected))
+        write_json(progress_path, {
+            "run": run_key, "chunks": done.chunks, "collected": done.collected,
+            "episodes": int(state.episode), "updates": int(state.updates),
+            "history": done.history}, indent=1, sort_keys=False, trailing_newline=False)
+        (work / _state_file(done.chunks - 1)).unlink(missing_ok=True)
+
+    def run_chunk(state: Any) -> tuple[Any, tuple[Any, Transition]]:
+        state, log, collected, active = collect_episodes(state, train_cfg.checkpoint_every)
+        return state, (log, flatten_collected(collected, active))
+
     bar = _progress(progress, transitions)
     try:
         if bar is not None:
             task = bar.add_task(
-                "self-exploration", total=transitions, completed=min(collected, transitions)
+                "self-exploration", total=transitions, completed=min(done.collected, transitions)
             )
-        while collected < transitions:
-            state, log, trs, active = collect_episodes(state, chunk_eps)
-            flat = flatten_collected(trs, active)
-            # Chunk data and state first, then the progress record that commits them.
-            _save_chunk(_chunk_file(work, chunks), flat)
-            save_train_state(work / _state_file(chunks + 1), state)
-            chunks += 1
-            collected += len(flat)
-            history.append({
-                "episodes": int(state.episode),
-                "updates": int(state.updates),
-                "collected": collected,
-                "train_success": float(np.mean(log.success)),
-                "mean_return": float(np.mean(log.episode_return)),
-                "critic_loss": float(np.nanmean(log.critic_loss)) if log.updates.any() else None,
-            })
-            record = {"run": run_key, "chunks": chunks, "collected": collected,
-                      "episodes": int(state.episode), "updates": int(state.updates),
-                      "history": history}
-            atomic_write_bytes(progress_path, json.dumps(record, indent=1).encode())
-            old = work / _state_file(chunks - 1)
-            if old.exists():
-                old.unlink()
+
+        def show(state: Any, chunk: tuple[Any, Transition]) -> None:
             if bar is not None:
                 bar.update(
                     task,
-                    completed=min(collected, transitions),
+                    completed=min(done.collected, transitions),
                     description=(
                         f"self-exploration  ep {int(state.episode)}  "
-                        f"train success {100 * float(np.mean(log.success)):.0f}%"
+                        f"train success {100 * float(np.mean(chunk[0].success)):.0f}%"
                     ),
                 )
+
+        state = run_chunks(state, finished=lambda _: done.collected >= transitions,
+                           run_chunk=run_chunk, write_chunk=write_chunk, commit=commit,
+                           progress=show)
     finally:
         if bar is not None:
             bar.stop()
+    chunks, collected = done.chunks, done.collected
 
     data = Transition.concatenate([_load_chunk(_chunk_file(work, i)) for i in range(chunks)])
     data = data.take(np.arange(transitions))
 
     seeds = eval_layout_seeds(eval_layouts)
     result = evaluate(state.learner.actor_params, seeds, env_params, learner_cfg)
-    success_rate, mean_steps = result.success_rate(), result.mean_steps()
-    solvable = _solvable(seeds, env_params)
-    solvable_rate = (
-        float(100 * np.mean(np.asarray(result.success)[solvable])) if solvable.any() else None
-    )
+    success = np.asarray(result.success, bool)
+    plans = plan_seeds(seeds, env_params)
+    metrics = eval_metrics(success, np.asarray(result.steps),
+                           np.array([p.solvable for p in plans], bool),
+                           np.array([p.min_steps for p in plans]))
+    success_rate, mean_steps = metrics.success_rate, metrics.mean_steps
+    solvable_rate = metrics.success_rate_solvable
     meta = {
         "seed": seed,
         "train_episodes": int(state.episode),
@@ -215,7 +249,7 @@ def run_explore(
         "eval_layouts": eval_layouts,
         "eval_success_rate": success_rate,
         "eval_mean_steps": mean_steps,
-        "eval_solvable_layouts": int(solvable.sum()),
+        "eval_solvable_layouts": metrics.solvable_layouts,
         "eval_success_rate_solvable": solvable_rate,
     }
     work_ckpt = work / AGENT_FILE
@@ -230,7 +264,7 @@ def run_explore(
         overwrite=overwrite,
     )
     checkpoint = Path(out_dir) / AGENT_FILE
-    atomic_write_bytes(checkpoint, Path(work_ckpt).read_bytes())
+    atomic_write_bytes(checkpoint, work_ckpt.read_bytes())
     return ExploreResult(
         dataset_dir=Path(out_dir),
         checkpoint=checkpoint,
@@ -241,15 +275,9 @@ def run_explore(
         success_rate=success_rate,
         mean_steps=mean_steps,
         eval_layouts=eval_layouts,
-        solvable_layouts=int(solvable.sum()),
+        solvable_layouts=metrics.solvable_layouts,
         success_rate_solvable=solvable_rate,
     )
-
-
-def _solvable(seeds: np.ndarray, env_params: EnvParams) -> np.ndarray:
-    from mixreplay.env.oracle import plan_seeds
-
-    return np.array([p.solvable for p in plan_seeds(seeds, env_params)], bool)
 
 
 def _progress(enabled: bool, total: int):
@@ -320,7 +348,7 @@ def run(args: argparse.Namespace) -> int:
             overwrite=args.overwrite,
             progress=sys.stderr.isatty() or os.environ.get("MIXREPLAY_PROGRESS") == "1",
         )
-    except (ValueError, FileExistsError, RuntimeError) as e:
+    except (MixreplayError, ValueError, FileExistsError) as e:
         print(f"mixreplay explore: error: {e}", file=sys.stderr)
         return 2
     print(f"dataset: {res.dataset_dir}")
@@ -329,7 +357,7 @@ def run(args: argparse.Namespace) -> int:
           f"{res.transitions_collected} transitions collected")
     print(f"evaluation on {res.eval_layouts} fixed layouts: success {res.success_rate:.1f}%, "
           f"mean steps to goal {res.mean_steps:.2f}")
-    if res.success_rate_solvable is not None:
+    if math.isfinite(res.success_rate_solvable):
         print(f"  on the {res.solvable_layouts} solvable ones (oracle): success "
               f"{res.success_rate_solvable:.1f}%")
     return 0

@@ -19,11 +19,13 @@ import dataclasses
 import os
 import socket
 import tempfile
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from mixreplay.study.parallel import XLA_ONE_THREAD
+from mixreplay.fileio import atomic_write_bytes
+from mixreplay.study.backends import CellFn, OnMessage
+from mixreplay.study.parallel import XLA_ONE_THREAD, _fn_ref, _resolve
+from mixreplay.study.run_folder import RESULT_FILE, CellData, CellJob, StudyError
 
 RAY_MISSING = (
     "--backend ray needs Ray, which is not installed: pip install 'mixreplay[ray]' "
@@ -37,8 +39,6 @@ _PASSED_ENV = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TI
 
 def import_ray():
     """The `ray` module, or a StudyError that says how to install it."""
-    from mixreplay.study.runner import StudyError
-
     try:
         import ray
     except ImportError:
@@ -58,10 +58,9 @@ def worker_env() -> dict[str, str]:
     return env
 
 
-def _run_cell_task(fn_ref: tuple[str, str], job: Any, data: Any, queue: Any) -> tuple[Any, dict]:
+def _run_cell_task(fn_ref: tuple[str, str], job: CellJob, data: CellData, queue: Any
+                   ) -> tuple[dict[str, Any], dict[str, bytes]]:
     """Body of a cell's Ray task: train in a scratch folder, return (result, files)."""
-    from mixreplay.study.parallel import _resolve
-
     fn = _resolve(*fn_ref)
     pid = os.getpid()
 
@@ -83,8 +82,6 @@ def _run_cell_task(fn_ref: tuple[str, str], job: Any, data: Any, queue: Any) -> 
 
 def _store_cell_files(cell_dir: Path, files: dict[str, bytes], result_name: str) -> None:
     """Write a finished cell's files atomically, the result file last."""
-    from mixreplay.fileio import atomic_write_bytes
-
     for rel in sorted(files, key=lambda r: r == result_name):
         target = (cell_dir / rel).resolve()
         if cell_dir.resolve() not in target.parents:
@@ -108,6 +105,7 @@ class RayBackend:
     """Cells as Ray tasks on a cluster (`address`) or on a local Ray instance (None)."""
 
     name = "ray"
+    shares_data = True  # the datasets go into Ray's object store once
 
     def __init__(self, address: str | None = None, *, cpus_per_cell: float = 1.0,
                  max_retries: int = 3):
@@ -127,8 +125,6 @@ class RayBackend:
                 _probe(self.address)
                 ray.init(address=self.address, **kwargs)
             except (ConnectionError, OSError, RuntimeError, ValueError) as e:
-                from mixreplay.study.runner import StudyError
-
                 raise StudyError(
                     f"--address {self.address}: cannot connect to a Ray cluster there ({e}). "
                     "Start one with `ray start --head`, or omit --address for a local instance."
@@ -143,36 +139,24 @@ class RayBackend:
             ray.init(**kwargs)
         return True
 
-    def _cell_data(self, jobs: list[Any]) -> Any:
-        """The datasets and mixed buffers every cell reads, loaded once on the driver."""
-        from mixreplay.data.mixing import load_mixed
-        from mixreplay.study.config import StudyConfig
-        from mixreplay.study.runner import CellData, _load_ref, mixed_path
+    def map(self, fn: CellFn, jobs: list[CellJob], on_message: OnMessage | None = None, *,
+            data: CellData | None = None) -> list[dict[str, Any]]:
+        """[fn(job, report, data=data) for job in jobs] as Ray tasks; files land on this disk.
 
-        first = jobs[0]
-        demos = _load_ref(first.demos)
-        exploration = _load_ref(first.exploration)
-        data = CellData(demos=demos, exploration=exploration)
-        if StudyConfig.from_dict(first.config).batch_mixing == "none":
-            for p in sorted({j.p for j in jobs}):
-                data.mixed[p] = load_mixed(mixed_path(Path(first.run_dir), p), demos, exploration)
-        return data
-
-    def map(self, fn: Callable, jobs: list[Any],
-            on_message: Callable[[int, Any], None] | None = None) -> list[Any]:
-        """[fn(job, report, data=...) for job in jobs] as Ray tasks; files land on this disk."""
-        from mixreplay.study.parallel import _fn_ref
-        from mixreplay.study.runner import RESULT_FILE, StudyError
-
+        `data` (the datasets and mixed buffers the jobs read) goes into the object
+        store once.
+        """
         if not jobs:
             return []
+        if data is None:
+            raise StudyError("the Ray backend needs the cells' data in memory (map(data=...))")
         ray = self.ray
         started = self._init()
         try:
             from ray.util.queue import Empty, Queue
 
             queue = Queue(actor_options={"num_cpus": 0})
-            data_ref = ray.put(self._cell_data(jobs))
+            data_ref = ray.put(data)
             task = ray.remote(_run_cell_task).options(
                 num_cpus=self.cpus_per_cell,
                 max_retries=self.max_retries,

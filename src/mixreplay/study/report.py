@@ -1,7 +1,7 @@
 """`mixreplay report RUN_DIR`: figures, tables and the paper's claims, from saved results only.
 
 `write_report(run_dir)` reads `study.json`, `stages/*.json` and every finished cell's
-`result.json` (format: `study.runner`) and writes into `run_dir/report/`:
+`result.json` (format: `study.run_folder`) and writes into `run_dir/report/`:
 
 - `success.png`, `steps.png`, `success_solvable.png`, `steps_over_min.png`: the metric
   against training episodes, one line per p (mean over seeds), with a 95% bootstrap
@@ -36,12 +36,22 @@ claimed direction and the test is significant, except claim 1, a claim of simila
 
 from __future__ import annotations
 
-import json
 import math
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from mixreplay.errors import MixreplayError
+from mixreplay.fileio import atomic_write_bytes, read_json, write_csv, write_json
+from mixreplay.study.run_folder import (
+    STUDY_FILE,
+    StudyError,
+    load_results,
+    read_stage,
+    stage_path,
+)
 
 FINAL_WINDOW = 3
 """Checkpoints averaged for a seed's final value (the last 300 episodes by default)."""
@@ -59,12 +69,8 @@ METRICS = {
 }
 
 
-class ReportError(RuntimeError):
+class ReportError(MixreplayError, RuntimeError):
     """The run folder cannot be reported; the message says why."""
-
-
-def _read(path: Path) -> Any:
-    return json.loads(path.read_text())
 
 
 def bootstrap_ci(x: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
@@ -85,8 +91,6 @@ def bootstrap_ci(x: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
 
 def collect(run_dir: str | Path) -> dict[str, Any]:
     """Arrays of every metric: {p: {metric: (seeds, checkpoints)}}, plus config and episodes."""
-    from mixreplay.study.runner import StudyError, load_results
-
     run_dir = Path(run_dir)
     try:
         results = load_results(run_dir)
@@ -94,7 +98,7 @@ def collect(run_dir: str | Path) -> dict[str, Any]:
         raise ReportError(str(e)) from None
     if not results:
         raise ReportError(f"{run_dir}: no finished cell yet (cells/*/result.json)")
-    config = _read(run_dir / "study.json")["config"]
+    config = read_json(run_dir / STUDY_FILE, "study config", error=ReportError)["config"]
     episodes = [e["episode"] for e in results[0]["evaluation"]]
     by_p: dict[float, dict[str, Any]] = {}
     for r in results:
@@ -188,158 +192,195 @@ def _verdict(direction: bool | None, pvalue: float) -> tuple[bool, str]:
     return False, f"direction agrees, not significant (p = {pvalue:.3f} >= {ALPHA})"
 
 
-def check_claims(data: dict[str, Any]) -> list[dict[str, Any]]:
-    """The paper's four claims, each with test, numbers, verdict (see the module docstring)."""
-    by_p, episodes = data["by_p"], data["episodes"]
-    cfg = data["config"]
-    claims: list[dict[str, Any]] = []
-    have = set(by_p)
+@dataclass(frozen=True)
+class ClaimRecord:
+    """One of the paper's claims tested on the study's results (a row of claims.json)."""
 
-    def missing(title: str, need: list[float]) -> dict[str, Any]:
-        return {"claim": title, "holds": False, "verdict": "not testable",
-                "detail": f"needs ratios {need} in the sweep (have {sorted(have)})",
-                "test": "", "numbers": {}}
+    claim: str
+    """The claim, as the paper makes it."""
+    holds: bool
+    """True only if the effect has the claimed direction and the test is significant."""
+    verdict: str
+    """holds / does not hold / why it cannot be decided."""
+    test: str
+    """The test used."""
+    numbers: dict[str, Any]
+    """The figures the verdict rests on."""
+    detail: str
+    """The figures in words."""
 
-    # 1. similar success: equivalence (TOST) within +-SIMILAR_MARGIN points
+    def to_dict(self) -> dict[str, Any]:
+        """The claims.json entry."""
+        return asdict(self)
+
+
+def _not_testable(title: str, need: list[float], have: set[float]) -> ClaimRecord:
+    return ClaimRecord(title, False, "not testable", "", {},
+                       f"needs ratios {need} in the sweep (have {sorted(have)})")
+
+
+def _finite_mean(x: np.ndarray) -> float:
+    return float(np.nanmean(x)) if np.isfinite(x).any() else math.nan
+
+
+def claim_similar_success(data: dict[str, Any]) -> ClaimRecord:
+    """Claim 1: p=0 and p=1 reach similar success (TOST within +-SIMILAR_MARGIN points)."""
     title = "p=0 and p=1 reach similar success"
-    if {0.0, 1.0} <= have:
-        a, b = _final(by_p[0.0]["success_rate"]), _final(by_p[1.0]["success_rate"])
-        diff = _nanmean(b) - _nanmean(a)
-        p_low = _welch(b + SIMILAR_MARGIN, a, "greater")  # H0: diff <= -margin
-        p_high = _welch(b - SIMILAR_MARGIN, a, "less")  # H0: diff >= +margin
-        pv = max(p_low, p_high)
-        ok, verdict = _verdict(abs(diff) < SIMILAR_MARGIN, pv)
-        claims.append({
-            "claim": title, "holds": ok, "verdict": verdict,
-            "test": (f"equivalence test (TOST: two one-sided Welch t-tests) on final success "
-                     f"(mean of the last {FINAL_WINDOW} checkpoints per seed) with margin "
-                     f"+-{SIMILAR_MARGIN:g} points; similar = TOST p < {ALPHA}"),
-            "numbers": {"final_success_p0": _nanmean(a), "final_success_p1": _nanmean(b),
-                        "difference": diff, "p_value": pv,
-                        "welch_difference_p_value": _welch(a, b, "two-sided")},
-            "detail": (f"final success {_fmt(_nanmean(a))}% (p=0) vs {_fmt(_nanmean(b))}% "
-                       f"(p=1), difference {_fmt(diff)} points, TOST p = {_fmt(pv, 3)} "
-                       f"(Welch test of a difference: p = "
-                       f"{_fmt(_welch(a, b, 'two-sided'), 3)})"),
-        })
-    else:
-        claims.append(missing(title, [0.0, 1.0]))
+    by_p = data["by_p"]
+    if not {0.0, 1.0} <= set(by_p):
+        return _not_testable(title, [0.0, 1.0], set(by_p))
+    a, b = _final(by_p[0.0]["success_rate"]), _final(by_p[1.0]["success_rate"])
+    diff = _nanmean(b) - _nanmean(a)
+    p_low = _welch(b + SIMILAR_MARGIN, a, "greater")  # H0: diff <= -margin
+    p_high = _welch(b - SIMILAR_MARGIN, a, "less")  # H0: diff >= +margin
+    p_value = max(p_low, p_high)
+    holds, verdict = _verdict(abs(diff) < SIMILAR_MARGIN, p_value)
+    return ClaimRecord(
+        title, holds, verdict,
+        test=(f"equivalence test (TOST: two one-sided Welch t-tests) on final success "
+              f"(mean of the last {FINAL_WINDOW} checkpoints per seed) with margin "
+              f"+-{SIMILAR_MARGIN:g} points; similar = TOST p < {ALPHA}"),
+        numbers={"final_success_p0": _nanmean(a), "final_success_p1": _nanmean(b),
+                 "difference": diff, "p_value": p_value,
+                 "welch_difference_p_value": _welch(a, b, "two-sided")},
+        detail=(f"final success {_fmt(_nanmean(a))}% (p=0) vs {_fmt(_nanmean(b))}% "
+                f"(p=1), difference {_fmt(diff)} points, TOST p = {_fmt(p_value, 3)} "
+                f"(Welch test of a difference: p = "
+                f"{_fmt(_welch(a, b, 'two-sided'), 3)})"),
+    )
 
-    # 2. p=1 converges faster
+
+def _episodes_to_threshold(curves: np.ndarray, episodes: np.ndarray, threshold: float,
+                           never: float) -> np.ndarray:
+    """Per seed: the first checkpoint episode with success >= threshold (else `never`)."""
+    out = []
+    for row in curves:
+        hit = np.flatnonzero(row >= threshold)
+        out.append(float(episodes[hit[0]]) if hit.size else never)
+    return np.asarray(out)
+
+
+def claim_faster_convergence(data: dict[str, Any]) -> ClaimRecord:
+    """Claim 2: p=1 reaches the success threshold in fewer episodes (Mann-Whitney U)."""
     title = "p=1 converges faster"
-    if {0.0, 1.0} <= have:
-        s0, s1 = by_p[0.0]["success_rate"], by_p[1.0]["success_rate"]
-        level = min(_nanmean(_final(s0)), _nanmean(_final(s1)))
-        threshold = cfg.get("success_fraction", 0.8) * level
-        never = float(episodes[-1] + cfg["checkpoint_every"])
-
-        def to_threshold(a: np.ndarray) -> np.ndarray:
-            out = []
-            for row in a:
-                hit = np.flatnonzero(row >= threshold)
-                out.append(float(episodes[hit[0]]) if hit.size else never)
-            return np.asarray(out)
-
-        e0, e1 = to_threshold(s0), to_threshold(s1)
-        if not threshold > 0:
-            pv, direction = math.nan, None
-        else:
-            from scipy.stats import mannwhitneyu
-
-            direction = bool(e1.mean() < e0.mean())
-            pv = (float(mannwhitneyu(e1, e0, alternative="less").pvalue)
-                  if len(e0) >= 2 and len(e1) >= 2 and np.ptp(np.r_[e0, e1]) > 0 else
-                  (1.0 if len(e0) >= 2 and len(e1) >= 2 else math.nan))
-        ok, verdict = _verdict(direction, pv)
-        if direction is None:
-            verdict = "not testable (no learning: final success is 0 for p=0 or p=1)"
-        auc0 = float(_nanmean(_auc(s0, episodes)))
-        auc1 = float(_nanmean(_auc(s1, episodes)))
-        claims.append({
-            "claim": title, "holds": ok, "verdict": verdict,
-            "test": (f"episodes until success first reaches {cfg.get('success_fraction', 0.8)}"
-                     f" x the lower final success of p=0 and p=1 ({_fmt(threshold)}%), per "
-                     f"seed (never = {int(never)}); one-sided Mann-Whitney U"),
-            "numbers": {"threshold": threshold, "episodes_p0": e0.tolist(),
-                        "episodes_p1": e1.tolist(), "p_value": pv,
-                        "success_auc_p0": auc0, "success_auc_p1": auc1},
-            "detail": (f"mean episodes to {_fmt(threshold)}%: {_fmt(e0.mean(), 0)} (p=0) vs "
-                       f"{_fmt(e1.mean(), 0)} (p=1), U-test p = {_fmt(pv, 3)}; success AUC "
-                       f"{_fmt(auc0)} vs {_fmt(auc1)}"),
-        })
+    by_p, episodes, cfg = data["by_p"], data["episodes"], data["config"]
+    if not {0.0, 1.0} <= set(by_p):
+        return _not_testable(title, [0.0, 1.0], set(by_p))
+    s0, s1 = by_p[0.0]["success_rate"], by_p[1.0]["success_rate"]
+    level = min(_nanmean(_final(s0)), _nanmean(_final(s1)))
+    threshold = cfg.get("success_fraction", 0.8) * level
+    never = float(episodes[-1] + cfg["checkpoint_every"])
+    e0 = _episodes_to_threshold(s0, episodes, threshold, never)
+    e1 = _episodes_to_threshold(s1, episodes, threshold, never)
+    if not threshold > 0:
+        p_value, direction = math.nan, None
     else:
-        claims.append(missing(title, [0.0, 1.0]))
+        from scipy.stats import mannwhitneyu
 
-    # 3. p=1 takes fewer steps
+        direction = bool(e1.mean() < e0.mean())
+        enough = len(e0) >= 2 and len(e1) >= 2
+        if enough and np.ptp(np.r_[e0, e1]) > 0:
+            p_value = float(mannwhitneyu(e1, e0, alternative="less").pvalue)
+        else:
+            p_value = 1.0 if enough else math.nan
+    holds, verdict = _verdict(direction, p_value)
+    if direction is None:
+        verdict = "not testable (no learning: final success is 0 for p=0 or p=1)"
+    auc0 = float(_nanmean(_auc(s0, episodes)))
+    auc1 = float(_nanmean(_auc(s1, episodes)))
+    return ClaimRecord(
+        title, holds, verdict,
+        test=(f"episodes until success first reaches {cfg.get('success_fraction', 0.8)}"
+              f" x the lower final success of p=0 and p=1 ({_fmt(threshold)}%), per "
+              f"seed (never = {int(never)}); one-sided Mann-Whitney U"),
+        numbers={"threshold": threshold, "episodes_p0": e0.tolist(),
+                 "episodes_p1": e1.tolist(), "p_value": p_value,
+                 "success_auc_p0": auc0, "success_auc_p1": auc1},
+        detail=(f"mean episodes to {_fmt(threshold)}%: {_fmt(e0.mean(), 0)} (p=0) vs "
+                f"{_fmt(e1.mean(), 0)} (p=1), U-test p = {_fmt(p_value, 3)}; success AUC "
+                f"{_fmt(auc0)} vs {_fmt(auc1)}"),
+    )
+
+
+def claim_fewer_steps(data: dict[str, Any]) -> ClaimRecord:
+    """Claim 3: p=1 takes fewer steps to the goal (one-sided Welch t-test)."""
     title = "p=1 takes fewer steps"
-    if {0.0, 1.0} <= have:
-        a, b = _final(by_p[0.0]["mean_steps"]), _final(by_p[1.0]["mean_steps"])
-        ma = float(np.nanmean(a)) if np.isfinite(a).any() else math.nan
-        mb = float(np.nanmean(b)) if np.isfinite(b).any() else math.nan
-        if np.isfinite(a).any() and np.isfinite(b).any():
-            direction = bool(np.nanmean(b) < np.nanmean(a))
-        else:
-            direction = None
-        pv = _welch(b, a, "less")
-        ok, verdict = _verdict(direction, pv)
-        r0 = _nanmean(_final(by_p[0.0]["steps_over_min"]))
-        r1 = _nanmean(_final(by_p[1.0]["steps_over_min"]))
-        claims.append({
-            "claim": title, "holds": ok, "verdict": verdict,
-            "test": (f"one-sided Welch t-test on final mean steps over successes (last "
-                     f"{FINAL_WINDOW} checkpoints per seed)"),
-            "numbers": {"final_steps_p0": ma, "final_steps_p1": mb,
-                        "p_value": pv, "steps_over_min_p0": r0, "steps_over_min_p1": r1},
-            "detail": (f"final mean steps {_fmt(ma)} (p=0) vs {_fmt(mb)} (p=1), Welch p = "
-                       f"{_fmt(pv, 3)}; steps / oracle bound {_fmt(r0, 2)} vs "
-                       f"{_fmt(r1, 2)}"),
-        })
+    by_p = data["by_p"]
+    if not {0.0, 1.0} <= set(by_p):
+        return _not_testable(title, [0.0, 1.0], set(by_p))
+    a, b = _final(by_p[0.0]["mean_steps"]), _final(by_p[1.0]["mean_steps"])
+    steps_p0, steps_p1 = _finite_mean(a), _finite_mean(b)
+    if np.isfinite(a).any() and np.isfinite(b).any():
+        direction = bool(np.nanmean(b) < np.nanmean(a))
     else:
-        claims.append(missing(title, [0.0, 1.0]))
+        direction = None
+    p_value = _welch(b, a, "less")
+    holds, verdict = _verdict(direction, p_value)
+    ratio_p0 = _nanmean(_final(by_p[0.0]["steps_over_min"]))
+    ratio_p1 = _nanmean(_final(by_p[1.0]["steps_over_min"]))
+    return ClaimRecord(
+        title, holds, verdict,
+        test=(f"one-sided Welch t-test on final mean steps over successes (last "
+              f"{FINAL_WINDOW} checkpoints per seed)"),
+        numbers={"final_steps_p0": steps_p0, "final_steps_p1": steps_p1,
+                 "p_value": p_value, "steps_over_min_p0": ratio_p0,
+                 "steps_over_min_p1": ratio_p1},
+        detail=(f"final mean steps {_fmt(steps_p0)} (p=0) vs {_fmt(steps_p1)} (p=1), Welch p = "
+                f"{_fmt(p_value, 3)}; steps / oracle bound {_fmt(ratio_p0, 2)} vs "
+                f"{_fmt(ratio_p1, 2)}"),
+    )
 
-    # 4. p=0.5 most volatile and worst
+
+def claim_half_most_volatile(data: dict[str, Any]) -> ClaimRecord:
+    """Claim 4: p=0.5 is the most volatile and the worst of the swept ratios."""
     title = "p=0.5 is the most volatile and the worst"
-    if {0.0, 0.5, 1.0} <= have:
-        vol = {p: _volatility(d["success_rate"]) for p, d in by_p.items()}
-        auc = {p: _auc(d["success_rate"], episodes) for p, d in by_p.items()}
-        steps = {p: _final(d["mean_steps"]) for p, d in by_p.items()}
+    by_p, episodes = data["by_p"], data["episodes"]
+    if not {0.0, 0.5, 1.0} <= set(by_p):
+        return _not_testable(title, [0.0, 0.5, 1.0], set(by_p))
+    vol = {p: _volatility(d["success_rate"]) for p, d in by_p.items()}
+    auc = {p: _auc(d["success_rate"], episodes) for p, d in by_p.items()}
+    steps = {p: _final(d["mean_steps"]) for p, d in by_p.items()}
+    mean = _finite_mean
+    most_volatile = max(vol, key=lambda p: mean(vol[p]))
+    worst_auc = min(auc, key=lambda p: mean(auc[p]))
+    finite_steps = {p: mean(v) for p, v in steps.items() if math.isfinite(mean(v))}
+    worst_steps = max(finite_steps, key=finite_steps.get) if finite_steps else None
+    direction = most_volatile == 0.5 and worst_auc == 0.5 and worst_steps == 0.5
+    p_values = {
+        "volatility_vs_p0": _welch(vol[0.0], vol[0.5], "less"),
+        "volatility_vs_p1": _welch(vol[1.0], vol[0.5], "less"),
+        "success_auc_vs_p0": _welch(auc[0.5], auc[0.0], "less"),
+        "success_auc_vs_p1": _welch(auc[0.5], auc[1.0], "less"),
+    }
+    largest_p = (max(p_values.values()) if all(math.isfinite(v) for v in p_values.values())
+                 else math.nan)
+    holds, verdict = _verdict(direction, largest_p)
+    return ClaimRecord(
+        title, holds, verdict,
+        test=("volatility = mean |change| of success between consecutive checkpoints "
+              "(second half of training); "
+              "p=0.5 must rank most volatile, lowest success AUC and highest final "
+              "steps of all ratios, and one-sided Welch t-tests vs p=0 and p=1 on "
+              "volatility and success AUC must all be significant"),
+        numbers={"volatility": {str(p): mean(v) for p, v in vol.items()},
+                 "success_auc": {str(p): mean(v) for p, v in auc.items()},
+                 "final_steps": {str(p): mean(v) for p, v in steps.items()},
+                 "p_values": p_values},
+        detail=(f"most volatile p={most_volatile}, lowest success AUC p={worst_auc}, "
+                f"most steps p={worst_steps}; volatility "
+                + ", ".join(f"p={p}: {_fmt(mean(v))}" for p, v in vol.items())
+                + "; largest test p-value " + _fmt(largest_p, 3)),
+    )
 
-        def m(x):
-            return float(np.nanmean(x)) if np.isfinite(x).any() else math.nan
 
-        most_volatile = max(vol, key=lambda p: m(vol[p]))
-        worst_auc = min(auc, key=lambda p: m(auc[p]))
-        finite_steps = {p: m(v) for p, v in steps.items() if math.isfinite(m(v))}
-        worst_steps = max(finite_steps, key=finite_steps.get) if finite_steps else None
-        direction = most_volatile == 0.5 and worst_auc == 0.5 and worst_steps == 0.5
-        pvals = {
-            "volatility_vs_p0": _welch(vol[0.0], vol[0.5], "less"),
-            "volatility_vs_p1": _welch(vol[1.0], vol[0.5], "less"),
-            "success_auc_vs_p0": _welch(auc[0.5], auc[0.0], "less"),
-            "success_auc_vs_p1": _welch(auc[0.5], auc[1.0], "less"),
-        }
-        worst_p = max(pvals.values()) if all(math.isfinite(v) for v in pvals.values()) \
-            else math.nan
-        ok, verdict = _verdict(direction, worst_p)
-        claims.append({
-            "claim": title, "holds": ok, "verdict": verdict,
-            "test": ("volatility = mean |change| of success between consecutive checkpoints "
-                     "(second half of training); "
-                     "p=0.5 must rank most volatile, lowest success AUC and highest final "
-                     "steps of all ratios, and one-sided Welch t-tests vs p=0 and p=1 on "
-                     "volatility and success AUC must all be significant"),
-            "numbers": {"volatility": {str(p): m(v) for p, v in vol.items()},
-                        "success_auc": {str(p): m(v) for p, v in auc.items()},
-                        "final_steps": {str(p): m(v) for p, v in steps.items()},
-                        "p_values": pvals},
-            "detail": (f"most volatile p={most_volatile}, lowest success AUC p={worst_auc}, "
-                       f"most steps p={worst_steps}; volatility "
-                       + ", ".join(f"p={p}: {_fmt(m(v))}" for p, v in vol.items())
-                       + "; largest test p-value " + _fmt(worst_p, 3)),
-        })
-    else:
-        claims.append(missing(title, [0.0, 0.5, 1.0]))
-    return claims
+CLAIMS = (claim_similar_success, claim_faster_convergence, claim_fewer_steps,
+          claim_half_most_volatile)
+"""The paper's four claims, in the order of the module docstring."""
+
+
+def check_claims(data: dict[str, Any]) -> list[ClaimRecord]:
+    """The paper's four claims, each with test, numbers, verdict (see the module docstring)."""
+    return [claim(data) for claim in CLAIMS]
 
 
 def plot_metric(data: dict[str, Any], metric: str, path: Path) -> Path:
@@ -404,27 +445,22 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
 
 def write_report(run_dir: str | Path) -> Path:
     """Write run_dir/report/ (figures, table.csv/.md, claims.json, report.md); returns report.md."""
-    from mixreplay.study.runner import write_csv_atomic, write_json
-
     run_dir = Path(run_dir)
     data = collect(run_dir)
     out = run_dir / "report"
     out.mkdir(parents=True, exist_ok=True)
     figures = {m: plot_metric(data, m, out / fname) for m, (_, fname) in METRICS.items()}
     rows = summary_table(data)
-    write_csv_atomic(out / "table.csv", rows)
+    write_csv(out / "table.csv", rows)
     table_md = markdown_table(rows)
-    from mixreplay.fileio import atomic_write_bytes
-
     atomic_write_bytes(out / "table.md", table_md.encode())
     claims = check_claims(data)
-    write_json(out / "claims.json", claims)
+    write_json(out / "claims.json", [c.to_dict() for c in claims])
 
     cfg = data["config"]
     expected = len(cfg["ratios"]) * cfg["seeds"]
-    stages = {n: _read(run_dir / "stages" / f"{n}.json")
-              for n in ("demos", "exploration", "eval_layouts")
-              if (run_dir / "stages" / f"{n}.json").exists()}
+    stages = {n: read_stage(run_dir, n) for n in ("demos", "exploration", "eval_layouts")
+              if stage_path(run_dir, n).exists()}
     lines = ["# Demonstration-ratio study", ""]
     lines.append(f"Run folder `{run_dir}`; {len(data['results'])} of {expected} cells finished.")
     lines.append("")
@@ -457,9 +493,9 @@ def write_report(run_dir: str | Path) -> Path:
               "## The paper's claims", "",
               "| claim | verdict | numbers | test |", "|---|---|---|---|"]
     for c in claims:
-        note = "" if c["verdict"] in ("holds", "does not hold") else f" ({c['verdict']})"
-        lines.append(f"| {c['claim']} | **{'HOLDS' if c['holds'] else 'does not hold'}**"
-                     f"{note} | {c['detail']} | {c['test']} |")
+        note = "" if c.verdict in ("holds", "does not hold") else f" ({c.verdict})"
+        lines.append(f"| {c.claim} | **{'HOLDS' if c.holds else 'does not hold'}**"
+                     f"{note} | {c.detail} | {c.test} |")
     lines.append("")
     atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
     return out / "report.md"

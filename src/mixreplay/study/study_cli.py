@@ -16,6 +16,7 @@ import sys
 
 from mixreplay.config import ConfigError, cli_overrides
 from mixreplay.config import add_arguments as add_config_arguments
+from mixreplay.errors import MixreplayError
 from mixreplay.study.config import PRESETS, StudyConfig, load_study_config
 
 
@@ -36,7 +37,7 @@ def add_arguments_study(parser: argparse.ArgumentParser) -> None:
 
 def run_study_cmd(args: argparse.Namespace) -> int:
     """Build the config (refusing bad values before anything runs), then run the study."""
-    from mixreplay.study.runner import StudyError, run_study
+    from mixreplay.study.runner import run_study
 
     try:
         cfg = load_study_config(args.preset, args.config, cli_overrides(args, StudyConfig))
@@ -45,18 +46,9 @@ def run_study_cmd(args: argparse.Namespace) -> int:
         return 2
     try:
         out = run_study(cfg, args.out, make_report=not args.no_report)
-    except StudyError as e:
+    except MixreplayError as e:  # study, dataset, mixing and checkpoint errors name their file
         print(f"mixreplay study: error: {e}", file=sys.stderr)
         return 1
-    except Exception as e:  # dataset, mixing and checkpoint errors name their file
-        from mixreplay.agent.checkpoint import CheckpointError
-        from mixreplay.data.datasets import DatasetError
-        from mixreplay.data.mixing import MixingError
-
-        if isinstance(e, DatasetError | MixingError | CheckpointError):
-            print(f"mixreplay study: error: {e}", file=sys.stderr)
-            return 1
-        raise
     print(f"study finished: {out}")
     if not args.no_report:
         print(f"report: {out / 'report' / 'report.md'}")

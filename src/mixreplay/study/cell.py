@@ -1,0 +1,275 @@
+"""One (p, seed) cell of the study: trained, checkpointed and evaluated, resumably.
+
+`train_cell(job, report=None, *, data=None)` is the unit a backend distributes (in
+any process). `data` (a `CellData`) may hand it the source datasets already in
+memory (a Ray object store, say); otherwise it loads them from disk. The cell's
+files are those of `study.run_folder`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mixreplay.fileio import read_json, write_csv, write_json
+from mixreplay.study.config import StudyConfig
+from mixreplay.study.metrics import eval_metrics
+from mixreplay.study.run_folder import (
+    CELL_FILE,
+    EVALUATION_CSV,
+    RESULT_FILE,
+    TIMING_FILE,
+    TRAIN_STATE_FILE,
+    TRAINING_CSV,
+    CellData,
+    CellJob,
+    DatasetRef,
+    StudyError,
+    cell_finished,
+    checkpoint_name,
+    chunk_path,
+    mixed_path,
+    read_result,
+)
+
+Report = Callable[[dict[str, Any]], None]
+"""Receives a cell's progress messages: {cell, episode, episodes, phase[, success_rate]}."""
+
+
+def load_source(ref: DatasetRef) -> Any:
+    """The transitions of a dataset, refusing if its content changed since the study began."""
+    from mixreplay.data.datasets import DatasetError, load_transitions
+    from mixreplay.data.mixing import transitions_digest
+
+    try:
+        transitions, _ = load_transitions(ref.dataset_id, data_dir=ref.data_dir)
+    except DatasetError as e:
+        raise StudyError(str(e)) from None
+    if transitions_digest(transitions) != ref.digest:
+        raise StudyError(
+            f"dataset {ref.dataset_id!r} in {ref.data_dir}: its content changed since the "
+            "study started; start a new run folder (or restore the dataset)"
+        )
+    return transitions
+
+
+@dataclass
+class _Cell:
+    """What the steps of one cell's training share."""
+
+    job: CellJob
+    cfg: StudyConfig
+    env_params: Any  # EnvParams
+    learner_cfg: Any  # LearnerConfig
+    report: Report
+
+    @property
+    def dir(self) -> Path:
+        return self.job.cell_dir
+
+    def tell(self, episode: int, phase: str, **extra: Any) -> None:
+        self.report({"cell": self.job.name, "episode": episode,
+                     "episodes": self.cfg.episodes, "phase": phase, **extra})
+
+
+def train_cell(job: CellJob, report: Report | None = None, *,
+               data: CellData | None = None) -> dict[str, Any]:
+    """Train, checkpoint and evaluate one cell; resume from its last chunk; return result.json.
+
+    Deterministic: the same job gives the same result whether run in one go or
+    resumed after a kill at any point.
+    """
+    from mixreplay.env.core import EnvParams
+
+    send = report or (lambda msg: None)
+    if cell_finished(job):
+        result = read_result(job.cell_dir)
+        send({"cell": job.name, "episode": result["episodes"], "episodes": result["episodes"],
+              "phase": "done"})
+        return result
+    started = time.time()
+    cfg = StudyConfig.from_dict(job.config)
+    cell = _Cell(job, cfg, EnvParams(), cfg.learner_config(), send)
+    _prepare_folder(cell)
+    buffer, demo_buffer, mixed_fraction = _buffers(cell, data)
+    state = _resume(cell, _initial_state(cell, buffer, demo_buffer))
+    _train_chunks(cell, state)
+    result = finish_cell(job, cfg, mixed_fraction)
+    write_json(cell.dir / TIMING_FILE, {"wall_seconds_last_session": time.time() - started})
+    (cell.dir / TRAIN_STATE_FILE).unlink(missing_ok=True)
+    cell.tell(cfg.episodes, "done")
+    return result
+
+
+def _prepare_folder(cell: _Cell) -> None:
+    (cell.dir / "chunks").mkdir(parents=True, exist_ok=True)
+    (cell.dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+    write_json(cell.dir / CELL_FILE, {"fingerprint": cell.job.fingerprint()})
+
+
+def _buffers(cell: _Cell, data: CellData | None) -> tuple[Any, Any, float | None]:
+    """(replay buffer, demonstration buffer or None, realised demo fraction or None)."""
+    from mixreplay.data.mixing import load_mixed
+    from mixreplay.data.replay import buffer_from_transitions
+
+    job, cfg = cell.job, cell.cfg
+    demos = data.demos if data is not None else load_source(job.demos)
+    exploration = data.exploration if data is not None else load_source(job.exploration)
+    if cfg.batch_mixing != "none":
+        return buffer_from_transitions(exploration), buffer_from_transitions(demos), None
+    mixed = (data.mixed.get(job.p) if data is not None else None) or load_mixed(
+        mixed_path(job.run_dir, job.p), demos, exploration
+    )
+    # Online cells append what they collect to the mixed buffer: room for all of it.
+    room = cfg.episodes * cell.env_params.max_steps if cfg.mode == "online" else 0
+    buffer = buffer_from_transitions(mixed.transitions, mixed.transitions.size + room)
+    return buffer, None, mixed.demo_fraction
+
+
+def _initial_state(cell: _Cell, buffer: Any, demo_buffer: Any) -> Any:
+    import jax
+
+    from mixreplay.study.train import TrainConfig, init_train
+
+    cfg = cell.cfg
+    train_cfg = TrainConfig(
+        episodes=cfg.episodes,
+        updates_per_episode=cfg.updates_per_episode,
+        mode=cfg.mode,
+        batch_mixing=cfg.batch_mixing,
+        checkpoint_every=cfg.checkpoint_every,
+        buffer_capacity=buffer.capacity,
+    )
+    # Seed s gives the same initial networks at every ratio (common random numbers).
+    key = jax.random.fold_in(jax.random.PRNGKey(cell.job.seed), 1)
+    return init_train(key, train_cfg, cell.learner_cfg, cell.env_params, buffer, demo_buffer,
+                      cell.job.p)
+
+
+def _saved_part(cell: _Cell, state: Any) -> Any:
+    """The part of the state saved after each chunk: fixed buffers never change, so
+    they stay out of it."""
+    if cell.cfg.mode == "fixed":
+        return state.replace(buffer=None, demo_buffer=None)
+    return state
+
+
+def _resume(cell: _Cell, state: Any) -> Any:
+    """The state after the last finished chunk (the initial one if none)."""
+    from mixreplay.study.train import load_train_state
+
+    path = cell.dir / TRAIN_STATE_FILE
+    if path.exists():
+        restored = load_train_state(path, _saved_part(cell, state))
+        if cell.cfg.mode == "fixed":
+            restored = restored.replace(buffer=state.buffer, demo_buffer=state.demo_buffer)
+        state = restored
+    episodes_done = int(state.episode)
+    every = cell.cfg.checkpoint_every
+    for episode in range(every, episodes_done + 1, every):
+        if not chunk_path(cell.dir, episode).exists():
+            raise StudyError(f"{cell.dir}: chunk {chunk_path(cell.dir, episode).name} missing "
+                             "below the saved training state; delete the cell folder to "
+                             "recompute it")
+    cell.tell(episodes_done, "train")
+    return state
+
+
+def _train_chunks(cell: _Cell, state: Any) -> Any:
+    from mixreplay.study.chunks import run_chunks
+    from mixreplay.study.train import save_train_state, train_episodes
+
+    cfg = cell.cfg
+    eval_layouts = _EvalLayouts.of(cell.job)
+    metrics_of_last: dict[str, Any] = {}
+
+    def write(state: Any, log: Any) -> None:
+        metrics_of_last.update(_write_chunk(cell, state, log, eval_layouts))
+
+    return run_chunks(
+        state,
+        finished=lambda s: int(s.episode) >= cfg.episodes,
+        run_chunk=lambda s: train_episodes(s, cfg.checkpoint_every),
+        write_chunk=write,
+        commit=lambda s, _: save_train_state(cell.dir / TRAIN_STATE_FILE, _saved_part(cell, s)),
+        progress=lambda s, _: cell.tell(int(s.episode), "train",
+                                        success_rate=metrics_of_last["success_rate"]),
+    )
+
+
+@dataclass(frozen=True)
+class _EvalLayouts:
+    """The fixed evaluation layouts and the oracle's verdicts, as arrays."""
+
+    seeds: np.ndarray
+    solvable: np.ndarray
+    min_steps: np.ndarray
+
+    @classmethod
+    def of(cls, job: CellJob) -> _EvalLayouts:
+        return cls(np.asarray(job.eval_seeds, np.int32), np.asarray(job.eval_solvable, bool),
+                   np.asarray(job.eval_min_steps, np.int64))
+
+
+def _write_chunk(cell: _Cell, state: Any, log: Any, layouts: _EvalLayouts) -> dict[str, Any]:
+    """Checkpoint and evaluate the state after a chunk; write the chunk record; its metrics."""
+    from mixreplay.agent.checkpoint import save_checkpoint
+    from mixreplay.study.evaluate import evaluate
+
+    job = cell.job
+    episode = int(state.episode)
+    checkpoint = checkpoint_name(episode)
+    params = {"actor": state.learner.actor_params, "critic": state.learner.critic_params}
+    digest = save_checkpoint(cell.dir / checkpoint, params, {
+        "p": job.p, "seed": job.seed, "episode": episode, "updates": int(state.updates),
+        "learner": cell.learner_cfg.to_dict(),
+    })
+    evaluation = evaluate(state.learner.actor_params, layouts.seeds, cell.env_params,
+                          cell.learner_cfg)
+    success = np.asarray(evaluation.success, bool)
+    steps = np.asarray(evaluation.steps, np.int64)
+    metrics = eval_metrics(success, steps, layouts.solvable, layouts.min_steps).to_dict()
+    write_json(chunk_path(cell.dir, episode), {
+        "episode": episode, "checkpoint": checkpoint, "checkpoint_sha256": digest,
+        "updates": int(state.updates), "eval": metrics,
+        "eval_layouts": {"success": success.tolist(), "steps": steps.tolist()},
+        "train_log": {k: np.asarray(v).tolist() for k, v in log._asdict().items()},
+    })
+    return metrics
+
+
+def finish_cell(job: CellJob, cfg: StudyConfig, mixed_fraction: float | None) -> dict[str, Any]:
+    """Gather the chunks into training.csv, evaluation.csv and (last) result.json."""
+    chunks = [read_json(chunk_path(job.cell_dir, ep), "chunk", error=StudyError)
+              for ep in cfg.checkpoint_episodes()]
+    evaluation = [{"episode": c["episode"], "checkpoint": c["checkpoint"],
+                   "checkpoint_sha256": c["checkpoint_sha256"], "updates": c["updates"],
+                   **c["eval"]} for c in chunks]
+    train_rows = [row for c in chunks for row in _training_rows(c)]
+    demo_fractions = [r["demo_fraction"] for r in train_rows if r["demo_fraction"] is not None]
+    write_csv(job.cell_dir / TRAINING_CSV, train_rows)
+    write_csv(job.cell_dir / EVALUATION_CSV,
+              [{"p": job.p, "seed": job.seed, **e} for e in evaluation])
+    result = {
+        "cell": job.name, "p": job.p, "seed": job.seed, "fingerprint": job.fingerprint(),
+        "episodes": cfg.episodes, "eval_layouts": len(job.eval_seeds),
+        "mixed_demo_fraction": mixed_fraction,
+        "train_demo_fraction": float(np.mean(demo_fractions)) if demo_fractions else None,
+        "train_success_last_100": float(np.mean([r["success"] for r in train_rows[-100:]])),
+        "evaluation": evaluation,
+    }
+    write_json(job.cell_dir / RESULT_FILE, result)
+    return read_result(job.cell_dir)
+
+
+def _training_rows(chunk: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per episode of a chunk's training log."""
+    log = chunk["train_log"]
+    n = len(log["episode_return"])
+    first = chunk["episode"] - n + 1
+    return [{"episode": first + i, **{k: log[k][i] for k in log}} for i in range(n)]

@@ -1,0 +1,216 @@
+"""The study's run folder: its layout, file names, records, and reading its results.
+
+The leaf of `mixreplay.study`: every other study module reads and writes the run
+folder through these names; this module imports none of them.
+
+Layout (everything is JSON, CSV, safetensors or flax msgpack, all written
+atomically through `mixreplay.fileio`, nothing pickled):
+
+    study.json                 the StudyConfig (to_dict), package version
+    timing.json                wall-clock seconds of each `mixreplay study` session
+    stages/exploration.json    dataset id, data_dir, digest, settings of the stage
+    stages/demos.json          same for the demonstrations
+    stages/eval_layouts.json   evaluation layout seeds and the oracle's verdict per seed:
+                               solvable, shortest path length, min_steps
+    datasets/                  Minari datasets the study made (scripted demos, exploration)
+    work/exploration/          resumable state of the self-exploration stage
+    mixed/p0.2500.safetensors  slot -> (source, index) map of the mixed buffer (see
+    mixed/p0.2500.json         data.mixing) and its manifest
+    cells/p0.2500_s0/          one folder per cell:
+        cell.json              the cell's fingerprint (settings deciding its result)
+        checkpoints/ep000100.msgpack   actor and critic parameters (agent.checkpoint)
+        chunks/ep000100.json   per chunk of checkpoint_every episodes: the training log
+                               of its episodes and the evaluation of its checkpoint
+        train_state.msgpack    the TrainState after the last finished chunk (resume);
+                               removed once the cell is finished
+        training.csv           one row per training episode
+        evaluation.csv         one row per checkpoint
+        result.json            written last: the cell is finished (see below)
+        timing.json            wall-clock seconds (kept out of result.json so resumed
+                               and uninterrupted runs give identical results)
+    report/                    report.md, figures and tables (study.report)
+
+`result.json`: {"cell", "p", "seed", "fingerprint" (the settings that decide the
+result), "episodes", "mixed_demo_fraction", "train_demo_fraction",
+"train_success_last_100", "evaluation": [one dict per checkpoint: episode,
+checkpoint, checkpoint_sha256, updates, and the metrics of `study.metrics`], "eval_layouts": n}.
+A metric with no value (e.g. mean steps when no layout was solved) is null.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mixreplay.errors import MixreplayError
+from mixreplay.fileio import read_json, to_json_safe
+from mixreplay.study.config import SWEEP_FIELDS, StudyConfig
+
+STUDY_FILE = "study.json"
+TIMING_FILE = "timing.json"
+RESULT_FILE = "result.json"
+CELL_FILE = "cell.json"
+TRAIN_STATE_FILE = "train_state.msgpack"
+TRAINING_CSV = "training.csv"
+EVALUATION_CSV = "evaluation.csv"
+STAGE_NAMES = ("exploration", "demos", "eval_layouts")
+
+
+class StudyError(MixreplayError, RuntimeError):
+    """The study cannot go on as asked; the message says why and what to do."""
+
+
+# ----------------------------------------------------------------------------- paths
+
+
+def cell_name(p: float, seed: int) -> str:
+    """Folder name of a cell, e.g. p0.2500_s3."""
+    return f"p{p:.4f}_s{seed}"
+
+
+def cell_path(out: str | Path, p: float, seed: int) -> Path:
+    """The folder of cell (p, seed)."""
+    return Path(out) / "cells" / cell_name(p, seed)
+
+
+def mixed_path(out: str | Path, p: float) -> Path:
+    """Slot map of the mixed buffer of ratio p (its manifest: the same name, .json)."""
+    return Path(out) / "mixed" / f"p{p:.4f}.safetensors"
+
+
+def stage_path(out: str | Path, name: str) -> Path:
+    """The record of stage `name` (one of STAGE_NAMES)."""
+    return Path(out) / "stages" / f"{name}.json"
+
+
+def chunk_path(cell_dir: Path, episode: int) -> Path:
+    """The record of the chunk that ends at `episode`."""
+    return cell_dir / "chunks" / f"ep{episode:06d}.json"
+
+
+def checkpoint_name(episode: int) -> str:
+    """The checkpoint of `episode`, relative to its cell folder."""
+    return f"checkpoints/ep{episode:06d}.msgpack"
+
+
+# ----------------------------------------------------------------------------- records
+
+
+@dataclass(frozen=True)
+class DatasetRef:
+    """A Minari dataset the study reads: its id, folder and content digest."""
+
+    dataset_id: str
+    data_dir: str | None
+    digest: str
+
+
+@dataclass(frozen=True)
+class CellJob:
+    """Everything one (p, seed) cell needs, as plain picklable data."""
+
+    run_dir: str
+    p: float
+    seed: int
+    config: dict[str, Any]
+    """StudyConfig.to_dict() of the study."""
+    demos: DatasetRef
+    exploration: DatasetRef
+    eval_seeds: tuple[int, ...]
+    eval_solvable: tuple[bool, ...]
+    eval_min_steps: tuple[int, ...]
+
+    @property
+    def name(self) -> str:
+        """The cell's folder name."""
+        return cell_name(self.p, self.seed)
+
+    @property
+    def cell_dir(self) -> Path:
+        """The cell's folder."""
+        return cell_path(self.run_dir, self.p, self.seed)
+
+    def fingerprint(self) -> dict[str, Any]:
+        """The settings that decide this cell's result (JSON types)."""
+        cfg = StudyConfig.from_dict(self.config)
+        # The datasets enter by content digest (not by id or folder).
+        return to_json_safe({
+            **cfg.fingerprint(exclude=(*SWEEP_FIELDS, "demos", "exploration", "data_dir",
+                                       "demo_transitions", "exploration_transitions")),
+            "p": self.p,
+            "seed": self.seed,
+            "demos_digest": self.demos.digest,
+            "exploration_digest": self.exploration.digest,
+            "eval_seeds": list(self.eval_seeds),
+        })
+
+
+@dataclass
+class CellData:
+    """Source datasets in memory (a backend may hand them to cells instead of the disk)."""
+
+    demos: Any  # Transition
+    exploration: Any  # Transition
+    mixed: dict[float, Any] = field(default_factory=dict)  # p -> MixedBuffer
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def read_stage(out: str | Path, name: str) -> dict[str, Any] | None:
+    """The record of stage `name`, or None if the stage has not run."""
+    path = stage_path(out, name)
+    return read_json(path, f"stage {name}", error=StudyError) if path.exists() else None
+
+
+def read_study_config(out: str | Path) -> StudyConfig:
+    """The StudyConfig saved in a run folder."""
+    path = Path(out) / STUDY_FILE
+    if not path.exists():
+        raise StudyError(f"{out}: not a study run folder ({STUDY_FILE} missing)")
+    try:
+        return StudyConfig.from_dict(read_json(path, "study config", error=StudyError)["config"])
+    except StudyError:
+        raise
+    except Exception as e:
+        raise StudyError(f"{path}: cannot read the run folder's config ({e})") from None
+
+
+def read_result(cell_dir: Path) -> dict[str, Any]:
+    """The result.json of a finished cell."""
+    return read_json(cell_dir / RESULT_FILE, "cell result", error=StudyError)
+
+
+def cell_finished(job: CellJob) -> bool:
+    """True if the cell's result is on disk and was made with the same settings."""
+    path = job.cell_dir / RESULT_FILE
+    if not path.exists():
+        return False
+    try:
+        return read_result(job.cell_dir).get("fingerprint") == job.fingerprint()
+    except (OSError, StudyError, AttributeError):
+        return False
+
+
+def load_results(out: str | Path) -> list[dict[str, Any]]:
+    """result.json of every finished cell of the study's config, ratio-major."""
+    cfg = read_study_config(out)
+    return [read_result(cell_path(out, p, seed)) for p, seed in cfg.cells()
+            if (cell_path(out, p, seed) / RESULT_FILE).exists()]
+
+
+def remove_cell(out: str | Path, p: float, seed: int) -> None:
+    """Delete one cell's folder (to recompute it)."""
+    shutil.rmtree(cell_path(out, p, seed), ignore_errors=True)
+
+
+def package_version() -> str:
+    """The installed mixreplay version ('unknown' when run from a bare source tree)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mixreplay")
+    except PackageNotFoundError:
+        return "unknown"

@@ -1,0 +1,219 @@
+"""The study's stages before the cells: datasets, evaluation layouts, mixed buffers.
+
+Each stage is done once and recorded in `stages/` (or `mixed/`) of the run folder;
+run again, it reuses its record when the settings match. The dataset stages return
+a `SourceDataset`: the reference the cells use, plus the transitions if the stage
+loaded them, so the stages after it (and a backend that shares data) do not load
+them again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from mixreplay.fileio import to_json_safe, write_json
+from mixreplay.study.cell import load_source
+from mixreplay.study.config import SWEEP_FIELDS, StudyConfig
+from mixreplay.study.run_folder import (
+    STUDY_FILE,
+    DatasetRef,
+    StudyError,
+    mixed_path,
+    read_stage,
+    read_study_config,
+    stage_path,
+)
+
+
+@dataclass
+class SourceDataset:
+    """A source dataset of the study: its reference and, once loaded, its transitions."""
+
+    ref: DatasetRef
+    transitions: Any = None  # Transition, if loaded
+
+    def load(self) -> Any:
+        """The transitions (loaded from disk, digest-checked, on first use)."""
+        if self.transitions is None:
+            self.transitions = load_source(self.ref)
+        return self.transitions
+
+
+def check_run_folder(cfg: StudyConfig, out: Path) -> None:
+    """Refuse to resume a run folder made with different result-deciding settings."""
+    if not (out / STUDY_FILE).exists():
+        return
+    old = read_study_config(out).fingerprint(exclude=SWEEP_FIELDS)
+    new = cfg.fingerprint(exclude=SWEEP_FIELDS)
+    differ = [k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+    if differ:
+        detail = "; ".join(f"{k}: was {old.get(k)!r}, now {new.get(k)!r}" for k in differ)
+        raise StudyError(
+            f"{out} holds a study made with other settings ({detail}). Use another --out "
+            "folder, or the same settings to resume it (only ratios and seeds may change)."
+        )
+
+
+def _loaded(dataset_id: str, data_dir: str | None) -> SourceDataset:
+    """A dataset loaded now, its digest computed from what was loaded."""
+    from mixreplay.data.datasets import DatasetError, load_transitions
+    from mixreplay.data.mixing import transitions_digest
+
+    try:
+        transitions, _ = load_transitions(dataset_id, data_dir=data_dir)
+    except DatasetError as e:
+        raise StudyError(str(e)) from None
+    return SourceDataset(DatasetRef(dataset_id, data_dir, transitions_digest(transitions)),
+                         transitions)
+
+
+def _record(out: Path, name: str, source: SourceDataset, **fields: Any) -> SourceDataset:
+    ref = source.ref
+    write_json(stage_path(out, name), {"dataset_id": ref.dataset_id, "data_dir": ref.data_dir,
+                                       "digest": ref.digest, **fields})
+    return source
+
+
+def _given_dataset(out: Path, name: str, dataset_id: str, data_dir: str | None
+                   ) -> SourceDataset:
+    record = read_stage(out, name)
+    if record and record["dataset_id"] == dataset_id and record["data_dir"] == data_dir:
+        return SourceDataset(DatasetRef(dataset_id, data_dir, record["digest"]))
+    return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=False)
+
+
+def stage_exploration(cfg: StudyConfig, out: Path, console: Any) -> SourceDataset:
+    """The self-exploration dataset: the given one, or collected now (once)."""
+    if cfg.exploration is not None:
+        return _given_dataset(out, "exploration", cfg.exploration, cfg.data_dir)
+    settings = {"transitions": cfg.exploration_transitions, "seed": cfg.data_seed,
+                "learner": cfg.learner_config().to_dict(),
+                "updates_per_episode": cfg.updates_per_episode}
+    record = read_stage(out, "exploration")
+    data_dir = str(out / "datasets")
+    dataset_id = f"mixreplay/study-exploration-s{cfg.data_seed}-v0"
+    if record and record.get("settings") == to_json_safe(settings):
+        return SourceDataset(DatasetRef(record["dataset_id"], data_dir, record["digest"]))
+    console.print(f"[bold]self-exploration[/]: collecting {cfg.exploration_transitions} "
+                  "transitions with a learner trained from scratch")
+    from mixreplay.study.explore import run_explore
+    from mixreplay.study.train import TrainConfig
+
+    res = run_explore(
+        transitions=cfg.exploration_transitions, seed=cfg.data_seed,
+        train_cfg=TrainConfig(mode="online", updates_per_episode=cfg.updates_per_episode),
+        learner_cfg=cfg.learner_config(), dataset_id=dataset_id, data_dir=data_dir,
+        work_dir=out / "work" / "exploration", eval_layouts=cfg.eval_layouts,
+        overwrite=True, progress=True,
+    )
+    info = {"episodes": res.episodes, "updates": res.updates,
+            "agent_sha256": res.agent_sha256, "eval_success_rate": res.success_rate,
+            "eval_mean_steps": res.mean_steps, "eval_layouts": res.eval_layouts}
+    console.print(f"  exploration agent: {res.episodes} episodes, {res.updates} updates; "
+                  f"evaluation success {res.success_rate:.1f}%, mean steps "
+                  f"{res.mean_steps:.1f}")
+    return _record(out, "exploration", _loaded(dataset_id, data_dir), made_by_study=True,
+                   settings=settings, info=info)
+
+
+def stage_demos(cfg: StudyConfig, out: Path, console: Any) -> SourceDataset:
+    """The demonstrations: the given dataset, or the scripted demonstrator's (once)."""
+    if cfg.demos is not None:
+        return _given_dataset(out, "demos", cfg.demos, cfg.data_dir)
+    settings = {"transitions": cfg.demo_transitions, "seed": cfg.data_seed}
+    record = read_stage(out, "demos")
+    data_dir = str(out / "datasets")
+    dataset_id = f"mixreplay/study-scripted-s{cfg.data_seed}-v0"
+    if record and record.get("settings") == to_json_safe(settings):
+        return SourceDataset(DatasetRef(record["dataset_id"], data_dir, record["digest"]))
+    console.print(f"[bold]demonstrations[/]: {cfg.demo_transitions} transitions from the "
+                  "scripted demonstrator")
+    info = _scripted_demos(dataset_id, data_dir, cfg.demo_transitions, cfg.data_seed, console)
+    return _record(out, "demos", _loaded(dataset_id, data_dir), made_by_study=True,
+                   settings=settings, info=info)
+
+
+def _scripted_demos(dataset_id: str, data_dir: str, count: int, seed: int,
+                    console: Any) -> dict[str, Any]:
+    """Record (or finish recording) the scripted demonstrations; resumable by episode."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from mixreplay.data.datasets import EpisodeWriter
+    from mixreplay.demos import scripted
+    from mixreplay.env.core import EnvParams
+
+    settings = scripted.DemoSettings()
+    params = EnvParams()
+    meta = {"demonstrator": scripted.settings_dict(settings), "seed": seed}
+    with EpisodeWriter(dataset_id, source="scripted", metadata=meta, env_params=params,
+                       data_dir=data_dir) as writer, Progress(
+            "{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+            console=console) as bar:
+        task = bar.add_task("scripted demonstrations", total=count,
+                            completed=min(writer.num_steps, count))
+        scripted.generate(writer, count, seed, settings, params,
+                          progress=lambda n: bar.advance(task, n))
+        return {"transitions": writer.num_steps, "episodes": writer.num_episodes,
+                "settings": scripted.settings_dict(settings)}
+
+
+def stage_eval_layouts(cfg: StudyConfig, out: Path) -> dict[str, Any]:
+    """The fixed evaluation layouts and the oracle's answer for each (once)."""
+    record = read_stage(out, "eval_layouts")
+    if record and len(record["seeds"]) == cfg.eval_layouts:
+        return record
+    from mixreplay.env.core import EnvParams
+    from mixreplay.env.oracle import plan_seeds
+    from mixreplay.study.evaluate import eval_layout_seeds
+
+    seeds = [int(s) for s in eval_layout_seeds(cfg.eval_layouts)]
+    plans = plan_seeds(seeds, EnvParams())
+    write_json(stage_path(out, "eval_layouts"), {
+        "seeds": seeds, "solvable": [bool(p.solvable) for p in plans],
+        "length": [float(p.length) for p in plans],
+        "min_steps": [int(p.min_steps) for p in plans]})
+    return read_stage(out, "eval_layouts")
+
+
+def _mixture_on_disk(cfg: StudyConfig, out: Path, p: float, demos: DatasetRef,
+                     exploration: DatasetRef) -> bool:
+    """True if the mixed buffer of ratio p is saved and drawn with these settings."""
+    manifest_path = mixed_path(out, p).with_suffix(".json")
+    if not manifest_path.exists():
+        return False
+    from mixreplay.fileio import read_json
+
+    manifest = read_json(manifest_path, "mixed buffer manifest", error=StudyError)
+    return (manifest["sources"]["demonstrations"]["digest"] == demos.digest
+            and manifest["sources"]["self_exploration"]["digest"] == exploration.digest
+            and manifest["size"] == cfg.buffer_size
+            and manifest.get("data_seed") == cfg.data_seed
+            and manifest.get("exhausted") == cfg.exhausted)
+
+
+def stage_mixing(cfg: StudyConfig, out: Path, demos: SourceDataset,
+                 exploration: SourceDataset) -> None:
+    """One mixed buffer (slot map) per ratio, drawn once with the data seed."""
+    if cfg.batch_mixing != "none":
+        return
+    import jax
+
+    from mixreplay.data.mixing import MixingError, mix_buffers, save_mixed
+
+    # The same key for every ratio: nested buffers (see data.mixing).
+    key = jax.random.fold_in(jax.random.PRNGKey(cfg.data_seed), 2)
+    for p in cfg.ratios:
+        if _mixture_on_disk(cfg, out, p, demos.ref, exploration.ref):
+            continue
+        try:
+            mixed = mix_buffers(key, demos.load(), exploration.load(), p, cfg.buffer_size,
+                                exhausted=cfg.exhausted)
+        except MixingError as e:
+            raise StudyError(f"mixing p={p}: {e} (options: --buffer-size, --exhausted cycle)"
+                             ) from None
+        save_mixed(mixed_path(out, p), mixed, demos_id=demos.ref.dataset_id,
+                   demos_digest=demos.ref.digest, exploration_id=exploration.ref.dataset_id,
+                   exploration_digest=exploration.ref.digest,
+                   extra={"data_seed": cfg.data_seed, "exhausted": cfg.exhausted})

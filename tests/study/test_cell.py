@@ -1,0 +1,129 @@
+"""One study cell on its own: files, resume after an interruption, refusals."""
+
+import dataclasses
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mixreplay.agent.ddpg import LearnerConfig
+from mixreplay.data.datasets import write_transitions
+from mixreplay.data.mixing import transitions_digest
+from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
+from mixreplay.env.core import EnvParams
+from mixreplay.fileio import read_csv, read_json
+from mixreplay.study.cell import train_cell
+from mixreplay.study.config import StudyConfig
+from mixreplay.study.run_folder import CellJob, DatasetRef, StudyError, chunk_path
+from mixreplay.study.runner import cell_jobs
+from mixreplay.study.stages import SourceDataset, stage_eval_layouts, stage_mixing
+
+CFG = StudyConfig(ratios=(0.5,), seeds=1, episodes=4, checkpoint_every=2,
+                  updates_per_episode=2, batch_size=16, buffer_size=100, eval_layouts=3,
+                  learner=LearnerConfig(hidden=(16, 16)), workers=1)
+
+
+def _transitions(n: int, source: int, seed: int) -> Transition:
+    rng = np.random.default_rng(seed)
+    obs_dim = EnvParams().obs_dim
+    return Transition(
+        obs=rng.normal(size=(n, obs_dim)).astype(np.float32),
+        action=rng.dirichlet(np.ones(5), size=n).astype(np.float32),
+        reward=-rng.uniform(size=n).astype(np.float32),
+        next_obs=rng.normal(size=(n, obs_dim)).astype(np.float32),
+        terminated=np.zeros(n, bool),
+        truncated=(np.arange(n) % 25) == 24,
+        source=np.full(n, source, np.int8),
+    )
+
+
+@dataclass(frozen=True)
+class CellSetup:
+    """A run folder with its stages done, and the one cell's job."""
+
+    run: Path
+    job: CellJob
+
+
+def _setup(root: Path, data_dir: Path) -> CellSetup:
+    refs = {}
+    for name, source, flag, seed in (("demos", "scripted", SOURCE_DEMO, 1),
+                                     ("exploration", "self-exploration", SOURCE_SELF, 2)):
+        tr = _transitions(100, flag, seed)
+        dataset_id = f"test/cell-{name}-v0"
+        if not (data_dir / dataset_id).exists():
+            write_transitions(dataset_id, tr, source=source, data_dir=data_dir)
+        refs[name] = DatasetRef(dataset_id, str(data_dir), transitions_digest(tr))
+    layouts = stage_eval_layouts(CFG, root)
+    stage_mixing(CFG, root, SourceDataset(refs["demos"]), SourceDataset(refs["exploration"]))
+    return CellSetup(root, cell_jobs(CFG, root, refs["demos"], refs["exploration"], layouts)[0])
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> CellSetup:
+    base = tmp_path_factory.mktemp("cell")
+    setup = _setup(base / "run", base / "data")
+    train_cell(setup.job)
+    return setup
+
+
+def test_cell_writes_its_files(finished):
+    cell = finished.job.cell_dir
+    result = read_json(cell / "result.json")
+    assert [e["episode"] for e in result["evaluation"]] == [2, 4]
+    assert result["fingerprint"] == finished.job.fingerprint()
+    assert 0 < result["mixed_demo_fraction"] < 1
+    assert len(read_csv(cell / "training.csv")) == 4
+    assert [r["episode"] for r in read_csv(cell / "evaluation.csv")] == ["2", "4"]
+    assert chunk_path(cell, 2).exists() and chunk_path(cell, 4).exists()
+    assert not (cell / "train_state.msgpack").exists()
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_interrupted_cell_resumes_to_the_same_result(finished, tmp_path):
+    setup = _setup(tmp_path / "run", finished.job.cell_dir.parents[2] / "data")
+
+    def stop_after_first_chunk(msg):
+        if msg["phase"] == "train" and msg["episode"] == 2:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        train_cell(setup.job, stop_after_first_chunk)
+    cell = setup.job.cell_dir
+    assert (cell / "train_state.msgpack").exists() and not (cell / "result.json").exists()
+    messages = []
+    train_cell(setup.job, messages.append)
+    assert messages[0]["episode"] == 2  # resumed, not restarted
+    assert (cell / "result.json").read_bytes() == \
+        (finished.job.cell_dir / "result.json").read_bytes()
+    # Finished: the saved result, no training.
+    again = []
+    assert train_cell(setup.job, again.append) == read_json(cell / "result.json")
+    assert [m["phase"] for m in again] == ["done"]
+
+
+def test_missing_chunk_below_the_saved_state_is_refused(finished, tmp_path):
+    setup = _setup(tmp_path / "run", finished.job.cell_dir.parents[2] / "data")
+
+    def stop(msg):
+        if msg["phase"] == "train" and msg["episode"] == 2:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        train_cell(setup.job, stop)
+    chunk_path(setup.job.cell_dir, 2).unlink()
+    with pytest.raises(StudyError, match="ep000002.json missing"):
+        train_cell(setup.job)
+
+
+def test_changed_dataset_is_refused(finished, tmp_path):
+    shutil.copytree(finished.run, tmp_path / "run")
+    job = dataclasses.replace(finished.job, run_dir=str(tmp_path / "run"),
+                              demos=dataclasses.replace(finished.job.demos, digest="0" * 64))
+    with pytest.raises(StudyError, match="content changed"):
+        train_cell(job)

@@ -1,0 +1,41 @@
+"""The one definition of the evaluation metrics, and its rule for "no value"."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from mixreplay.fileio import read_json, write_json
+from mixreplay.study.metrics import eval_metrics, mean_steps, success_rate
+
+
+def test_metrics_of_a_known_evaluation():
+    success = np.array([True, False, True, True])
+    steps = np.array([10, 25, 30, 20])
+    solvable = np.array([True, True, False, True])
+    min_steps = np.array([5, 8, 0, 10])
+    m = eval_metrics(success, steps, solvable, min_steps)
+    assert m.success_rate == 75.0
+    assert m.mean_steps == 20.0
+    assert m.success_rate_solvable == pytest.approx(200 / 3)  # 2 of the 3 solvable
+    assert m.steps_over_min == pytest.approx((10 / 5 + 20 / 10) / 2)  # min_steps 0 left out
+    assert (m.successes, m.solvable_layouts) == (3, 3)
+
+
+def test_no_success_is_nan_in_memory_and_null_in_json(tmp_path):
+    m = eval_metrics(np.zeros(3, bool), np.full(3, 25), np.zeros(3, bool), np.zeros(3, int))
+    assert m.success_rate == 0.0 and m.successes == 0
+    assert math.isnan(m.mean_steps) and math.isnan(m.steps_over_min)
+    assert math.isnan(m.success_rate_solvable)  # no solvable layout
+    write_json(tmp_path / "m.json", m.to_dict())
+    back = read_json(tmp_path / "m.json")
+    assert back["mean_steps"] is None and back["success_rate_solvable"] is None
+    assert "NaN" not in (tmp_path / "m.json").read_text()
+    json.loads((tmp_path / "m.json").read_text())  # strict JSON
+
+
+def test_helpers_agree_with_the_record():
+    success, steps = np.array([True, False]), np.array([7, 25])
+    assert success_rate(success) == 50.0 and mean_steps(success, steps) == 7.0
+    assert math.isnan(mean_steps(np.zeros(2, bool), steps))
