@@ -22,6 +22,7 @@ recurrence as the physics (contact forces are not counted as help).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -193,7 +194,23 @@ def plan(start: Any, goal: Any, obstacles: Any, params: Any) -> Plan:
     rho = float(params.agent_radius) + float(params.goal_radius)
     if not (np.all(np.isfinite(s)) and np.all(np.isfinite(g)) and np.all(np.isfinite(centres))):
         raise ValueError("plan: start, goal and obstacles must be finite")
+    direct = _direct_plan(s, g, centres, r, rho, params)
+    if direct is not None:
+        return direct
+    nodes, lines = _line_edges(s, g, centres, r, rho)
+    arcs = _arc_edges(nodes, centres, r)
+    edges = _edge_table(nodes, lines, arcs)
+    chain = _shortest_chain(edges)
+    if chain is None:
+        return _unsolvable()
+    length, wp = _waypoints(chain, s, nodes, lines, arcs, edges, centres, r)
+    return Plan(True, length, wp, min_steps_for_length(length, params))
 
+
+def _direct_plan(s: np.ndarray, g: np.ndarray, centres: np.ndarray, r: float, rho: float,
+                 params: Any) -> Plan | None:
+    """The plan without a graph (start in contact, already at the goal, or a free
+    straight line), or None if the graph is needed."""
     if len(centres) and np.min(np.linalg.norm(centres - s, axis=1)) < r - EPS:
         return _unsolvable()  # a start in contact has no collision-free path
     if np.linalg.norm(s - g) <= rho:
@@ -209,8 +226,62 @@ def plan(start: Any, goal: Any, obstacles: Any, params: Any) -> Plan:
         wp = np.stack([s, rim_point])
         wp.setflags(write=False)
         return Plan(True, straight, wp, min_steps_for_length(straight, params))
+    return None
 
-    # --- nodes: 0 = start; then points on circles (rim crossings and tangent points).
+
+@dataclasses.dataclass
+class _Nodes:
+    """Graph nodes: 0 = start; then points on circles (rim crossings and tangent points)."""
+
+    pos: np.ndarray  # (n, 2)
+    circ: np.ndarray  # (n,) circle of each node (-1: the start)
+
+    @property
+    def count(self) -> int:
+        return len(self.circ)
+
+
+@dataclasses.dataclass
+class _Lines:
+    """Straight edges: node -> node segments, and terminal edges to the goal's rim."""
+
+    seg_u: np.ndarray
+    seg_v: np.ndarray
+    seg_w: np.ndarray
+    rim_ids: np.ndarray  # rim nodes: the path ends there at once
+    term_nodes: np.ndarray
+    term_to: np.ndarray  # the rim point each terminal edge ends at
+    term_w: np.ndarray
+
+
+@dataclasses.dataclass
+class _Arcs:
+    """Arc edges between neighbouring nodes on a circle (counter-clockwise from `frm`)."""
+
+    frm: np.ndarray
+    to: np.ndarray
+    sweep: np.ndarray
+    start: np.ndarray
+    circle: np.ndarray
+    w: np.ndarray
+
+
+@dataclasses.dataclass
+class _Edges:
+    """The deduplicated undirected edge table, sorted by (lo, hi)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    w: np.ndarray
+    kind: np.ndarray  # 0 segment, 1 arc, 2 terminal, 3 rim node -> target
+    extra: np.ndarray  # index into the arcs or terminal edges
+    target: int
+    n_total: int
+
+
+def _line_edges(s: np.ndarray, g: np.ndarray, centres: np.ndarray, r: float, rho: float
+                ) -> tuple[_Nodes, _Lines]:
+    """The nodes and the collision-free straight edges between them (and to the goal)."""
     pos = [s[None]]
     circ = [np.array([-1])]
     n_nodes = 1
@@ -281,9 +352,7 @@ def plan(start: Any, goal: Any, obstacles: Any, params: Any) -> Plan:
     ok = _segments_free(term_from, term_to, centres, r)
     term_nodes, term_to, term_w = term_nodes[ok], term_to[ok], (term_d - rho)[ok]
 
-    all_pos = np.concatenate(pos)
-    all_circ = np.concatenate(circ)
-
+    nodes = _Nodes(np.concatenate(pos), np.concatenate(circ))
     seg_u = np.concatenate(seg_u)
     seg_v = np.concatenate(seg_v)
     seg_a = np.concatenate(seg_a)
@@ -291,9 +360,13 @@ def plan(start: Any, goal: Any, obstacles: Any, params: Any) -> Plan:
     ok = _segments_free(seg_a, seg_b, centres, r)
     seg_u, seg_v = seg_u[ok], seg_v[ok]
     seg_w = np.linalg.norm(seg_a[ok] - seg_b[ok], axis=1)
+    return nodes, _Lines(seg_u, seg_v, seg_w, rim_ids, term_nodes, term_to, term_w)
 
-    # --- arcs: neighbouring nodes on each circle, unless another circle's crossing
-    # point (a "barrier") lies between them.
+
+def _arc_edges(nodes: _Nodes, centres: np.ndarray, r: float) -> _Arcs:
+    """Arcs between neighbouring nodes on each circle, unless another circle's crossing
+    point (a "barrier") lies between them."""
+    all_pos, all_circ = nodes.pos, nodes.circ
     on = np.nonzero(all_circ >= 0)[0]
     ang = np.arctan2(
         all_pos[on, 1] - centres[all_circ[on], 1], all_pos[on, 0] - centres[all_circ[on], 0]
@@ -328,9 +401,16 @@ def plan(start: Any, goal: Any, obstacles: Any, params: Any) -> Plan:
     arc_start = e_ang[arc_ok]
     arc_c = e_circ[arc_ok]
     arc_w = r * arc_sweep
+    return _Arcs(arc_from, arc_to, arc_sweep, arc_start, arc_c, arc_w)
 
-    # --- graph: segments, arcs, then terminal edges to node `n_nodes`.
-    target = n_nodes
+
+def _edge_table(nodes: _Nodes, lines: _Lines, arcs: _Arcs) -> _Edges:
+    """Segments, arcs, then terminal edges to node `target`; the shortest of parallel
+    edges kept."""
+    seg_u, seg_v, seg_w = lines.seg_u, lines.seg_v, lines.seg_w
+    arc_from, arc_to, arc_w = arcs.frm, arcs.to, arcs.w
+    term_nodes, term_w = lines.term_nodes, lines.term_w
+    target = nodes.count
     eu = np.concatenate([seg_u, arc_from, term_nodes])
     ev = np.concatenate([seg_v, arc_to, np.full(len(term_nodes), target)])
     ew = np.concatenate([seg_w, arc_w, term_w])
@@ -340,7 +420,7 @@ def plan(start: Any, goal: Any, obstacles: Any, params: Any) -> Plan:
     extra = np.concatenate(
         [np.full(len(seg_u), -1), np.arange(len(arc_from)), np.arange(len(term_nodes))]
     )
-    rim_term = rim_ids
+    rim_term = lines.rim_ids
     eu = np.concatenate([eu, rim_term])
     ev = np.concatenate([ev, np.full(len(rim_term), target)])
     ew = np.concatenate([ew, np.zeros(len(rim_term))])
@@ -354,18 +434,33 @@ def plan(start: Any, goal: Any, obstacles: Any, params: Any) -> Plan:
     ]
     keep = np.r_[True, (lo[1:] != lo[:-1]) | (hi[1:] != hi[:-1])] if len(lo) else lo.astype(bool)
     lo, hi, ew, kind, extra, eu = lo[keep], hi[keep], ew[keep], kind[keep], extra[keep], eu[keep]
-    n_total = n_nodes + 1
+    return _Edges(lo, hi, ew, kind, extra, target, target + 1)
+
+
+def _shortest_chain(edges: _Edges) -> list[int] | None:
+    """The node chain of the shortest path from the start to the target (None: no path)."""
+    lo, hi, ew, n_total, target = edges.lo, edges.hi, edges.w, edges.n_total, edges.target
     # (lo, hi) is sorted and unique, so the CSR arrays follow directly.
     indptr = np.searchsorted(lo, np.arange(n_total + 1)).astype(np.int32)
     graph = csr_matrix((ew + _TINY, hi.astype(np.int32), indptr), shape=(n_total, n_total))
     dist, pred = dijkstra(graph, directed=False, indices=0, return_predecessors=True)
     if not np.isfinite(dist[target]):
-        return _unsolvable()
+        return None
 
     chain = [target]
     while chain[-1] != 0:
         chain.append(int(pred[chain[-1]]))
     chain.reverse()
+    return chain
+
+
+def _waypoints(chain: list[int], s: np.ndarray, nodes: _Nodes, lines: _Lines, arcs: _Arcs,
+               edges: _Edges, centres: np.ndarray, r: float) -> tuple[float, np.ndarray]:
+    """(length, waypoints) along the chain's edges, arcs walked in ARC_STEP steps."""
+    lo, hi, ew, kind, extra, n_total = (edges.lo, edges.hi, edges.w, edges.kind, edges.extra,
+                                        edges.n_total)
+    all_pos, term_to = nodes.pos, lines.term_to
+    arc_sweep, arc_start, arc_c, arc_from = arcs.sweep, arcs.start, arcs.circle, arcs.frm
     keys = lo * n_total + hi
     points = [s]
     length = 0.0
@@ -388,7 +483,7 @@ def plan(start: Any, goal: Any, obstacles: Any, params: Any) -> Plan:
     wp = np.asarray(points, dtype=np.float64)
     wp = wp[np.r_[True, np.any(np.abs(np.diff(wp, axis=0)) > 1e-12, axis=1)]]
     wp.setflags(write=False)
-    return Plan(True, length, wp, min_steps_for_length(length, params))
+    return length, wp
 
 
 def plan_state(state: Any, params: Any) -> Plan:
