@@ -1,0 +1,188 @@
+"""The Starlette application of `mixreplay serve`: the page, its static files and the JSON API.
+
+API (JSON bodies, `Authorization: Bearer <token>` after joining):
+
+- `GET  /api/config`: fps, environment parameters and their digest, consent text.
+- `POST /api/join {name, consent}`: a new operator; returns its token.
+- `GET  /api/me`: the operator's progress.
+- `POST /api/episodes`: the operator's next layout (an episode in play restarts).
+- `POST /api/episodes/{id}/keys {layout_seed, params_digest, start, keys}`: key codes
+  to replay; when the episode ends it is committed before the answer.
+- `POST /api/episodes/{id}/restart`, `POST /api/episodes/{id}/discard`.
+
+Bad input gets a 4xx with `{"error", "detail"}` and changes nothing: bodies over
+`max_body` bytes (413), malformed JSON (400), wrong fields (422), another operator's
+episode (403), finished episodes (409), floods (429, per token and per client address).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from starlette.applications import Starlette
+from starlette.requests import Request
+from starlette.responses import FileResponse, JSONResponse, Response
+from starlette.routing import Mount, Route
+from starlette.staticfiles import StaticFiles
+
+from mixreplay.demos.web.game import Game, WebError
+
+STATIC = Path(__file__).with_name("static")
+
+
+@dataclass
+class Limits:
+    """Request limits of the server."""
+
+    max_body: int = 4096
+    """Largest request body accepted, in bytes (a full episode of keys is < 200)."""
+    token_rate: float = 40.0
+    """Requests per second one operator may sustain (a player at 10 fps needs ~12)."""
+    token_burst: float = 80.0
+    """Requests one operator may send at once."""
+    ip_rate: float = 2.0
+    """Joins and unauthenticated requests per second one client address may sustain."""
+    ip_burst: float = 30.0
+    """Joins and unauthenticated requests one client address may send at once."""
+
+
+class Bucket:
+    """Token buckets by key: `allow(key)` spends one token if there is one."""
+
+    def __init__(self, rate: float, burst: float, clock=time.monotonic):
+        self.rate, self.burst, self.clock = float(rate), float(burst), clock
+        self._state: dict[str, tuple[float, float]] = {}
+
+    def allow(self, key: str) -> bool:
+        now = self.clock()
+        tokens, last = self._state.get(key, (self.burst, now))
+        tokens = min(self.burst, tokens + (now - last) * self.rate)
+        if len(self._state) > 100_000:  # forget idle clients rather than grow without bound
+            self._state = {k: v for k, v in self._state.items() if now - v[1] < 60}
+        if tokens < 1.0:
+            self._state[key] = (tokens, now)
+            return False
+        self._state[key] = (tokens - 1.0, now)
+        return True
+
+
+def _error(e: WebError) -> JSONResponse:
+    headers = {"Retry-After": "1"} if e.status == 429 else None
+    return JSONResponse(e.body(), status_code=e.status, headers=headers)
+
+
+def create_app(game: Game, limits: Limits | None = None) -> Starlette:
+    """The ASGI app serving `game`."""
+    limits = limits or Limits()
+    by_token = Bucket(limits.token_rate, limits.token_burst)
+    by_ip = Bucket(limits.ip_rate, limits.ip_burst)
+
+    async def read_json(request: Request) -> Any:
+        declared = request.headers.get("content-length")
+        if declared is not None and (not declared.isdigit() or int(declared) > limits.max_body):
+            raise WebError(413, "too_large", f"body: larger than {limits.max_body} bytes")
+        chunks, size = [], 0
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size > limits.max_body:
+                raise WebError(413, "too_large", f"body: larger than {limits.max_body} bytes")
+            chunks.append(chunk)
+        raw = b"".join(chunks)
+        if not raw:
+            return {}
+        try:
+            return json.loads(raw.decode("utf-8"))
+        except (UnicodeDecodeError, ValueError):
+            raise WebError(400, "bad_json", "body: not valid UTF-8 JSON") from None
+
+    def client_key(request: Request) -> str:
+        return request.client.host if request.client else "?"
+
+    def auth(request: Request):
+        header = request.headers.get("authorization", "")
+        token = header[7:].strip() if header.lower().startswith("bearer ") else None
+        if not token:
+            if not by_ip.allow(client_key(request)):
+                raise WebError(429, "flood", "too many requests from this address; slow down")
+        elif not by_token.allow(token[:64]):
+            raise WebError(429, "flood", "too many requests with this token; slow down")
+        return game.operator(token)
+
+    def episode_id(request: Request) -> int:
+        raw = request.path_params["episode"]
+        if not raw.isdigit() or len(raw) > 12:
+            raise WebError(404, "unknown_episode", f"episode {raw!r} does not exist")
+        return int(raw)
+
+    def endpoint(fn):
+        async def wrapped(request: Request) -> Response:
+            try:
+                return JSONResponse(await fn(request))
+            except WebError as e:
+                return _error(e)
+        return wrapped
+
+    async def index(request: Request) -> Response:
+        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+
+    @endpoint
+    async def config(request: Request):
+        return game.config()
+
+    @endpoint
+    async def join(request: Request):
+        if not by_ip.allow(client_key(request)):
+            raise WebError(429, "flood", "too many joins from this address; slow down")
+        body = await read_json(request)
+        if not isinstance(body, dict):
+            raise WebError(422, "bad_body", "body: expected a JSON object")
+        token, op = game.join(body.get("name"), body.get("consent"))
+        return {"token": token, "operator": op.name, "progress": game.progress(op)}
+
+    @endpoint
+    async def me(request: Request):
+        return {"progress": game.progress(auth(request))}
+
+    @endpoint
+    async def new_episode(request: Request):
+        op = auth(request)
+        await read_json(request)
+        return game.episode_json(game.new_episode(op))
+
+    @endpoint
+    async def keys(request: Request):
+        op = auth(request)
+        ep = episode_id(request)
+        body = await read_json(request)
+        return game.submit_keys(op, ep, body)
+
+    @endpoint
+    async def restart(request: Request):
+        op = auth(request)
+        ep = episode_id(request)
+        await read_json(request)
+        return game.episode_json(game.restart(op, ep))
+
+    @endpoint
+    async def discard(request: Request):
+        op = auth(request)
+        ep = episode_id(request)
+        await read_json(request)
+        return game.discard(op, ep)
+
+    routes = [
+        Route("/", index),
+        Route("/api/config", config),
+        Route("/api/join", join, methods=["POST"]),
+        Route("/api/me", me),
+        Route("/api/episodes", new_episode, methods=["POST"]),
+        Route("/api/episodes/{episode}/keys", keys, methods=["POST"]),
+        Route("/api/episodes/{episode}/restart", restart, methods=["POST"]),
+        Route("/api/episodes/{episode}/discard", discard, methods=["POST"]),
+        Mount("/static", StaticFiles(directory=STATIC), name="static"),
+    ]
+    return Starlette(routes=routes)

@@ -1,0 +1,78 @@
+"""Serve a page where anyone with the link plays ObstacleNav and records demonstrations.
+
+Each player gives a name (and ticks the consent line), then plays their own seeded
+layout sequence with the arrow keys or WASD at a fixed step rate; Space pauses, R
+restarts the episode, Backspace discards the last saved one. The browser sends only key
+codes: the server replays them through the environment's step and commits every
+finished episode to the database (a SQLite file by default, PostgreSQL by URL) before
+the next starts. `mixreplay export-demos` turns the database into a Minari dataset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from mixreplay.demos.web.game import DEFAULT_CONSENT
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `mixreplay serve`."""
+    parser.add_argument("--db", default="demos.sqlite",
+                        help="database URL (sqlite:///FILE, postgresql://USER@HOST/DB) or a "
+                        "SQLite file path (default: demos.sqlite)")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="address to listen on (default: 127.0.0.1; 0.0.0.0 for all)")
+    parser.add_argument("--port", type=int, default=8000, help="port (default: 8000)")
+    parser.add_argument("--fps", type=float, default=10.0,
+                        help="environment steps per second (default: 10)")
+    parser.add_argument("--target", type=int, default=100_000,
+                        help="transitions to collect over all players, shown as progress "
+                        "(default: 100000)")
+    parser.add_argument("--consent", default=DEFAULT_CONSENT,
+                        help="the consent line each player ticks before playing")
+    parser.add_argument("--joins-per-second", type=float, default=2.0,
+                        help="sustained joins (and unauthenticated requests) per client "
+                        "address, with bursts of 15x (default: 2)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Migrate the database, then serve until interrupted."""
+    try:
+        import uvicorn
+    except ImportError:
+        print("error: mixreplay serve needs the web extra: pip install 'mixreplay[web]'",
+              file=sys.stderr)
+        return 2
+    import sqlalchemy as sa
+
+    from mixreplay.demos.web import db
+    from mixreplay.demos.web.app import Limits, create_app
+    from mixreplay.demos.web.game import Game
+
+    if not 0 < args.fps <= 240:
+        print(f"error: --fps: must be in (0, 240], got {args.fps}", file=sys.stderr)
+        return 2
+    if not 0 <= args.port <= 65535:
+        print(f"error: --port: must be in [0, 65535], got {args.port}", file=sys.stderr)
+        return 2
+    if args.target < 1:
+        print(f"error: --target: must be >= 1, got {args.target}", file=sys.stderr)
+        return 2
+    if not args.joins_per_second > 0:
+        print("error: --joins-per-second: must be > 0", file=sys.stderr)
+        return 2
+    try:
+        engine = db.make_engine(args.db)
+        db.migrate(engine)
+    except (sa.exc.SQLAlchemyError, sa.exc.ArgumentError, ImportError) as e:
+        print(f"error: --db {args.db}: cannot open or migrate the database ({e})",
+              file=sys.stderr)
+        return 2
+    game = Game(engine, fps=args.fps, target=args.target, consent=args.consent)
+    game.warm_up()
+    limits = Limits(ip_rate=args.joins_per_second, ip_burst=15 * args.joins_per_second)
+    print(f"serving on http://{args.host}:{args.port}/ (database {engine.url!r})", flush=True)
+    uvicorn.run(create_app(game, limits), host=args.host, port=args.port,
+                log_level="warning", access_log=False)
+    return 0
