@@ -14,16 +14,22 @@ export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0.5
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[dev,ray]"
+	$(PY) -m pip install -q -e ".[dev,ray,web]"
 	touch $(STAMP)
 
-# Xvfb and xdotool drive the real recorder window in the tests.
+# Xvfb and xdotool drive the real recorder window in the tests; chromium and postgresql
+# the browser-demonstration tests (a real browser, a real PostgreSQL server).
 system-deps:
-	@if ! command -v Xvfb >/dev/null || ! command -v xdotool >/dev/null; then \
+	@missing=""; \
+	command -v Xvfb >/dev/null || missing="$$missing xvfb"; \
+	command -v xdotool >/dev/null || missing="$$missing xdotool"; \
+	[ -x /usr/bin/chromium ] || missing="$$missing chromium"; \
+	ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || missing="$$missing postgresql"; \
+	if [ -n "$$missing" ]; then \
 	  if [ "$$(id -u)" = 0 ]; then \
-	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq xvfb xdotool >/dev/null) \
-	      || echo "warning: could not install xvfb/xdotool; the Xvfb recorder test will be skipped"; \
-	  else echo "note: install xvfb and xdotool to run the real-window recorder test"; fi; \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null) \
+	      || echo "warning: could not install$$missing; the tests needing them will be skipped"; \
+	  else echo "note: apt-get install$$missing to run the real-window, browser and PostgreSQL tests"; fi; \
 	fi
 
 lint: $(STAMP)
