@@ -14,11 +14,12 @@ from _webtools import require_web_extra
 
 require_web_extra()
 
+import jax  # noqa: E402
 import minari  # noqa: E402
 import sqlalchemy as sa  # noqa: E402
 
 with warnings.catch_warnings():  # starlette prefers httpx2 now; httpx still works
-    warnings.simplefilter("ignore", DeprecationWarning)
+    warnings.simplefilter("ignore")
     from starlette.testclient import TestClient
 
 from mixreplay.cli import main as cli_main  # noqa: E402
@@ -49,7 +50,7 @@ def setup(tmp_path):
     db.migrate(engine)
     clock = Clock()
     game = Game(engine, fps=10, clock=clock)
-    client = TestClient(create_app(game, Limits(ip_burst=50)))
+    client = TestClient(create_app(game, Limits(ip_burst=50), clock=clock))
     return engine, game, client, clock
 
 
@@ -97,12 +98,13 @@ def rows(engine):
 
 
 def replay(layout_seed, codes, params=EnvParams()):
-    """Independent replay (un-jitted core.step) of key codes from a layout seed."""
+    """Independent replay (core.step, jitted here) of key codes from a layout seed."""
+    step = jax.jit(lambda st, a: core.step(None, st, a, params))
     obs, st = core.reset_to_seed(layout_seed, params)
     out = [np.asarray(obs)]
     rewards, terms, truncs = [], [], []
     for c in codes:
-        obs, st, r, te, tr, _ = core.step(None, st, key_action(c), params)
+        obs, st, r, te, tr, _ = step(st, key_action(c))
         out.append(np.asarray(obs))
         rewards.append(float(r))
         terms.append(bool(te))
@@ -232,12 +234,14 @@ def test_floods_from_one_client_get_429_and_others_are_served(setup):
     alice = Player(client, "alice", clock)
     bob = Player(client, "bob", clock)
     codes = [client.get("/api/me", headers=alice.h).status_code for _ in range(120)]
-    assert codes[:60] == [200] * 60 and codes[-1] == 429
+    assert codes[:80] == [200] * 80 and codes[80:] == [429] * 40  # no time passes
     assert client.get("/api/me", headers=bob.h).status_code == 200
     joins = [client.post("/api/join", json={"name": f"bot{i}", "consent": True}).status_code
              for i in range(60)]
-    assert 429 in joins and joins[0] == 200
+    assert joins[:48] == [200] * 48 and joins[48:] == [429] * 12  # 2 joins made above
     assert client.get("/api/me", headers=bob.h).status_code == 200
+    clock.t += 1.0  # the buckets refill with time
+    assert client.get("/api/me", headers=alice.h).status_code == 200
 
 
 def test_export_writes_the_dataset_record_writes(setup, tmp_path):

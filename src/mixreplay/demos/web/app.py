@@ -75,11 +75,11 @@ def _error(e: WebError) -> JSONResponse:
     return JSONResponse(e.body(), status_code=e.status, headers=headers)
 
 
-def create_app(game: Game, limits: Limits | None = None) -> Starlette:
-    """The ASGI app serving `game`."""
+def create_app(game: Game, limits: Limits | None = None, clock=time.monotonic) -> Starlette:
+    """The ASGI app serving `game` (`clock` times the flood limits)."""
     limits = limits or Limits()
-    by_token = Bucket(limits.token_rate, limits.token_burst)
-    by_ip = Bucket(limits.ip_rate, limits.ip_burst)
+    by_token = Bucket(limits.token_rate, limits.token_burst, clock)
+    by_ip = Bucket(limits.ip_rate, limits.ip_burst, clock)
 
     async def read_json(request: Request) -> Any:
         declared = request.headers.get("content-length")
