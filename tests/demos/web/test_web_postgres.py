@@ -1,0 +1,117 @@
+"""`mixreplay serve`'s database layer on a real PostgreSQL server, started by the test from
+Debian's postgresql package (initdb + pg_ctl in a temporary directory, run as the
+`postgres` user when we are root): migrate, play, discard, export."""
+
+from __future__ import annotations
+
+import glob
+import os
+import pwd
+import shutil
+import subprocess
+import tempfile
+import warnings
+
+import numpy as np
+import pytest
+from _webtools import free_port, require_web_extra, unavailable
+
+require_web_extra()
+
+import sqlalchemy as sa  # noqa: E402
+
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    from starlette.testclient import TestClient
+
+from mixreplay.data.datasets import load_transitions  # noqa: E402
+from mixreplay.demos.web import db  # noqa: E402
+from mixreplay.demos.web.app import create_app  # noqa: E402
+from mixreplay.demos.web.export import export_demos  # noqa: E402
+from mixreplay.demos.web.game import Game  # noqa: E402
+
+HOW = "apt-get install postgresql (make system-deps does it as root)"
+
+
+def pg_bin(name: str) -> str:
+    found = sorted(glob.glob(f"/usr/lib/postgresql/*/bin/{name}")) or (
+        [shutil.which(name)] if shutil.which(name) else [])
+    if not found:
+        unavailable(f"PostgreSQL's {name}", HOW)
+    return found[-1]
+
+
+@pytest.fixture(scope="module")
+def pg_url():
+    try:
+        import psycopg  # noqa: F401
+    except ImportError:
+        unavailable("the Python package psycopg", "pip install -e '.[web]'")
+    initdb, pg_ctl = pg_bin("initdb"), pg_bin("pg_ctl")
+    as_user: list[str] = []
+    root = tempfile.mkdtemp(prefix="mixreplay-pg-")
+    if os.geteuid() == 0:  # PostgreSQL refuses to run as root
+        try:
+            pw = pwd.getpwnam("postgres")
+        except KeyError:
+            unavailable("a 'postgres' system user", HOW)
+        os.chown(root, pw.pw_uid, pw.pw_gid)
+        as_user = ["runuser", "-u", "postgres", "--"]
+    data, port = os.path.join(root, "data"), free_port()
+    try:
+        subprocess.run([*as_user, initdb, "-D", data, "-A", "trust", "-U", "postgres",
+                        "--no-sync", "-E", "UTF8"], check=True, capture_output=True, timeout=120)
+        subprocess.run([*as_user, pg_ctl, "-D", data, "-l", os.path.join(root, "log"), "-w",
+                        "-t", "60", "-o", f"-k {root} -p {port} -c listen_addresses='' -F",
+                        "start"], check=True, capture_output=True, timeout=90)
+    except (subprocess.CalledProcessError, subprocess.TimeoutExpired, OSError) as e:
+        shutil.rmtree(root, ignore_errors=True)
+        detail = getattr(e, "stderr", b"") or b""
+        unavailable(f"a PostgreSQL server ({e}; {detail.decode(errors='replace')[-300:]})", HOW)
+    try:
+        yield f"postgresql://postgres@/postgres?host={root}&port={port}"
+    finally:
+        subprocess.run([*as_user, pg_ctl, "-D", data, "-m", "immediate", "stop"],
+                       capture_output=True, timeout=60)
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def test_play_discard_and_export_on_postgresql(pg_url, tmp_path):
+    engine = db.make_engine(pg_url)
+    assert engine.dialect.name == "postgresql"
+    db.migrate(engine)
+    db.migrate(engine)  # idempotent
+    assert db.current_revision(engine) == "0001"
+    game = Game(engine, fps=1000)
+    client = TestClient(create_app(game))
+    digest = client.get("/api/config").json()["params_digest"]
+    name = "o'brien\"); DROP TABLE operators; --"  # stored as a value, never as SQL
+    tok = client.post("/api/join", json={"name": name, "consent": True}).json()["token"]
+    h = {"Authorization": f"Bearer {tok}"}
+    played = []
+    for codes in ([2] * 25, [8, 9, 1, 5, 4] * 5, [0] * 25):
+        ep = client.post("/api/episodes", headers=h).json()
+        body = {"layout_seed": ep["layout_seed"], "params_digest": digest, "start": 0,
+                "keys": codes}
+        r = client.post(f"/api/episodes/{ep['episode']}/keys", headers=h, json=body)
+        if r.status_code == 422:
+            body["keys"] = codes[: r.json()["ends_after"]]
+            r = client.post(f"/api/episodes/{ep['episode']}/keys", headers=h, json=body)
+        assert r.status_code == 200 and r.json()["done"], r.text
+        played.append((ep["episode"], body["keys"]))
+        assert client.post(f"/api/episodes/{ep['episode']}/keys", headers=h,
+                           json=body).status_code == 409
+    assert client.post(f"/api/episodes/{played[1][0]}/discard", headers=h).status_code == 200
+    with engine.connect() as conn:
+        got = list(conn.execute(sa.select(db.episodes.c.id, db.episodes.c.status,
+                                          db.episodes.c["keys"]).order_by(db.episodes.c.id)))
+        assert conn.execute(sa.select(db.operators.c.name)).scalar_one() == name
+    assert [(r.id, r.status, r.keys) for r in got] == [
+        (e, s, ",".join(map(str, k))) for (e, k), s in zip(
+            played, ["finished", "discarded", "finished"], strict=True)]
+    out = export_demos(engine, "mixreplay/web-pg-v0", data_dir=tmp_path)
+    tr, meta = load_transitions("mixreplay/web-pg-v0", data_dir=tmp_path)
+    assert out["episodes"] == 2 and len(tr.reward) == len(played[0][1]) + len(played[2][1])
+    assert [i["db_episode"] for i in meta["episodes"]] == [played[0][0], played[2][0]]
+    assert np.isfinite(np.asarray(tr.obs)).all()
+    engine.dispose()
