@@ -187,7 +187,7 @@
       disk(ctx, agent, radius(p.agent_radius, side), COLORS.agent, COLORS.agentEdge);
     }
     ctx.fillStyle = COLORS.panelBg; ctx.fillRect(side, 0, w - side, h);
-    const big = Math.max(12, Math.floor(side / 24)), small = Math.max(10, Math.floor(side / 34));
+    const big = Math.max(12, Math.floor(side / 24)), small = Math.max(10, Math.floor(side / 42));
     const x = side + Math.floor(side / 30) + 4;
     let y = Math.floor(side / 30) + 4;
     ctx.textBaseline = "top";
