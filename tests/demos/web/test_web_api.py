@@ -9,7 +9,6 @@ import warnings
 
 import numpy as np
 import pytest
-
 from _webtools import require_web_extra
 
 require_web_extra()
@@ -97,7 +96,7 @@ def rows(engine):
         return list(conn.execute(sa.select(db.episodes).order_by(db.episodes.c.id)))
 
 
-def replay(layout_seed, codes, params=EnvParams()):
+def replay(layout_seed, codes, params=EnvParams()):  # noqa: B008 (immutable)
     """Independent replay (core.step, jitted here) of key codes from a layout seed."""
     step = jax.jit(lambda st, a: core.step(None, st, a, params))
     obs, st = core.reset_to_seed(layout_seed, params)

@@ -13,8 +13,8 @@ import jax.numpy as jnp
 import numpy as np
 from _webtools import unavailable
 
-from mixreplay.demos.web.game import key_action, state_json
 from mixreplay.demos.web.app import STATIC
+from mixreplay.demos.web.game import key_action, state_json
 from mixreplay.env import core
 from mixreplay.env.core import EnvParams
 
@@ -73,7 +73,7 @@ def test_whole_rollouts_agree_in_float64():
         params, runs = rollouts(jnp.float64)
     js = run_js(params, [{"state": state_json(s[0]), "codes": c} for c, s in runs])
     contacts = 0
-    for (codes, states), got in zip(runs, js, strict=True):
+    for (_codes, states), got in zip(runs, js, strict=True):
         for (st, r, te, tr), (pos, vel, jr, jte, jtr) in zip(states[1:], got, strict=True):
             np.testing.assert_allclose(pos, np.asarray(st.agent_pos), atol=1e-7)
             np.testing.assert_allclose(vel, np.asarray(st.agent_vel), atol=1e-7)

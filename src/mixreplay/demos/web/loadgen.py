@@ -24,7 +24,8 @@ class PlayerLog:
     errors: list = field(default_factory=list)
 
 
-async def _player(client, url: str, name: str, fps: float, until: float, seed: int) -> PlayerLog:
+async def _player(client, url: str, name: str, fps: float, seconds: float,
+                  seed: int) -> PlayerLog:
     log = PlayerLog(name)
     rng = random.Random(seed)
     cfg = (await client.get(url + "/api/config")).json()
@@ -34,6 +35,7 @@ async def _player(client, url: str, name: str, fps: float, until: float, seed: i
         return log
     h = {"Authorization": "Bearer " + r.json()["token"]}
     period = 1.0 / fps
+    until = time.monotonic() + seconds  # each player plays `seconds` from its arrival
     while time.monotonic() < until:
         ep = (await client.post(url + "/api/episodes", headers=h)).json()
         acked, keys, pending, done, code = 0, [], [], False, 0
@@ -41,7 +43,7 @@ async def _player(client, url: str, name: str, fps: float, until: float, seed: i
         inflight_batch: list[int] = []
         next_tick = time.monotonic()
 
-        async def send(batch, start):
+        async def send(batch, start, ep=ep):
             body = {"layout_seed": ep["layout_seed"], "params_digest": cfg["params_digest"],
                     "start": start, "keys": batch}
             t0 = time.perf_counter()
@@ -90,10 +92,9 @@ async def run_players(url: str, players: int, seconds: float, fps: float) -> lis
 
     limits = httpx.Limits(max_connections=players * 2, max_keepalive_connections=players * 2)
     async with httpx.AsyncClient(timeout=30, limits=limits) as client:
-        until = time.monotonic() + seconds
         tag = int(time.time() * 1000) % 10**8
         return await asyncio.gather(*(
-            _player(client, url, f"load-{tag}-{i}", fps, until, i) for i in range(players)))
+            _player(client, url, f"load-{tag}-{i}", fps, seconds, i) for i in range(players)))
 
 
 def check_database(db_url: str, logs: list[PlayerLog]) -> dict:
