@@ -5,6 +5,7 @@ bad input refused with a 4xx and nothing stored, and the export to Minari."""
 from __future__ import annotations
 
 import json
+import random
 import warnings
 
 import numpy as np
@@ -48,7 +49,7 @@ def setup(tmp_path):
     engine = db.make_engine(str(tmp_path / "demos.sqlite"))
     db.migrate(engine)
     clock = Clock()
-    game = Game(engine, fps=10, clock=clock)
+    game = Game(engine, fps=10, clock=clock, sequence_seeds=random.Random(0))
     client = TestClient(create_app(game, Limits(ip_burst=50), clock=clock))
     return engine, game, client, clock
 
@@ -178,7 +179,7 @@ def test_bad_input_is_a_4xx_and_stores_nothing(setup):
     ep = alice.new()
     url = f"/api/episodes/{ep['episode']}/keys"
     good = {"layout_seed": ep["layout_seed"], "params_digest": alice.digest, "start": 0,
-            "keys": [2]}
+            "keys": [0]}
     cases = [
         (400, "bad_json", dict(content=b"{not json", headers=alice.h)),
         (413, "too_large", dict(content=b"[" + b"1," * 5000 + b"1]", headers=alice.h)),
@@ -203,15 +204,15 @@ def test_bad_input_is_a_4xx_and_stores_nothing(setup):
     for path in ("/api/episodes/99999/keys", "/api/episodes/x1/keys"):
         assert client.post(path, json=good, headers=alice.h).status_code == 404
     # too fast: 25 steps at once, no time passed since the first batch
-    assert alice.keys(ep, 0, [2]).status_code == 200
+    assert alice.keys(ep, 0, [0]).status_code == 200
     clock.t -= 0.1
-    r = client.post(url, json={**good, "start": 1, "keys": [2] * 20}, headers=alice.h)
+    r = client.post(url, json={**good, "start": 1, "keys": [0] * 20}, headers=alice.h)
     assert r.status_code == 429 and r.json()["error"] == "too_fast"
     # keys past the episode's end
     clock.t += 10
-    r = client.post(url, json={**good, "start": 1, "keys": [2] * 24 + [2]}, headers=alice.h)
+    r = client.post(url, json={**good, "start": 1, "keys": [0] * 25}, headers=alice.h)
     assert r.status_code == 422 and r.json()["error"] == "too_long"
-    r = client.post(url, json={**good, "start": 1, "keys": [2] * 24}, headers=alice.h)
+    r = client.post(url, json={**good, "start": 1, "keys": [0] * 24}, headers=alice.h)
     assert r.status_code == 200 and r.json()["done"]
     # a finished episode takes no more keys, whoever sends them
     r = client.post(url, json={**good, "start": 0}, headers=alice.h)

@@ -125,7 +125,7 @@ class Game:
 
     def __init__(self, engine: sa.Engine, *, params: EnvParams | None = None,
                  fps: float = 10.0, target: int = 100_000, consent: str = DEFAULT_CONSENT,
-                 clock=time.monotonic):
+                 clock=time.monotonic, sequence_seeds=None):
         self.engine = engine
         self.params = params if params is not None else EnvParams()
         self.fps = float(fps)
@@ -133,6 +133,8 @@ class Game:
         self.consent = consent
         self.digest = params_digest(self.params)
         self.clock = clock
+        # where operators' layout-sequence seeds come from (tests pass a seeded Random)
+        self._seeds = sequence_seeds
         hashable = EnvParams.from_dict(self.params.to_dict())
         self._reset = jax.jit(lambda s: core.reset_to_seed(s, hashable))
         self._step = jax.jit(lambda st, a: core.step(jax.random.PRNGKey(0), st, a, hashable))
@@ -157,7 +159,8 @@ class Game:
         if consent is not True:
             raise WebError(422, "no_consent", "consent: must be true (tick the consent box)")
         token = secrets.token_urlsafe(32)
-        seed = secrets.randbelow(2**31 - 1)
+        seed = (self._seeds.randrange(2**31 - 1) if self._seeds is not None
+                else secrets.randbelow(2**31 - 1))
         with self.engine.begin() as conn:
             taken = conn.execute(sa.select(db.operators.c.id)
                                  .where(db.operators.c.name == name)).first()
