@@ -222,14 +222,15 @@ def _plan_args(states: Any, n: int, params: EnvParams) -> tuple:
             np.float64), np.asarray(states.obstacle_pos[:n], np.float64), params.to_dict())
 
 
-def _play(seed, indices, seeds, states, planned, settings, params, size) -> list[Episode]:
+def _play(seed, indices, seeds, states, planned, settings, params, size,
+          rollout=None) -> list[Episode]:
     n = len(indices)
     solvable, length, min_steps, wps_n = planned
     wps = np.zeros((size, MAX_WAYPOINTS, 2))
     wps[:n] = wps_n
     wps[n:] = wps_n[0] if n else 0.0
     lanes = np.concatenate([indices, np.zeros(size - n, np.int64)]).astype(np.uint32)
-    out = jax.device_get(_rollout(
+    out = jax.device_get((rollout or _rollout)(
         np.uint32(seed % 2**32), lanes, states, jnp.asarray(wps, jnp.float32), settings, params
     ))
     obs, actions, rewards, next_obs, term, trunc, mask = (np.asarray(x) for x in out)
@@ -262,12 +263,14 @@ def play_layouts(
     params: EnvParams,
     *,
     batch: int | None = None,
+    rollout: Callable | None = None,
 ) -> list[Episode]:
     """Demonstrate the layouts `layout_indices` of the sequence named by `seed`.
 
     The keys' randomness of layout i comes from fold_in(PRNGKey(seed), i), so the result
     does not depend on how layouts are batched. Lanes are padded to `batch` (default:
-    the number of layouts) so repeated calls reuse one compilation.
+    the number of layouts) so repeated calls reuse one compilation. `rollout` replaces
+    the path follower's policy (same signature as `_rollout`; another demonstrator's).
     """
     settings.validate()
     params = EnvParams.from_dict(params.to_dict())  # hashable plain fields for jit
@@ -275,7 +278,7 @@ def play_layouts(
     size = max(len(indices), batch or len(indices))
     seeds, states = _layout_batch(seed, indices, size, params)
     planned = plan_batch(*_plan_args(states, len(indices), params))
-    return _play(seed, indices, seeds, states, planned, settings, params, size)
+    return _play(seed, indices, seeds, states, planned, settings, params, size, rollout)
 
 
 def quality(episodes: list[Episode], max_steps: int) -> dict[str, float]:
@@ -308,13 +311,15 @@ def generate(
     batch: int = 256,
     workers: int = 0,
     progress: Callable[[int], None] | None = None,
+    rollout: Callable | None = None,
 ) -> int:
     """Append demonstrated episodes to `writer` until it holds at least `count` transitions.
 
     Continues the layout sequence at `writer.next_layout_index`; each batch is saved
     before the next is played, so an interrupted run resumes where it stopped. With
     `workers` > 0 the oracle plans the next batches in that many processes meanwhile
-    (planning is the slow part). Returns the number of transitions added.
+    (planning is the slow part). `rollout` as in `play_layouts`. Returns the number of
+    transitions added.
     """
     settings.validate()
     params = EnvParams.from_dict(params.to_dict())
@@ -343,7 +348,8 @@ def generate(
                 submit()
             indices, seeds, states, planned = pending.pop(0)
             planned = planned.result() if pool is not None else plan_batch(*planned)
-            episodes = _play(seed, indices, seeds, states, planned, settings, params, batch)
+            episodes = _play(seed, indices, seeds, states, planned, settings, params, batch,
+                             rollout)
             take = []
             total = writer.num_steps
             for ep in episodes:
