@@ -48,15 +48,15 @@ BOUNDS = {"overshoot": (0.0, 1.0), "stickiness": (0.0, 0.9), "wrong_turn": (0.0,
 class FitOptions:
     """How the calibration searches."""
 
-    delays: tuple[float, ...] = (1, 2, 3, 4)
+    delays: tuple[float, ...] = (1, 2, 3)
     """Candidate shortest reaction delays (steps)."""
-    holds: tuple[float, ...] = (1, 2, 3, 4)
+    holds: tuple[float, ...] = (1, 2, 3)
     """Candidate minimum key holds (steps)."""
-    overshoot_grid: tuple[float, ...] = (0.0, 0.5, 1.0)
+    overshoot_grid: tuple[float, ...] = (0.0, 0.3, 0.6)
     """Coarse grid of overshoot before Nelder-Mead."""
-    stickiness_grid: tuple[float, ...] = (0.0, 0.3, 0.6)
+    stickiness_grid: tuple[float, ...] = (0.0, 0.2, 0.4)
     """Coarse grid of stickiness before Nelder-Mead."""
-    wrong_turn_grid: tuple[float, ...] = (0.0, 0.04, 0.1)
+    wrong_turn_grid: tuple[float, ...] = (0.0, 0.03, 0.08)
     """Coarse grid of the wrong-turn rate before Nelder-Mead."""
     lanes: int = 1024
     """Simulated episodes per candidate (the recording's layouts, repeated)."""
@@ -65,9 +65,24 @@ class FitOptions:
     max_evals: int = 80
     """Nelder-Mead function evaluations per refined point."""
     seed: int = 0
-    """Seed of the simulated plays."""
+    """Seed of the simulated plays (the CLI uses --seed unless --fit-seed is given)."""
     chunk: int = 64
     """Candidates simulated per vmapped call (memory)."""
+
+    def validate(self) -> None:
+        """Raise ConfigError naming the first out-of-range field."""
+        for name in ("lanes", "refine", "max_evals", "chunk"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name}: must be >= 1, got {getattr(self, name)!r}")
+        for name in ("delays", "holds"):
+            v = getattr(self, name)
+            if not v or any(x != int(x) or x < (0 if name == "delays" else 1) for x in v):
+                raise ConfigError(f"{name}: need integers (>= 1 for holds), got {v!r}")
+        for name in CONTINUOUS:
+            v = getattr(self, f"{name}_grid")
+            lo, hi = BOUNDS[name]
+            if not v or any(not lo <= x <= hi for x in v):
+                raise ConfigError(f"{name}_grid: need values in [{lo}, {hi}], got {v!r}")
 
 
 @dataclass
@@ -284,6 +299,7 @@ def fit(rec: Recording, params: EnvParams, options: FitOptions = FitOptions(),  
     """Fit FIT_FIELDS of `base` to the recording: grid, then Nelder-Mead from the best."""
     from scipy.optimize import minimize
 
+    options.validate()
     if len(rec.keys) < 2:
         raise ConfigError(f"{rec.dataset_id}: need at least 2 recorded episodes to calibrate")
     t = params.max_steps

@@ -19,6 +19,7 @@ import time
 from mixreplay.config import ConfigError, cli_overrides
 from mixreplay.config import add_arguments as add_config_arguments
 from mixreplay.data.datasets import DatasetError, EpisodeWriter, dataset_path, default_data_dir
+from mixreplay.demos import cli_demonstrators
 from mixreplay.demos.scripted import DemoSettings, generate, settings_dict
 from mixreplay.env.core import EnvParams
 
@@ -31,8 +32,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="transitions to reach; whole episodes are kept (default: 100000)")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the layout sequence and of the slips (default: 0)")
-    parser.add_argument("--dataset", default=DEFAULT_DATASET,
-                        help=f"dataset id, [namespace/]name-vN (default: {DEFAULT_DATASET})")
+    parser.add_argument("--demonstrator", default=None,
+                        choices=("path", *cli_demonstrators.OTHER_DEMONSTRATORS),
+                        help="who presses the keys (default: path; human-like with --like)")
+    parser.add_argument("--dataset", default=None,
+                        help=f"dataset id, [namespace/]name-vN (default: {DEFAULT_DATASET}; "
+                        "mixreplay/DEMONSTRATOR-v0 for the others)")
     parser.add_argument("--data-dir", default=None,
                         help="data directory (default: $MIXREPLAY_DATA_DIR or ./data)")
     parser.add_argument("--overwrite", action="store_true",
@@ -43,10 +48,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="processes planning the next layouts with the oracle while this "
                         "one plays and saves; 0 plans in this process (default: min(2, CPUs))")
     add_config_arguments(parser.add_argument_group("demonstrator settings"), DemoSettings)
+    cli_demonstrators.add_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     """Generate (or resume) a scripted demonstration dataset."""
+    if cli_demonstrators.handles(args):
+        return cli_demonstrators.run(args)
+    args.dataset = args.dataset or DEFAULT_DATASET
     try:
         settings = DemoSettings(**cli_overrides(args, DemoSettings))
         settings.validate()

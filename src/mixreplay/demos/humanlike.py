@@ -12,9 +12,12 @@ The model of one person at the keys, per 10 fps step (the recorder's rate):
   is about 200-250 ms (the classic result of the reaction-time literature since Donders
   and Luce's monograph on response times; reviews put the mean near 0.2-0.25 s for a
   light and longer for choices), i.e. 2-3 steps at 10 fps.
-- **Overshoot.** The person extrapolates the stale view along its velocity for only a
-  part (1 - overshoot) of the delay, so a turn or the goal is reacted to late and the
-  agent sails past it, as under-anticipation of a moving object's motion does.
+- **Overshoot.** The person knows which keys they pressed since the stale view and
+  predicts where that has taken the agent (the same contact-free mental model as the
+  path follower's), but only part way: the perceived state is the stale one moved
+  (1 - overshoot) of the way to the prediction. With overshoot > 0 turns and the goal
+  are reacted to late and the agent sails past them, as under-anticipation of one's
+  own motion under a delay does.
 - **Key holds.** A key combination, once pressed, stays down at least `min_hold` steps
   (a deliberate key press lasts ~100-200 ms, in the keystroke-dynamics literature), and
   each further step the person keeps it with probability `stickiness` even when the view
@@ -60,12 +63,12 @@ class HumanLikeSettings:
     """Shortest reaction delay in steps, drawn per episode (2 steps = 200 ms at 10 fps)."""
     delay_max: int = 3
     """Longest reaction delay in steps, drawn per episode (3 steps = 300 ms at 10 fps)."""
-    overshoot: float = 0.5
-    """Part of the reaction delay the person fails to extrapolate the seen motion over
-    (0: anticipates fully, 1: acts on the stale view)."""
+    overshoot: float = 0.2
+    """Part of the motion since the stale view the person fails to predict (0: predicts
+    it from the keys pressed since, 1: acts on the stale view)."""
     min_hold: int = 2
     """Fewest steps a key combination stays pressed once chosen."""
-    stickiness: float = 0.3
+    stickiness: float = 0.1
     """Probability per step of keeping the keys although the view asks for a change."""
     wrong_turn: float = 0.02
     """Probability per step of starting a wrong turn (a 90-degree swerve)."""
@@ -169,6 +172,21 @@ def _press(direction, vel, hp: Traced, params: EnvParams):
     return jnp.where(jnp.abs(err) > hp.deadband, jnp.sign(err), 0.0).astype(jnp.int32)
 
 
+def _predict(pos, vel, presses, delay, params: EnvParams):
+    """Roll (pos, vel) over the last `delay` rows of `presses`, without contacts."""
+    n = presses.shape[0]
+
+    def body(i, pv):
+        p, v = pv
+        active = i < delay
+        press = presses[jnp.clip(n - delay + i, 0, n - 1)].astype(jnp.float32)
+        v2 = v * (1.0 - params.damping) + params.sensitivity * press / params.agent_mass * params.dt
+        p2 = p + v2 * params.dt
+        return jnp.where(active, p2, p), jnp.where(active, v2, v)
+
+    return jax.lax.fori_loop(0, n, body, (pos, vel))
+
+
 def press_to_action(press: jax.Array) -> jax.Array:
     """The keyboard 5-vector of axis presses (ax, ay)."""
     ax, ay = press[..., 0], press[..., 1]
@@ -184,15 +202,17 @@ def episode(key, state0, hp: Traced, params: EnvParams):
     h = MAX_DELAY + 1
     hist_pos = jnp.repeat(state0.agent_pos[None], h, axis=0)  # last row: now
     hist_vel = jnp.repeat(state0.agent_vel[None], h, axis=0)
-    carry0 = (state0, hist_pos, hist_vel, jnp.zeros(2, jnp.int32), hp.min_hold,
+    hist_press = jnp.zeros((MAX_DELAY, 2), jnp.int32)  # last row: the latest keys
+    carry0 = (state0, hist_pos, hist_vel, hist_press, jnp.zeros(2, jnp.int32), hp.min_hold,
               jnp.int32(0), jnp.zeros(2), jnp.int32(-1), jnp.float32(1.0), jnp.bool_(False))
 
     def body(carry, step_key):
-        state, hpos, hvel, keys, held, wrong_left, wrong_dir, blocker, side, done = carry
+        state, hpos, hvel, hpress, keys, held, wrong_left, wrong_dir, blocker, side, done = carry
         k_wrong, k_side, k_stick, k_env = jax.random.split(step_key, 4)
         seen_pos, seen_vel = hpos[h - 1 - delay], hvel[h - 1 - delay]
-        lead = (1.0 - hp.overshoot) * delay.astype(jnp.float32) * params.dt
-        pos = seen_pos + seen_vel * lead
+        pred_pos, pred_vel = _predict(seen_pos, seen_vel, hpress, delay, params)
+        pos = seen_pos + (1.0 - hp.overshoot) * (pred_pos - seen_pos)
+        vel = seen_vel + (1.0 - hp.overshoot) * (pred_vel - seen_vel)
         direction, blocker, side = _aim(pos, state.goal_pos, state.obstacle_pos, blocker,
                                         side, hp, params)
         start_wrong = (wrong_left == 0) & (jax.random.uniform(k_wrong) < hp.wrong_turn)
@@ -202,7 +222,7 @@ def episode(key, state0, hp: Traced, params: EnvParams):
         wrong_left = jnp.where(start_wrong, hp.wrong_turn_steps, wrong_left)
         direction = jnp.where(wrong_left > 0, wrong_dir, direction)
         wrong_left = jnp.maximum(wrong_left - 1, 0)
-        press = _press(direction, seen_vel, hp, params)
+        press = _press(direction, vel, hp, params)
         wants = jnp.any(press != keys)
         may = (held >= hp.min_hold) & (jax.random.uniform(k_stick) >= hp.stickiness)
         keys_new = jnp.where(wants & may, press, keys)
@@ -212,9 +232,10 @@ def episode(key, state0, hp: Traced, params: EnvParams):
         obs2, state2, reward, term, trunc, _ = core.step(k_env, state, action, params)
         hpos = jnp.concatenate([hpos[1:], state2.agent_pos[None]])
         hvel = jnp.concatenate([hvel[1:], state2.agent_vel[None]])
+        hpress = jnp.concatenate([hpress[1:], keys_new[None]])
         out = (obs, action, reward, obs2, term, trunc, ~done)
         done2 = done | term | trunc
-        return (state2, hpos, hvel, keys_new, held, wrong_left, wrong_dir, blocker, side,
+        return (state2, hpos, hvel, hpress, keys_new, held, wrong_left, wrong_dir, blocker, side,
                 done2), out
 
     _, out = jax.lax.scan(body, carry0, jax.random.split(key_steps, params.max_steps))

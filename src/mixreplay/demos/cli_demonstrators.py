@@ -1,0 +1,185 @@
+"""`mixreplay demos --demonstrator noisy|human-like|random-keys [--like ID]`.
+
+The options and the run of the demonstrators other than the path follower (which
+`cli_demos` runs itself). `--like mixreplay/human-NAME-v0` fits the human-like
+demonstrator to that recording first (`calibrate.fit`) and stores the fit in the new
+dataset's metadata under `calibration`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shutil
+import sys
+import time
+from typing import Any
+
+from mixreplay.config import ConfigError, cli_overrides
+from mixreplay.config import add_arguments as add_config_arguments
+from mixreplay.data.datasets import (
+    DatasetError,
+    EpisodeWriter,
+    dataset_metadata,
+    dataset_path,
+    default_data_dir,
+)
+from mixreplay.demos import demonstrators
+from mixreplay.demos.humanlike import HumanLikeSettings, RandomKeySettings
+from mixreplay.demos.scripted import DemoSettings
+from mixreplay.env.core import EnvParams
+
+PREFIX = {"human-like": "human_", "random-keys": "random_"}
+"""Option prefix of each demonstrator's own settings (--human-delay-min, ...)."""
+OTHER_DEMONSTRATORS = tuple(n for n in demonstrators.DEMONSTRATORS if n != "path")
+"""The `--demonstrator` values this module runs."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """`--like` and the option groups of the human-like and random-keys settings."""
+    parser.add_argument("--like", default=None, metavar="ID",
+                        help="fit the human-like demonstrator to this recording (a dataset "
+                        "made with `mixreplay record`) and demonstrate with the fit")
+    add_config_arguments(parser.add_argument_group("human-like settings"), HumanLikeSettings,
+                         prefix=PREFIX["human-like"])
+    add_config_arguments(parser.add_argument_group("random-keys settings"), RandomKeySettings,
+                         prefix=PREFIX["random-keys"])
+    from mixreplay.demos.calibrate import FitOptions
+
+    add_config_arguments(parser.add_argument_group("calibration (with --like)"), FitOptions,
+                         prefix="fit_")
+
+
+def handles(args: argparse.Namespace) -> bool:
+    """Whether this module runs the command (another demonstrator, --like, or any of its
+    options given; with the path follower those are then refused by name)."""
+    from mixreplay.demos.calibrate import FitOptions
+
+    return bool(args.demonstrator not in (None, "path") or args.like
+                or cli_overrides(args, HumanLikeSettings, prefix=PREFIX["human-like"])
+                or cli_overrides(args, RandomKeySettings, prefix=PREFIX["random-keys"])
+                or cli_overrides(args, FitOptions, prefix="fit_"))
+
+
+def default_dataset(name: str, like: str | None) -> str:
+    """The default dataset id of a demonstrator (and of a fit to recording `like`)."""
+    if like:
+        base = like.split("/")[-1].rsplit("-v", 1)[0]
+        base = base[len("human-"):] if base.startswith("human-") else base
+        return f"mixreplay/human-like-{base}-v0"
+    return f"mixreplay/{name}-v0"
+
+
+def _settings(args: argparse.Namespace, name: str) -> Any:
+    given = {n: cli_overrides(args, cls, prefix=p) for n, cls, p in (
+        ("path", DemoSettings, ""), ("human-like", HumanLikeSettings, PREFIX["human-like"]),
+        ("random-keys", RandomKeySettings, PREFIX["random-keys"]))}
+    own = "path" if name in ("path", "noisy") else name
+    for other, values in given.items():
+        if other != own and values:
+            field = next(iter(values))
+            flag = "--" + (PREFIX.get(other, "") + field).replace("_", "-")
+            raise ConfigError(f"{flag}: a {other} setting; not used by --demonstrator {name}")
+    return demonstrators.make_settings(name, given[own])
+
+
+def _calibrate(args, data_dir, path, params: EnvParams, base: HumanLikeSettings):
+    """(settings, calibration dict): reused from the dataset when it was fitted to the
+    same recording, else fitted now."""
+    from mixreplay.demos import calibrate
+
+    given = cli_overrides(args, HumanLikeSettings, prefix=PREFIX["human-like"])
+    options = calibrate.FitOptions(**{"seed": args.seed,
+                                      **cli_overrides(args, calibrate.FitOptions, prefix="fit_")})
+    fitted = set(calibrate.FIT_FIELDS) | {"delay_max"}
+    clash = sorted(fitted & set(given))
+    if clash:
+        flag = "--" + (PREFIX["human-like"] + clash[0]).replace("_", "-")
+        raise ConfigError(f"{flag}: fitted by --like; leave it out")
+    recorded = dataset_metadata(args.like, data_dir)
+    if path.exists():
+        stored = dataset_metadata(str(args.dataset), data_dir).get("calibration") or {}
+        if (stored.get("like") == args.like
+                and stored.get("recorded_episodes") == recorded["total_episodes"]):
+            print(f"reusing the fit to {args.like} stored in {path}", flush=True)
+            return HumanLikeSettings(**stored["settings"]), stored
+    print(f"fitting the human-like demonstrator to {args.like} "
+          f"({recorded['total_episodes']} episodes)...", flush=True)
+    t0 = time.perf_counter()
+    rec = calibrate.load_recording(args.like, data_dir, params, workers=args.workers)
+    cal = calibrate.fit(rec, params, options, base)
+    out = {"like": args.like, **cal.to_dict(), "seconds": round(time.perf_counter() - t0, 1)}
+    print(f"fit: loss {cal.loss:.3g} after {cal.evaluations} simulations; "
+          + ", ".join(f"{k}={getattr(cal.settings, k):.3g}" for k in calibrate.FIT_FIELDS),
+          flush=True)
+    return cal.settings, out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Generate (or resume) a dataset with a named demonstrator (optionally fitted)."""
+    name = args.demonstrator or ("human-like" if args.like else "path")
+    from mixreplay.demos.calibrate import FitOptions
+
+    if cli_overrides(args, FitOptions, prefix="fit_") and not args.like:
+        print("error: --fit-*: calibration options need --like", file=sys.stderr)
+        return 2
+    if args.like and name != "human-like":
+        print(f"error: --like: fits the human-like demonstrator, not --demonstrator {name}",
+              file=sys.stderr)
+        return 2
+    for flag, value, low in (("--count", args.count, 1), ("--workers", args.workers, 0),
+                             ("--batch", args.batch, 1)):
+        if value < low:
+            print(f"error: {flag}: must be >= {low}, got {value}", file=sys.stderr)
+            return 2
+    params = EnvParams()
+    data_dir = args.data_dir if args.data_dir is not None else default_data_dir()
+    if args.dataset is None:
+        args.dataset = default_dataset(name, args.like)
+    try:
+        settings = _settings(args, name)
+        path = dataset_path(args.dataset, data_dir)
+        if args.overwrite and path.exists():
+            shutil.rmtree(path)
+        meta: dict[str, Any] = {"operator": "scripted", "demonstrator_name": name,
+                                "layout_sequence_seed": args.seed}
+        if args.like:
+            settings, meta["calibration"] = _calibrate(args, data_dir, path, params, settings)
+        meta["demonstrator"] = dataclasses.asdict(settings)
+        writer = EpisodeWriter(args.dataset, source="scripted", env_params=params,
+                               data_dir=data_dir, durable=False, metadata=meta)
+    except ConfigError as e:
+        msg = str(e).removeprefix(f"demonstrator {name}: ")
+        if not msg.startswith("--"):
+            field = msg.split(":")[0]
+            prefix = PREFIX.get(name, "")
+            msg = f"--{(prefix + field).replace('_', '-')}: {msg}"
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
+    except DatasetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    start_steps = writer.num_steps
+    t0 = time.perf_counter()
+    try:
+        with Progress("[progress.description]{task.description}", BarColumn(),
+                      MofNCompleteColumn(), TimeRemainingColumn(), transient=False) as bar:
+            task = bar.add_task(f"{name} demos", total=args.count,
+                                completed=min(start_steps, args.count))
+            demonstrators.generate(name, writer, args.count, args.seed, settings, params,
+                                   batch=args.batch, workers=args.workers,
+                                   progress=lambda n: bar.advance(task, n))
+    finally:
+        writer.close()
+    summary = {"dataset": args.dataset, "path": str(path), "episodes": writer.num_episodes,
+               "transitions": writer.num_steps, "added": writer.num_steps - start_steps,
+               "seconds": round(time.perf_counter() - t0, 2), "source": "scripted",
+               "demonstrator": name}
+    print(f"saved {summary['transitions']} transitions ({summary['episodes']} episodes) "
+          f"to {path}")
+    print(json.dumps(summary))
+    return 0
