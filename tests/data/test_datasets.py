@@ -215,6 +215,84 @@ def test_bad_metadata_names_the_field(tmp_path):
         dataset_metadata("mixreplay/c-v0", tmp_path)
 
 
+def test_out_of_range_actions_name_file_episode_and_field(tmp_path):
+    """A row like [-1e30, 5, 7, 0, 0] is finite but no key press: refused on load, on
+    write and on append (issue 15, item 5)."""
+    file = _arrow_file(tmp_path)
+    actions = np.zeros((8, 5), np.float32)
+    actions[:, 0] = 1
+    actions[3] = [-1e30, 5, 7, 0, 0]
+    _rewrite_arrow(file, actions=pa.FixedSizeListArray.from_arrays(
+        pa.array(actions.reshape(-1)), list_size=5))
+    with pytest.raises(DatasetError, match=r"2/part-0\.arrow \(episode 2\): actions: step 3 "
+                       r"holds \[-1e\+30, 5, 7, 0, 0\], outside \[0, 1\]"):
+        load_transitions("mixreplay/c-v0", data_dir=tmp_path)
+    tr = fake_transitions()
+    bad = tr._replace(action=np.where(np.arange(len(tr))[:, None] == 4, 1.5, tr.action))
+    with pytest.raises(DatasetError, match=r"action: step 4 .*outside \[0, 1\]"):
+        write_transitions("mixreplay/bad-v0", bad, source="self-exploration", data_dir=tmp_path)
+    assert not dataset_path("mixreplay/bad-v0", tmp_path).exists()
+    obs, a, r, te, tu = _episode(5, 0)
+    a = np.array(a)
+    a[0, 2] = -0.5
+    with EpisodeWriter("mixreplay/w-v0", source="human", data_dir=tmp_path) as w:
+        with pytest.raises(DatasetError, match=r"new episode 0\): actions: step 0"):
+            w.add_episode(obs, a, r, te, tu, info={})
+        assert w.num_episodes == 0
+
+
+def _load_or_unblock(fifo, **kw):
+    """load_transitions in a thread; if it blocks on the FIFO, open the FIFO's write end
+    (so the reader gets EOF and the thread ends) and report the hang."""
+    import threading
+
+    out: dict = {}
+
+    def target():
+        try:
+            load_transitions("mixreplay/c-v0", data_dir=kw["data_dir"])
+        except BaseException as e:  # noqa: BLE001 (reported to the test)
+            out["error"] = e
+
+    t = threading.Thread(target=target, daemon=True)
+    t.start()
+    t.join(20)
+    if t.is_alive():
+        fd = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
+        os.close(fd)
+        t.join(20)
+        pytest.fail(f"the loader blocked on the FIFO {fifo}")
+    return out.get("error")
+
+
+@pytest.mark.parametrize("name", ["part-0.arrow", "metadata.json"])
+def test_a_fifo_in_place_of_an_episode_file_is_refused_not_waited_on(tmp_path, name):
+    file = _arrow_file(tmp_path).parent / name
+    file.unlink()
+    os.mkfifo(file)
+    err = _load_or_unblock(file, data_dir=tmp_path)
+    assert isinstance(err, DatasetError), err
+    assert str(file) in str(err) and "FIFO" in str(err) and "regular file" in str(err)
+
+
+def test_wrong_env_param_types_list_every_difference(tmp_path):
+    _arrow_file(tmp_path)
+    meta_file = dataset_path("mixreplay/c-v0", tmp_path) / "data" / "metadata.json"
+    meta = json.loads(meta_file.read_text())
+    meta["mixreplay"]["env_params"].update(max_steps="25", agent_mass="heavy",
+                                           num_obstacles=9.0)
+    meta_file.write_text(json.dumps(meta))
+    with pytest.raises(DatasetError) as info:
+        load_transitions("mixreplay/c-v0", data_dir=tmp_path)
+    msg = str(info.value)
+    assert "metadata.json: mixreplay.env_params: wrong type for 3 field(s)" in msg
+    for part in ("max_steps='25' (expected an integer", "agent_mass='heavy' (expected a number",
+                 "num_obstacles=9.0 (expected an integer"):
+        assert part in msg, msg
+    with pytest.raises(DatasetError, match="max_steps='25'"):
+        EpisodeWriter("mixreplay/c-v0", source="self-exploration", data_dir=tmp_path)
+
+
 # ------------------------------------------------------------------ appending
 
 

@@ -23,6 +23,7 @@ import fcntl
 import json
 import os
 import shutil
+import stat
 import time
 import uuid
 from collections.abc import Iterator
@@ -116,14 +117,42 @@ def _write_json(path: Path, obj: Any, *, durable: bool) -> int:
     return len(data)
 
 
-def _read_json(path: Path, what: str) -> dict[str, Any]:
+def _require_regular(path: Path, what: str) -> None:
+    """Refuse a path that is not a regular file: opening a FIFO (or a device) for
+    reading would block or read forever."""
     try:
-        with open(path, encoding="utf-8") as fh:
-            obj = json.load(fh)
+        mode = os.stat(path).st_mode
     except FileNotFoundError:
         raise DatasetError(f"{path}: {what}: file is missing") from None
+    except OSError as e:
+        raise DatasetError(f"{path}: {what}: cannot read ({e.strerror})") from None
+    if not stat.S_ISREG(mode):
+        kind = ("a FIFO" if stat.S_ISFIFO(mode) else "a directory" if stat.S_ISDIR(mode)
+                else "a socket" if stat.S_ISSOCK(mode) else "a device" if
+                stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a plain file")
+        raise DatasetError(f"{path}: {what}: is {kind}, expected a regular file")
+
+
+def _read_json(path: Path, what: str) -> dict[str, Any]:
+    try:
+        # O_NONBLOCK: a FIFO put in the file's place opens at once and is refused below.
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: {what}: file is missing") from None
+    except OSError as e:
+        raise DatasetError(f"{path}: {what}: cannot read ({e.strerror})") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            _require_regular(path, what)
+        os.set_blocking(fd, True)
+        with open(fd, encoding="utf-8", closefd=False) as fh:
+            obj = json.load(fh)
+    except OSError as e:
+        raise DatasetError(f"{path}: {what}: cannot read ({e.strerror})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise DatasetError(f"{path}: {what}: not valid JSON ({e})") from None
+    finally:
+        os.close(fd)
     if not isinstance(obj, dict):
         raise DatasetError(f"{path}: {what}: expected a JSON object")
     return obj
@@ -160,6 +189,21 @@ def _params_from(meta: dict[str, Any], path: Path) -> EnvParams:
     raw = meta.get("env_params")
     if not isinstance(raw, dict):
         raise DatasetError(f"{path}: {META_KEY}.env_params: missing or not an object")
+    defaults = EnvParams().to_dict()
+    wrong = []
+    for key, value in raw.items():
+        if key not in defaults:
+            continue  # from_dict names unknown keys
+        want = type(defaults[key])
+        ok = (isinstance(value, int) if want is int else isinstance(value, int | float))
+        if isinstance(value, bool) or not ok:
+            wrong.append(f"{key}={value!r} (expected {'an integer' if want is int else 'a number'}"
+                         f", e.g. {defaults[key]!r})")
+    if wrong:
+        raise DatasetError(
+            f"{path}: {META_KEY}.env_params: wrong type for {len(wrong)} field(s): "
+            + ", ".join(wrong)
+        )
     try:
         return EnvParams.from_dict(raw)
     except (TypeError, ValueError) as e:
@@ -243,7 +287,20 @@ def _check_episode_arrays(
             raise DatasetError(f"{where}: {name}: expected shape {shape}, got {arr.shape}")
         if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
             raise DatasetError(f"{where}: {name}: contains NaN or infinite values")
+    _check_action_range(actions, where, "actions")
     return obs, actions, rewards, terms.astype(bool), truncs.astype(bool)
+
+
+def _check_action_range(actions: np.ndarray, where: str, name: str) -> None:
+    """Every action component in [0, 1] (key presses or softmax probabilities)."""
+    bad = np.flatnonzero(np.any((actions < 0.0) | (actions > 1.0), axis=1))
+    if len(bad):
+        row = ", ".join(f"{v:g}" for v in actions[bad[0]])
+        raise DatasetError(
+            f"{where}: {name}: step {int(bad[0])} holds [{row}], outside [0, 1]^"
+            f"{ACTION_DIM} ({len(bad)} such step(s); actions are key presses or "
+            "probabilities in [0, 1])"
+        )
 
 
 # ----------------------------------------------------------------------------- arrow I/O
@@ -350,6 +407,7 @@ def _read_arrow_episode(ep_dir: Path, obs_dim: int) -> dict[str, np.ndarray]:
         raise DatasetError(f"{ep_dir}: observations: episode directory has no .arrow file")
     tables = []
     for file in files:
+        _require_regular(file, "(whole file)")
         try:
             with pa.OSFile(str(file), "rb") as src:  # read, not mmap: the arrays outlive it
                 tables.append(ipc.open_file(src).read_all())
@@ -409,6 +467,7 @@ def _write_hdf5(file: Path, episodes: Iterator[tuple], *, mixed: bool) -> int:
 def _read_hdf5_episodes(file: Path, total: int, obs_dim: int) -> Iterator[dict[str, Any]]:
     import h5py
 
+    _require_regular(file, "(whole file)")
     try:
         f = h5py.File(file, "r")
     except (OSError, ValueError) as e:
@@ -499,6 +558,7 @@ def _validate_transitions(tr: Transition, params: EnvParams, where: str) -> Tran
             raise DatasetError(f"{where}: {name}: expected shape {shape}, got {arr.shape}")
         if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
             raise DatasetError(f"{where}: {name}: contains NaN or infinite values")
+    _check_action_range(tr.action, where, "action")
     if not np.all(np.isin(tr.source, (SOURCE_SELF, SOURCE_DEMO))):
         raise DatasetError(f"{where}: source: flags must be SOURCE_SELF (0) or SOURCE_DEMO (1)")
     return tr
