@@ -350,12 +350,17 @@ def _write_arrow_episode(
     batch = pa.RecordBatch.from_pydict(columns)
     ep_dir.mkdir()
     file = ep_dir / EPISODE_FILE
-    with open(file, "wb") as fh:
-        with ipc.new_file(fh, batch.schema) as writer:
-            writer.write_batch(batch)
-        if durable:
-            fh.flush()
-            os.fsync(fh.fileno())
+    try:
+        with open(file, "wb") as fh:
+            with ipc.new_file(fh, batch.schema) as writer:
+                writer.write_batch(batch)
+            if durable:
+                fh.flush()
+                os.fsync(fh.fileno())
+    except OSError as e:  # a full disk or a file-size limit: the error names no file
+        if e.filename is not None:
+            raise
+        raise OSError(e.errno, e.strerror, str(file)) from e
     size = file.stat().st_size
     size += _write_json(ep_dir / METADATA_FILE, ep_meta, durable=durable)
     if durable:
@@ -856,13 +861,21 @@ class EpisodeWriter:
         for arrays, ep_meta in prepared:
             staging = self._data / f".staging-{os.getpid()}-{ep_meta['write_seq']}"
             shutil.rmtree(staging, ignore_errors=True)
+            target = self._data / str(ep_meta["id"])
             try:
                 size += _write_arrow_episode(staging, *arrays, None, ep_meta,
                                              durable=self._durable)
-                target = self._data / str(ep_meta["id"])
                 if target.exists():
                     shutil.rmtree(target)
                 os.rename(staging, target)
+            except OSError as e:
+                shutil.rmtree(staging, ignore_errors=True)
+                if e.filename is None or not str(e.filename).startswith(str(staging)):
+                    raise
+                # Name the episode's place in the dataset, not the vanished staging copy.
+                named = str(e.filename).replace(str(staging), str(target), 1)
+                raise OSError(e.errno, f"{e.strerror} (episode not saved; the earlier "
+                              "ones are intact)", named) from e
             except BaseException:
                 shutil.rmtree(staging, ignore_errors=True)
                 raise
