@@ -77,3 +77,38 @@ def test_out_that_is_a_file_is_refused_and_kept(tmp_path, capsys):
     assert main(["rollout", "--out", str(target), "--layouts", "2"]) == 2
     assert "--out" in capsys.readouterr().err
     assert target.read_text() == "keep me"
+
+
+@pytest.mark.parametrize("bad, limit", [
+    (["--layouts", "99999999999999999999"], "2147483647"),  # distinct layouts
+    (["--max-steps", "99999999999"], "100000"),
+    (["--seed", str(2**32)], str(2**32 - 1)),  # the action key's 32 bits
+])
+def test_huge_values_are_refused_with_the_limit_and_leave_nothing(tmp_path, capsys, bad, limit):
+    out = tmp_path / "o"
+    with pytest.raises(SystemExit) as exc:
+        main(["rollout", "--out", str(out), *bad])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert bad[0] in err and limit in err and "Traceback" not in err
+    assert not out.exists()  # no empty chunks/ left behind
+
+
+def test_layouts_that_do_not_fit_in_memory_are_refused(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(rollout, "available_memory", lambda: 2 * 10**9)
+    fit = rollout.layouts_that_fit(2 * 10**9)
+    assert rollout.memory_needed(fit) <= 2 * 10**9 < rollout.memory_needed(fit + 1)
+    out = tmp_path / "o"
+    assert main(["rollout", "--out", str(out), "--layouts", str(fit + 1)]) == 2
+    err = capsys.readouterr().err
+    assert "--layouts" in err and "GB of memory" in err and f"at most {fit} layouts" in err
+    assert not out.exists()
+
+
+def test_unwritable_out_is_refused_before_any_work(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("keep me")
+    assert main(["rollout", "--out", str(blocker / "sub" / "run"), "--layouts", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: --out: {blocker}: exists and is not a directory"
+    assert blocker.read_text() == "keep me"

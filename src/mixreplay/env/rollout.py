@@ -16,6 +16,7 @@ import hashlib
 import io
 import json
 import math
+import os
 import sys
 from functools import partial
 from pathlib import Path
@@ -26,40 +27,91 @@ import jax.numpy as jnp
 import numpy as np
 
 from mixreplay.env import core, oracle
-from mixreplay.fileio import atomic_target, atomic_write_bytes
+from mixreplay.fileio import (
+    atomic_target,
+    atomic_write_bytes,
+    check_dir_writable,
+    os_error_line,
+)
 
 CHUNK = 1024
 FIELDS = ("layout_seed", "success", "steps", "solvable", "min_steps", "path_length")
 
 
-def _int_at_least(minimum: int, what: str):
-    """An argparse type: an integer >= minimum, else a message naming the rule."""
+MAX_LAYOUTS = core.MAX_LAYOUT_SEED
+"""Most layouts one rollout can draw: every layout is distinct, there are this many."""
+MAX_EPISODE_STEPS = 100_000
+"""Longest episode a rollout simulates (each chunk plays 1,024 layouts for every step)."""
+MAX_SEED = 2**32 - 1
+"""Largest --seed: the random actions' key takes 32 bits (2**32 would repeat seed 0)."""
+
+
+def _int_in(minimum: int, maximum: int, what: str):
+    """An argparse type: an integer in [minimum, maximum], else a message naming the rule."""
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-        if value < minimum:
+        if not minimum <= value <= maximum:
             raise argparse.ArgumentTypeError(f"expected {what}, got {value}")
         return value
 
+    parse.__name__ = what  # argparse names the type in some of its messages
     return parse
 
 
-_positive_int = _int_at_least(1, "a positive integer")
-_seed = _int_at_least(0, "an integer >= 0")
+_layouts = _int_in(1, MAX_LAYOUTS, f"an integer from 1 to {MAX_LAYOUTS} (distinct layouts)")
+_max_steps = _int_in(1, MAX_EPISODE_STEPS, f"an integer from 1 to {MAX_EPISODE_STEPS}")
+_seed = _int_in(0, MAX_SEED, f"an integer from 0 to {MAX_SEED}")
+
+
+def memory_needed(layouts: int) -> int:
+    """Bytes a rollout of `layouts` layouts holds at once (a cheap, generous estimate):
+    the drawn seeds and every per-layout result twice (chunks + the concatenation), plus
+    NumPy's full permutation of the seed range when many seeds are drawn without
+    replacement."""
+    per_layout = 8 + 2 * (8 + 1 + 8 + 1 + 8 + 8)
+    draw = 8 * MAX_LAYOUTS if layouts > MAX_LAYOUTS // 50 else 16 * layouts
+    return layouts * per_layout + draw
+
+
+def layouts_that_fit(memory: int) -> int:
+    """The most layouts whose `memory_needed` is within `memory` bytes."""
+    lo, hi = 0, MAX_LAYOUTS  # memory_needed is non-decreasing in the layout count
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        lo, hi = (mid, hi) if memory_needed(mid) <= memory else (lo, mid - 1)
+    return lo
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available now (Linux MemAvailable), None when unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `mixreplay rollout`."""
     parser.add_argument("--out", required=True, type=Path, help="output directory")
-    parser.add_argument("--layouts", type=_positive_int, default=100,
-                        help="number of layouts, one episode each (default 100)")
+    parser.add_argument("--layouts", type=_layouts, default=100,
+                        help=f"number of layouts, one episode each, at most {MAX_LAYOUTS} "
+                        "(default 100)")
     parser.add_argument("--seed", type=_seed, default=0,
                         help="seed of the layout draw and of the random actions (default 0)")
-    parser.add_argument("--max-steps", type=_positive_int, default=None,
-                        help="episode truncation length (default: EnvParams.max_steps, 25)")
+    parser.add_argument("--max-steps", type=_max_steps, default=None,
+                        help=f"episode truncation length, at most {MAX_EPISODE_STEPS} "
+                        "(default: EnvParams.max_steps, 25)")
 
 
 def layout_seeds_for(seed: int, count: int) -> np.ndarray:
@@ -205,12 +257,21 @@ def _pick_layout(data: dict[str, np.ndarray], params: core.EnvParams) -> int | N
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the rollout; 0 on success, 2 on bad options."""
-    from rich.progress import Progress
-
+    """Run the rollout; 0 on success, 2 on bad options, 1 when the output cannot be written."""
     out: Path = args.out
     if out.exists() and not out.is_dir():
         print(f"error: --out {out} exists and is not a directory", file=sys.stderr)
+        return 2
+    try:
+        check_dir_writable(out)
+    except OSError as e:
+        print(f"error: --out: {os_error_line(e)}", file=sys.stderr)
+        return 2
+    need, have = memory_needed(int(args.layouts)), available_memory()
+    if have is not None and need > have:
+        print(f"error: --layouts {args.layouts}: needs about {need / 1e9:.1f} GB of memory, "
+              f"{have / 1e9:.1f} GB is available (at most {layouts_that_fit(have)} layouts "
+              "fit)", file=sys.stderr)
         return 2
     params = core.EnvParams()
     if args.max_steps is not None:
@@ -223,8 +284,18 @@ def run(args: argparse.Namespace) -> int:
         "env_params": params.to_dict(),
     }
     tag = hashlib.sha256(json.dumps(options, sort_keys=True).encode()).hexdigest()[:16]
-    chunk_dir = out / "chunks" / tag
-    chunk_dir.mkdir(parents=True, exist_ok=True)
+    chunk_dir = out / "chunks" / tag  # created with the first finished chunk
+
+    try:
+        return _rollout(args, out, params, options, chunk_dir)
+    except OSError as e:  # disk full, file-size limit, folder changed meanwhile
+        print(f"error: {os_error_line(e)}", file=sys.stderr)
+        return 1
+
+
+def _rollout(args: argparse.Namespace, out: Path, params: core.EnvParams,
+             options: dict[str, Any], chunk_dir: Path) -> int:
+    from rich.progress import Progress
 
     seeds = layout_seeds_for(args.seed, args.layouts)
     key = jax.random.PRNGKey(args.seed)
