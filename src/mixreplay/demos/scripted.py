@@ -58,10 +58,11 @@ class DemoSettings:
             raise ConfigError(f"hold: must be an integer >= 1, got {self.hold!r}")
         if not 0.0 <= self.slip <= 1.0:
             raise ConfigError(f"slip: must be in [0, 1], got {self.slip!r}")
-        if not self.lookahead > 0:
-            raise ConfigError(f"lookahead: must be > 0, got {self.lookahead!r}")
-        if not self.deadband >= 0:
-            raise ConfigError(f"deadband: must be >= 0, got {self.deadband!r}")
+        # Finite as well: an infinite deadband or lookahead would never press a key.
+        if not 0 < self.lookahead < math.inf:
+            raise ConfigError(f"lookahead: must be a finite number > 0, got {self.lookahead!r}")
+        if not 0 <= self.deadband < math.inf:
+            raise ConfigError(f"deadband: must be a finite number >= 0, got {self.deadband!r}")
 
 
 # ----------------------------------------------------------------------------- planning
