@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from mixreplay.config import ConfigError
-from mixreplay.data.datasets import load_transitions
+from mixreplay.data.datasets import dataset_path, load_transitions
 from mixreplay.demos import cli_demos
 from mixreplay.demos.common import layout_seeds
 from mixreplay.demos.scripted import DemoSettings, play_layouts, quality
@@ -98,3 +101,62 @@ def test_cli_writes_a_scripted_dataset_and_resumes(tmp_path, capsys):
     assert run_cli("--count", "0", *common) == 2
     after = load_transitions("mixreplay/scripted-v0", data_dir=tmp_path)[1]
     assert after["total_steps"] == len(tr2)
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "-0.1"])
+def test_deadband_must_be_finite_and_not_negative(tmp_path, capsys, value):
+    """An infinite deadband never presses a key (issue 15, item 12)."""
+    assert run_cli("--count", "10", "--deadband", value, "--data-dir", str(tmp_path)) == 2
+    err = capsys.readouterr().err
+    assert "--deadband" in err and "finite" in err
+    assert not any(tmp_path.iterdir())
+    with pytest.raises(ConfigError, match="lookahead"):
+        DemoSettings(lookahead=float("inf")).validate()
+
+
+def test_data_dir_that_is_a_file_or_too_small_a_disk_is_refused_first(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("keep me")
+    assert run_cli("--count", "10", "--data-dir", str(blocker)) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: --data-dir: {blocker}: exists and is not a directory"
+    assert blocker.read_text() == "keep me"
+    # 10**15 transitions need far more disk than any machine has: refused before work.
+    assert run_cli("--count", str(10**15), "--data-dir", str(tmp_path / "d")) == 2
+    err = capsys.readouterr().err
+    assert "--count" in err and "GB of disk" in err and "transitions fit" in err
+    assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_read_only_data_dir_is_refused_first(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        assert run_cli("--count", "10", "--data-dir", str(ro)) == 2
+    finally:
+        ro.chmod(0o755)
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: --data-dir: {ro}: Permission denied") and "\n" not in err
+
+
+def test_file_size_limit_keeps_the_data_and_names_the_file(tmp_path):
+    """`ulimit -f 4` during `demos`: one line naming the file, exit 1, data intact."""
+    common = ["--data-dir", str(tmp_path), "--batch", str(BATCH), "--workers", "0"]
+    assert run_cli("--count", "100", *common) == 0
+    before, meta = load_transitions("mixreplay/scripted-v0", data_dir=tmp_path)
+
+    proc = subprocess.run(  # the shell's ulimit: no fork of this (threaded) process
+        ["bash", "-c", 'ulimit -f 4 && exec "$@"', "demos", sys.executable, "-m",
+         "mixreplay.cli", "demos", "--count", "3000", *common],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert proc.returncode == 1, proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    assert "Traceback" not in proc.stderr
+    assert last.startswith(f"error: {dataset_path('mixreplay/scripted-v0', tmp_path)}")
+    assert "File too large" in last
+    after, meta2 = load_transitions("mixreplay/scripted-v0", data_dir=tmp_path)
+    assert meta2["total_steps"] >= meta["total_steps"]
+    np.testing.assert_array_equal(after.obs[: len(before)], before.obs)

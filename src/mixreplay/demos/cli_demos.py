@@ -10,6 +10,7 @@ resume; a run with other settings on the same dataset is refused (use --dataset 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -18,9 +19,16 @@ import time
 
 from mixreplay.config import ConfigError, cli_overrides
 from mixreplay.config import add_arguments as add_config_arguments
-from mixreplay.data.datasets import DatasetError, EpisodeWriter, dataset_path, default_data_dir
+from mixreplay.data.datasets import (
+    DatasetError,
+    EpisodeWriter,
+    dataset_metadata,
+    dataset_path,
+    default_data_dir,
+)
 from mixreplay.demos.scripted import DemoSettings, generate, settings_dict
 from mixreplay.env.core import EnvParams
+from mixreplay.fileio import check_dir_writable, disk_problem, os_error_line
 
 DEFAULT_DATASET = "mixreplay/scripted-v0"
 
@@ -66,6 +74,14 @@ def run(args: argparse.Namespace) -> int:
     data_dir = args.data_dir if args.data_dir is not None else default_data_dir()
     try:
         path = dataset_path(args.dataset, data_dir)
+        have = 0
+        if path.exists() and not args.overwrite:
+            with contextlib.suppress(DatasetError):
+                have = dataset_metadata(args.dataset, data_dir)["total_steps"]
+        problem = disk_problem(check_dir_writable(path), args.count - have)
+        if problem:
+            print(f"error: --count {args.count}: {problem}", file=sys.stderr)
+            return 2
         if args.overwrite and path.exists():
             shutil.rmtree(path)
         writer = EpisodeWriter(
@@ -75,6 +91,9 @@ def run(args: argparse.Namespace) -> int:
         )
     except DatasetError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"error: --data-dir: {os_error_line(e)}", file=sys.stderr)
         return 2
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
@@ -88,6 +107,9 @@ def run(args: argparse.Namespace) -> int:
                                                                                  args.count))
             generate(writer, args.count, args.seed, settings, params, batch=args.batch,
                      workers=args.workers, progress=lambda n: bar.advance(task, n))
+    except OSError as e:  # a full disk or a file-size limit: saved episodes stay
+        print(f"error: {os_error_line(e)}", file=sys.stderr)
+        return 1
     finally:
         writer.close()
     elapsed = time.perf_counter() - t0
