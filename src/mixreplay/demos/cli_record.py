@@ -6,15 +6,19 @@ episode starts with your first direction key and runs at a fixed step rate. Spac
 pauses, R restarts the episode (not saved), Backspace discards the last saved episode,
 Esc, Q or closing the window quits. Every finished episode is on disk before the next
 starts; running the command again appends to the same dataset and continues the layout
-sequence.
+sequence. It needs a display (a desktop session, DISPLAY or WAYLAND_DISPLAY, or a
+virtual X server such as `xvfb-run -a mixreplay record ...`): SDL's headless drivers,
+which show no window, are refused.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
-from mixreplay.data.datasets import DatasetError, EpisodeWriter, default_data_dir
+from mixreplay.data.datasets import DatasetError, EpisodeWriter, dataset_path, default_data_dir
+from mixreplay.fileio import check_dir_writable, os_error_line
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,9 +40,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Open the window and record until the target or quit; print where the data went."""
-    import pygame
-
-    from mixreplay.demos.recorder import Recorder, operator_slug, run_window
+    from mixreplay.demos.recorder import (
+        HEADLESS_ENV,
+        NoDisplayError,
+        Recorder,
+        open_window,
+        operator_slug,
+        run_window,
+    )
 
     operator = (args.operator or "").strip()
     if not operator:
@@ -53,30 +62,53 @@ def run(args: argparse.Namespace) -> int:
     dataset = args.dataset or f"mixreplay/human-{operator_slug(operator)}-v0"
     data_dir = args.data_dir if args.data_dir is not None else default_data_dir()
     try:
+        check_dir_writable(dataset_path(dataset, data_dir))
+    except DatasetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"error: --data-dir: {os_error_line(e)}", file=sys.stderr)
+        return 2
+    title = f"mixreplay record: {operator}"
+    try:  # the window first: no dataset is created for a session nobody can see
+        screen = open_window(title, allow_headless=os.environ.get(HEADLESS_ENV) == "1")
+    except NoDisplayError as e:
+        print(f"error: record needs a display to show its window: {e}. Run it in a desktop "
+              "session, set DISPLAY (X11) or WAYLAND_DISPLAY to a running display, or start "
+              "it under a virtual X server: xvfb-run -a mixreplay record ...", file=sys.stderr)
+        return 2
+    try:
         writer = EpisodeWriter(
             dataset, source="human", data_dir=data_dir,
             metadata={"operator": operator, "layout_sequence_seed": args.seed},
         )
-    except DatasetError as e:
-        print(f"error: {e}", file=sys.stderr)
+    except (DatasetError, OSError) as e:
+        _close_window()
+        line = os_error_line(e) if isinstance(e, OSError) else str(e)
+        print(f"error: {line}", file=sys.stderr)
         return 2
     try:
         recorder = Recorder(writer, operator=operator, seed=args.seed, target=args.target,
                             fps=args.fps)
         if recorder.target_reached:
+            _close_window()
             print(f"dataset {dataset} already holds {writer.num_steps} >= {args.target} "
                   "transitions; raise --target to record more")
         else:
             print(f"recording into {writer.path} ({writer.num_steps} transitions so far)",
                   flush=True)
-            try:
-                run_window(recorder, title=f"mixreplay record: {operator}")
-            except pygame.error as e:
-                print(f"error: cannot open the recorder window ({e}); it needs a display "
-                      "(DISPLAY, or SDL_VIDEODRIVER)", file=sys.stderr)
-                print(recorder.summary(), flush=True)
-                return 2
+            run_window(recorder, title=title, screen=screen)
         print(recorder.summary(), flush=True)
+    except OSError as e:  # a full disk while saving: the episodes saved before stay
+        _close_window()
+        print(f"error: {os_error_line(e)}", file=sys.stderr)
+        return 1
     finally:
         writer.close()
     return 0
+
+
+def _close_window() -> None:
+    import pygame
+
+    pygame.display.quit()

@@ -319,14 +319,52 @@ def _episode_infos(writer: EpisodeWriter) -> list[dict[str, Any]]:
     return out
 
 
-def run_window(recorder: Recorder, *, title: str = "mixreplay record") -> None:
-    """The main loop: one step per frame at the recorder's fps, until quit or target."""
-    pygame.display.init()
+HEADLESS_DRIVERS = ("offscreen", "dummy")
+"""SDL video drivers that show no window: recording with them would wait forever."""
+HEADLESS_ENV = "MIXREPLAY_RECORD_ALLOW_HEADLESS"
+"""Set to 1 to let `record` use a headless SDL driver. For tests only (they post key
+events into the dummy driver's queue); nobody can play in a window that is not shown."""
+
+
+class NoDisplayError(RuntimeError):
+    """No window can be shown: no display, or SDL fell back to a headless driver."""
+
+
+def open_window(title: str = "mixreplay record", *, allow_headless: bool = False
+                ) -> pygame.Surface:
+    """Open the recorder's window; NoDisplayError when it cannot be seen.
+
+    SDL falls back to its `offscreen` driver when there is no display, and to `dummy`
+    when asked; both are refused unless `allow_headless` (tests only).
+    """
+    try:
+        pygame.display.init()
+    except pygame.error as e:
+        raise NoDisplayError(f"SDL found no video driver ({e})") from None
+    driver = pygame.display.get_driver()
+    if driver.lower() in HEADLESS_DRIVERS and not allow_headless:
+        pygame.display.quit()
+        raise NoDisplayError(f"SDL chose its {driver!r} video driver, which shows no window")
     pygame.font.init()
     info = pygame.display.Info()
-    screen = pygame.display.set_mode(window_size(info.current_w, info.current_h),
-                                     pygame.RESIZABLE)
+    try:
+        screen = pygame.display.set_mode(window_size(info.current_w, info.current_h),
+                                         pygame.RESIZABLE)
+    except pygame.error as e:
+        pygame.display.quit()
+        raise NoDisplayError(f"SDL cannot open a window ({e})") from None
     pygame.display.set_caption(title)
+    return screen
+
+
+def run_window(recorder: Recorder, *, title: str = "mixreplay record",
+               screen: pygame.Surface | None = None) -> None:
+    """The main loop: one step per frame at the recorder's fps, until quit or target.
+
+    Uses `screen` (from `open_window`) or opens the window itself; closes it at the end.
+    """
+    if screen is None:
+        screen = open_window(title)
     clock = pygame.time.Clock()
     try:
         while not recorder.done:
