@@ -66,6 +66,27 @@ def _parse_tuple_of_float(text: str) -> tuple[float, ...]:
     return tuple(float(x) for x in text.split(",") if x.strip())
 
 
+def _cli_type(parse: Any, expected: str) -> Any:
+    """An argparse `type` whose errors say what is expected, e.g. "expected an integer,
+    got '1.5'" (argparse would otherwise show the parser's internal function name)."""
+
+    def convert(text: str) -> Any:
+        try:
+            return parse(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+
+    convert.__name__ = expected
+    return convert
+
+
+_CLI_TYPES = {
+    int: _cli_type(int, "an integer"),
+    float: _cli_type(float, "a number"),
+    tuple: _cli_type(_parse_tuple_of_float, "comma-separated numbers such as 64,64"),
+}
+
+
 def add_arguments(
     parser: argparse.ArgumentParser, cls: type, *, prefix: str = "", defaults: bool = False
 ) -> None:
@@ -91,14 +112,14 @@ def add_arguments(
         if tp is bool:
             kwargs["action"] = argparse.BooleanOptionalAction
         elif typing.get_origin(tp) is tuple:
-            kwargs["type"] = _parse_tuple_of_float
+            kwargs["type"] = _CLI_TYPES[tuple]
             kwargs["metavar"] = "X,Y,..."
         elif typing.get_origin(tp) is typing.Literal:
             choices = typing.get_args(tp)
             kwargs["choices"] = choices
             kwargs["type"] = type(choices[0])
         else:
-            kwargs["type"] = tp
+            kwargs["type"] = _CLI_TYPES.get(tp, tp)
         parser.add_argument(flag, **kwargs)
 
 
