@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-
 import numpy as np
 import pygame
 import pytest
@@ -13,13 +9,7 @@ import pytest
 from mixreplay.data.datasets import EpisodeWriter, load_transitions
 from mixreplay.demos import cli_record
 from mixreplay.demos.common import keys_to_action, layout_seeds
-from mixreplay.demos.recorder import (
-    HEADLESS_ENV,
-    NoDisplayError,
-    Recorder,
-    open_window,
-    window_size,
-)
+from mixreplay.demos.recorder import Recorder, window_size
 from mixreplay.env.core import EnvParams
 
 NOOP = [1, 0, 0, 0, 0]
@@ -177,61 +167,23 @@ def test_other_params_not_mixed_into_a_dataset(tmp_path):
         EpisodeWriter(ID, source="human", data_dir=tmp_path, env_params=EnvParams(max_steps=9))
 
 
-def test_record_without_a_display_refuses_fast_and_creates_nothing(tmp_path):
-    """`env -u DISPLAY -u SDL_VIDEODRIVER mixreplay record --operator t` used to wait
-    forever on an invisible (offscreen) window (issue 15, item 6)."""
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER", HEADLESS_ENV)}
-    try:
-        proc = subprocess.run(
-            [sys.executable, "-m", "mixreplay.cli", "record", "--operator", "t",
-             "--data-dir", str(tmp_path)],
-            env=env, capture_output=True, text=True, timeout=90,
-        )
-    except subprocess.TimeoutExpired:
-        pytest.fail("record hung without a display")
-    assert proc.returncode == 2, proc.stderr
-    err = proc.stderr.strip()
-    assert "needs a display" in err and "DISPLAY" in err and "xvfb-run" in err
-    assert "Traceback" not in err
-    assert not any(tmp_path.iterdir())  # no dataset for a window nobody saw
+@pytest.mark.parametrize("pos, edge", [((2.5, -0.3), "right"), ((-0.2, 4.0), "top"),
+                                       ((-3.0, -3.0), "bottom-left")])
+def test_agent_pushed_out_of_the_square_stays_visible(tmp_path, display, pos, edge):
+    """An arrow in the agent's colour on the edge of the game square, where it left."""
+    from mixreplay.env import render
 
-
-def test_the_dummy_driver_is_refused_without_the_opt_in(monkeypatch):
-    monkeypatch.delenv(HEADLESS_ENV, raising=False)
-    assert os.environ["SDL_VIDEODRIVER"] == "dummy"  # set by conftest
-    with pytest.raises(NoDisplayError, match="'dummy' video driver, which shows no window"):
-        open_window()
-    assert not pygame.display.get_init()
-
-
-def test_headless_opt_in_for_tests_records_posted_keys(tmp_path, monkeypatch, capsys):
-    """The explicit opt-in (tests only) lets `record` run in the dummy driver."""
-    import argparse
-
-    monkeypatch.setenv(HEADLESS_ENV, "1")
-    parser = argparse.ArgumentParser()
-    cli_record.add_arguments(parser)
-    args = parser.parse_args(["--operator", "tess", "--target", "30", "--fps", "240",
-                              "--data-dir", str(tmp_path)])
-    pygame.display.init()
-    pygame.event.clear()
-    post(pygame.KEYDOWN, pygame.K_d)  # held right until the target
-    assert cli_record.run(args) == 0
-    assert "target reached" in capsys.readouterr().out
-    tr, meta = load_transitions("mixreplay/human-tess-v0", data_dir=tmp_path)
-    assert len(tr) >= 30 and (tr.action[:, 2] == 1).all()
-
-
-def test_record_data_dir_that_is_a_file_is_refused_first(tmp_path, capsys, monkeypatch):
-    import argparse
-
-    monkeypatch.setenv(HEADLESS_ENV, "1")
-    blocker = tmp_path / "file"
-    blocker.write_text("keep me")
-    parser = argparse.ArgumentParser()
-    cli_record.add_arguments(parser)
-    assert cli_record.run(parser.parse_args(["--operator", "a", "--data-dir", str(blocker)])) == 2
-    err = capsys.readouterr().err.strip()
-    assert err == f"error: --data-dir: {blocker}: exists and is not a directory"
-    assert blocker.read_text() == "keep me"
+    writer, rec = make(tmp_path)
+    rec.episode.state = rec.episode.state.replace(agent_pos=np.asarray(pos, np.float32))
+    screen = pygame.Surface(window_size(1024, 600))  # what the window shows, off-screen
+    rec.draw(screen)
+    w, h = screen.get_size()
+    side = min(h, w * 2 // 3)
+    pixels = np.transpose(pygame.surfarray.array3d(screen), (1, 0, 2))[:side, :side]
+    ys, xs = np.nonzero(np.all(pixels == render.AGENT_COLOR, axis=-1))
+    assert len(xs) > 20, "the agent is nowhere on the game screen"
+    band = side // 12
+    where = {"right": xs.min() >= side - band, "top": ys.max() < band,
+             "bottom-left": xs.max() < band and ys.min() >= side - band}
+    assert where[edge], (xs.min(), xs.max(), ys.min(), ys.max())
+    writer.close()

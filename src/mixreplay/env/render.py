@@ -1,7 +1,8 @@
 """Drawing the ObstacleNav game screen with pygame (agent gold, obstacles black, goal red).
 
 `draw_scene` paints one environment's state onto any pygame Surface (the recorder adds
-its own side panel around it; the Gymnasium shell uses it for both render modes);
+its own side panel around it; the Gymnasium shell uses it for both render modes); an
+agent pushed out of the view is shown as an arrow on the edge pointing at it;
 `render_rgb` returns the same picture as an (H, W, 3) uint8 array.
 """
 
@@ -17,6 +18,7 @@ import pygame  # noqa: E402
 
 BACKGROUND = (242, 240, 232)
 AGENT_COLOR = (230, 180, 20)  # gold
+AGENT_OUTLINE = (120, 90, 0)
 OBSTACLE_COLOR = (0, 0, 0)
 GOAL_COLOR = (215, 40, 40)
 PATH_COLOR = (40, 110, 220)
@@ -103,8 +105,25 @@ def draw_scene(
     agent_px = world_to_screen(s["agent_pos"], size, view)
     pygame.draw.circle(surface, AGENT_COLOR, agent_px, _radius_px(params.agent_radius, size, view))
     pygame.draw.circle(
-        surface, (120, 90, 0), agent_px, _radius_px(params.agent_radius, size, view), width=1
+        surface, AGENT_OUTLINE, agent_px, _radius_px(params.agent_radius, size, view), width=1
     )
+    if np.any(np.abs(s["agent_pos"]) > view):
+        _draw_edge_marker(surface, agent_px, size)
+
+
+def _draw_edge_marker(surface: pygame.Surface, agent_px: np.ndarray, size: int) -> None:
+    """An arrow on the screen's edge pointing at an agent pushed out of the view, so the
+    player still sees where it is."""
+    m = max(6.0, size / 30.0)
+    at = np.clip(agent_px, m, size - m)
+    d = agent_px - at
+    d = d / max(float(np.linalg.norm(d)), 1e-9)
+    perp = np.array([-d[1], d[0]])
+    tip = at + d * m
+    points = [tip, at - d * 0.6 * m + perp * 0.7 * m, at - d * 0.6 * m - perp * 0.7 * m]
+    points = [(float(x), float(y)) for x, y in points]
+    pygame.draw.polygon(surface, AGENT_COLOR, points)
+    pygame.draw.polygon(surface, AGENT_OUTLINE, points, width=1)
 
 
 def render_rgb(state: Any, params: Any, size_px: int = 400, path: Any = None) -> np.ndarray:
