@@ -2,6 +2,8 @@
 
 Every result, checkpoint, manifest and metadata file of the project is written
 through here, so a kill at any instant leaves either the old file or the new one.
+Also the checks made before long work: can the output folder be written, is there
+disk and memory enough, and one-line messages for OS errors.
 """
 
 from __future__ import annotations
@@ -114,3 +116,26 @@ def disk_problem(directory: str | os.PathLike, transitions: int) -> str | None:
     return (f"needs at least {need / 1e9:.1f} GB of disk ({DATASET_BYTES_PER_TRANSITION} bytes "
             f"per transition), {free / 1e9:.1f} GB is free at {directory} (at most about "
             f"{free // DATASET_BYTES_PER_TRANSITION} transitions fit)")
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available now (Linux MemAvailable), None when unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def memory_problem(need: int) -> str | None:
+    """Why `need` bytes cannot be held in memory now, or None (also when unknown)."""
+    have = available_memory()
+    if have is None or need <= have:
+        return None
+    return f"needs about {need / 1e9:.1f} GB of memory, {have / 1e9:.1f} GB is available"

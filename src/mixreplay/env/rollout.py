@@ -16,7 +16,6 @@ import hashlib
 import io
 import json
 import math
-import os
 import sys
 from functools import partial
 from pathlib import Path
@@ -30,6 +29,7 @@ from mixreplay.env import core, oracle
 from mixreplay.fileio import (
     atomic_target,
     atomic_write_bytes,
+    available_memory,
     check_dir_writable,
     os_error_line,
 )
@@ -84,21 +84,6 @@ def layouts_that_fit(memory: int) -> int:
         mid = (lo + hi + 1) // 2
         lo, hi = (mid, hi) if memory_needed(mid) <= memory else (lo, mid - 1)
     return lo
-
-
-def available_memory() -> int | None:
-    """Bytes of memory available now (Linux MemAvailable), None when unknown."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    try:
-        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        return None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
