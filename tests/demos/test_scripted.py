@@ -126,6 +126,11 @@ def test_data_dir_that_is_a_file_or_too_small_a_disk_is_refused_first(tmp_path, 
     err = capsys.readouterr().err
     assert "--count" in err and "GB of disk" in err and "transitions fit" in err
     assert not (tmp_path / "d").exists()
+    # 10**11 layouts played at once cannot fit in memory (numpy used to try 745 GiB).
+    assert run_cli("--count", "10", "--batch", str(10**11), "--data-dir", str(tmp_path / "d")) == 2
+    err = capsys.readouterr().err
+    assert "--batch" in err and "GB of memory" in err
+    assert not (tmp_path / "d").exists()
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")

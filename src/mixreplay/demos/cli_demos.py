@@ -28,9 +28,12 @@ from mixreplay.data.datasets import (
 )
 from mixreplay.demos.scripted import DemoSettings, generate, settings_dict
 from mixreplay.env.core import EnvParams
-from mixreplay.fileio import check_dir_writable, disk_problem, os_error_line
+from mixreplay.fileio import check_dir_writable, disk_problem, memory_problem, os_error_line
 
 DEFAULT_DATASET = "mixreplay/scripted-v0"
+BYTES_PER_BATCH_LAYOUT = 1024
+"""A low estimate of the memory each layout of a batch takes (4,096 layouts at once
+measured about 1 KB each), so only batches that surely cannot fit are refused."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -69,6 +72,10 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.batch < 1:
         print(f"error: --batch: must be >= 1, got {args.batch}", file=sys.stderr)
+        return 2
+    problem = memory_problem(args.batch * BYTES_PER_BATCH_LAYOUT)
+    if problem:
+        print(f"error: --batch {args.batch}: {problem}", file=sys.stderr)
         return 2
     params = EnvParams()
     data_dir = args.data_dir if args.data_dir is not None else default_data_dir()
