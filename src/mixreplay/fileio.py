@@ -3,16 +3,21 @@
 Every result, checkpoint, manifest and metadata file of the project is written
 through here (a temporary file in the target's folder, then os.replace), so a kill
 at any instant leaves either the old file or the new one.
+Also the checks made before long work: can the output folder be written, is there
+disk and memory enough, and one-line messages for OS errors.
 """
 
 from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import io
 import json
 import math
 import os
+import shutil
+import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -48,11 +53,17 @@ def atomic_target(path: str | os.PathLike) -> Iterator[Path]:
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, durable: bool = True) -> None:
     """Write `data` to `path` atomically; `durable` also fsyncs it before the rename."""
-    with atomic_target(path) as tmp, open(tmp, "wb") as f:
-        f.write(data)
-        if durable:
-            f.flush()
-            os.fsync(f.fileno())
+    try:
+        with atomic_target(path) as tmp, open(tmp, "wb") as f:
+            f.write(data)
+            if durable:
+                f.flush()
+                os.fsync(f.fileno())
+    except OSError as e:
+        if e.filename is not None:
+            raise
+        # A failed write (disk full, file-size limit) names no file: name the target.
+        raise OSError(e.errno, e.strerror, str(path)) from e
 
 
 # ----------------------------------------------------------------------------- JSON and CSV
@@ -107,12 +118,26 @@ def read_json(path: str | os.PathLike, what: str = "JSON file", *,
               error: type[Exception] = FileFormatError) -> Any:
     """The JSON value in `path`; a missing or unreadable file raises `error` naming it."""
     try:
-        with open(path, encoding="utf-8") as fh:
-            return json.load(fh)
+        # O_NONBLOCK: a FIFO put in the file's place opens at once and is refused below
+        # (a blocking open would wait forever for a writer).
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
     except FileNotFoundError:
         raise error(f"{path}: {what}: file is missing") from None
+    except OSError as e:
+        raise error(f"{path}: {what}: cannot read ({e.strerror})") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise error(f"{path}: {what}: is not a regular file (a FIFO, device or "
+                        "directory)")
+        os.set_blocking(fd, True)
+        with open(fd, encoding="utf-8", closefd=False) as fh:
+            return json.load(fh)
+    except OSError as e:
+        raise error(f"{path}: {what}: cannot read ({e.strerror})") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise error(f"{path}: {what}: not valid JSON ({e})") from None
+    finally:
+        os.close(fd)
 
 
 def write_csv(path: str | os.PathLike, rows: list[dict[str, Any]]) -> None:
@@ -131,3 +156,88 @@ def read_csv(path: str | os.PathLike) -> list[dict[str, str]]:
     """The rows of a CSV file written by `write_csv` (values as strings)."""
     with open(path, newline="", encoding="utf-8") as fh:
         return list(csv.DictReader(fh))
+
+
+def check_dir_writable(path: str | os.PathLike) -> Path:
+    """Check, before any work, that files can be created in directory `path`.
+
+    When `path` does not exist yet, its nearest existing ancestor must be a directory in
+    which it can be created. Probes with a real temporary file (so a read-only mount or
+    a full disk shows, whoever runs it); creates nothing that stays. Raises OSError
+    with `filename` set to the path at fault; returns the directory probed.
+    """
+    path = Path(path)
+    at = path
+    while True:
+        try:
+            st = os.stat(at)
+        except (FileNotFoundError, NotADirectoryError):
+            if at.parent == at:
+                raise
+            at = at.parent
+            continue
+        except OSError as e:
+            raise OSError(e.errno, e.strerror, str(at)) from None
+        if not stat.S_ISDIR(st.st_mode):
+            raise NotADirectoryError(errno.ENOTDIR, "exists and is not a directory", str(at))
+        break
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".write-check-", dir=at)
+    except OSError as e:
+        what = "cannot create files in it" if at == path else f"cannot create {path} in it"
+        raise OSError(e.errno, f"{e.strerror}: {what}", str(at)) from None
+    os.close(fd)
+    os.unlink(tmp)
+    return at
+
+
+def os_error_line(e: OSError) -> str:
+    """One line for an OSError: the path(s) it is about and the system's reason."""
+    reason = e.strerror or str(e)
+    if e.filename is None:
+        return reason
+    if getattr(e, "filename2", None) is not None:
+        return f"{e.filename} -> {e.filename2}: {reason}"
+    return f"{e.filename}: {reason}"
+
+
+DATASET_BYTES_PER_TRANSITION = 600
+"""A low estimate of the disk one stored transition takes (arrow episodes of ~10 steps
+measured ~760 bytes each, metadata included), so only what surely cannot fit is refused."""
+
+
+def disk_problem(directory: str | os.PathLike, transitions: int) -> str | None:
+    """Why `transitions` more dataset transitions cannot fit on `directory`'s disk, or None."""
+    try:
+        free = shutil.disk_usage(directory).free
+    except OSError:
+        return None  # unknown: let the write itself report
+    need = transitions * DATASET_BYTES_PER_TRANSITION
+    if need <= free:
+        return None
+    return (f"needs at least {need / 1e9:.1f} GB of disk ({DATASET_BYTES_PER_TRANSITION} bytes "
+            f"per transition), {free / 1e9:.1f} GB is free at {directory} (at most about "
+            f"{free // DATASET_BYTES_PER_TRANSITION} transitions fit)")
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available now (Linux MemAvailable), None when unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def memory_problem(need: int) -> str | None:
+    """Why `need` bytes cannot be held in memory now, or None (also when unknown)."""
+    have = available_memory()
+    if have is None or need <= have:
+        return None
+    return f"needs about {need / 1e9:.1f} GB of memory, {have / 1e9:.1f} GB is available"

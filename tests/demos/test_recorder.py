@@ -165,3 +165,25 @@ def test_other_params_not_mixed_into_a_dataset(tmp_path):
     EpisodeWriter(ID, source="human", data_dir=tmp_path).close()
     with pytest.raises(ValueError, match="env_params"):
         EpisodeWriter(ID, source="human", data_dir=tmp_path, env_params=EnvParams(max_steps=9))
+
+
+@pytest.mark.parametrize("pos, edge", [((2.5, -0.3), "right"), ((-0.2, 4.0), "top"),
+                                       ((-3.0, -3.0), "bottom-left")])
+def test_agent_pushed_out_of_the_square_stays_visible(tmp_path, display, pos, edge):
+    """An arrow in the agent's colour on the edge of the game square, where it left."""
+    from mixreplay.env import render
+
+    writer, rec = make(tmp_path)
+    rec.episode.state = rec.episode.state.replace(agent_pos=np.asarray(pos, np.float32))
+    screen = pygame.Surface(window_size(1024, 600))  # what the window shows, off-screen
+    rec.draw(screen)
+    w, h = screen.get_size()
+    side = min(h, w * 2 // 3)
+    pixels = np.transpose(pygame.surfarray.array3d(screen), (1, 0, 2))[:side, :side]
+    ys, xs = np.nonzero(np.all(pixels == render.AGENT_COLOR, axis=-1))
+    assert len(xs) > 20, "the agent is nowhere on the game screen"
+    band = side // 12
+    where = {"right": xs.min() >= side - band, "top": ys.max() < band,
+             "bottom-left": xs.max() < band and ys.min() >= side - band}
+    assert where[edge], (xs.min(), xs.max(), ys.min(), ys.max())
+    writer.close()

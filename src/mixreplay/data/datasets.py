@@ -23,6 +23,7 @@ import fcntl
 import json
 import os
 import shutil
+import stat
 import time
 import uuid
 from collections.abc import Iterator
@@ -102,6 +103,22 @@ def _write_json(path: Path, obj: Any, *, durable: bool) -> int:
                       durable=durable)
 
 
+def _require_regular(path: Path, what: str) -> None:
+    """Refuse a path that is not a regular file: opening a FIFO (or a device) for
+    reading would block or read forever."""
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise DatasetError(f"{path}: {what}: file is missing") from None
+    except OSError as e:
+        raise DatasetError(f"{path}: {what}: cannot read ({e.strerror})") from None
+    if not stat.S_ISREG(mode):
+        kind = ("a FIFO" if stat.S_ISFIFO(mode) else "a directory" if stat.S_ISDIR(mode)
+                else "a socket" if stat.S_ISSOCK(mode) else "a device" if
+                stat.S_ISCHR(mode) or stat.S_ISBLK(mode) else "not a plain file")
+        raise DatasetError(f"{path}: {what}: is {kind}, expected a regular file")
+
+
 def _read_json(path: Path, what: str) -> dict[str, Any]:
     obj = read_json(path, what, error=DatasetError)
     if not isinstance(obj, dict):
@@ -140,6 +157,21 @@ def _params_from(meta: dict[str, Any], path: Path) -> EnvParams:
     raw = meta.get("env_params")
     if not isinstance(raw, dict):
         raise DatasetError(f"{path}: {META_KEY}.env_params: missing or not an object")
+    defaults = EnvParams().to_dict()
+    wrong = []
+    for key, value in raw.items():
+        if key not in defaults:
+            continue  # from_dict names unknown keys
+        want = type(defaults[key])
+        ok = (isinstance(value, int) if want is int else isinstance(value, int | float))
+        if isinstance(value, bool) or not ok:
+            wrong.append(f"{key}={value!r} (expected {'an integer' if want is int else 'a number'}"
+                         f", e.g. {defaults[key]!r})")
+    if wrong:
+        raise DatasetError(
+            f"{path}: {META_KEY}.env_params: wrong type for {len(wrong)} field(s): "
+            + ", ".join(wrong)
+        )
     try:
         return EnvParams.from_dict(raw)
     except (TypeError, ValueError) as e:
@@ -223,7 +255,20 @@ def _check_episode_arrays(
             raise DatasetError(f"{where}: {name}: expected shape {shape}, got {arr.shape}")
         if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
             raise DatasetError(f"{where}: {name}: contains NaN or infinite values")
+    _check_action_range(actions, where, "actions")
     return obs, actions, rewards, terms.astype(bool), truncs.astype(bool)
+
+
+def _check_action_range(actions: np.ndarray, where: str, name: str) -> None:
+    """Every action component in [0, 1] (key presses or softmax probabilities)."""
+    bad = np.flatnonzero(np.any((actions < 0.0) | (actions > 1.0), axis=1))
+    if len(bad):
+        row = ", ".join(f"{v:g}" for v in actions[bad[0]])
+        raise DatasetError(
+            f"{where}: {name}: step {int(bad[0])} holds [{row}], outside [0, 1]^"
+            f"{ACTION_DIM} ({len(bad)} such step(s); actions are key presses or "
+            "probabilities in [0, 1])"
+        )
 
 
 # ----------------------------------------------------------------------------- arrow I/O
@@ -273,12 +318,17 @@ def _write_arrow_episode(
     batch = pa.RecordBatch.from_pydict(columns)
     ep_dir.mkdir()
     file = ep_dir / EPISODE_FILE
-    with open(file, "wb") as fh:
-        with ipc.new_file(fh, batch.schema) as writer:
-            writer.write_batch(batch)
-        if durable:
-            fh.flush()
-            os.fsync(fh.fileno())
+    try:
+        with open(file, "wb") as fh:
+            with ipc.new_file(fh, batch.schema) as writer:
+                writer.write_batch(batch)
+            if durable:
+                fh.flush()
+                os.fsync(fh.fileno())
+    except OSError as e:  # a full disk or a file-size limit: the error names no file
+        if e.filename is not None:
+            raise
+        raise OSError(e.errno, e.strerror, str(file)) from e
     size = file.stat().st_size
     size += _write_json(ep_dir / METADATA_FILE, ep_meta, durable=durable)
     if durable:
@@ -330,6 +380,7 @@ def _read_arrow_episode(ep_dir: Path, obs_dim: int) -> dict[str, np.ndarray]:
         raise DatasetError(f"{ep_dir}: observations: episode directory has no .arrow file")
     tables = []
     for file in files:
+        _require_regular(file, "(whole file)")
         try:
             with pa.OSFile(str(file), "rb") as src:  # read, not mmap: the arrays outlive it
                 tables.append(ipc.open_file(src).read_all())
@@ -389,6 +440,7 @@ def _write_hdf5(file: Path, episodes: Iterator[tuple], *, mixed: bool) -> int:
 def _read_hdf5_episodes(file: Path, total: int, obs_dim: int) -> Iterator[dict[str, Any]]:
     import h5py
 
+    _require_regular(file, "(whole file)")
     try:
         f = h5py.File(file, "r")
     except (OSError, ValueError) as e:
@@ -479,6 +531,7 @@ def _validate_transitions(tr: Transition, params: EnvParams, where: str) -> Tran
             raise DatasetError(f"{where}: {name}: expected shape {shape}, got {arr.shape}")
         if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
             raise DatasetError(f"{where}: {name}: contains NaN or infinite values")
+    _check_action_range(tr.action, where, "action")
     if not np.all(np.isin(tr.source, (SOURCE_SELF, SOURCE_DEMO))):
         raise DatasetError(f"{where}: source: flags must be SOURCE_SELF (0) or SOURCE_DEMO (1)")
     return tr
@@ -776,13 +829,21 @@ class EpisodeWriter:
         for arrays, ep_meta in prepared:
             staging = self._data / f".staging-{os.getpid()}-{ep_meta['write_seq']}"
             shutil.rmtree(staging, ignore_errors=True)
+            target = self._data / str(ep_meta["id"])
             try:
                 size += _write_arrow_episode(staging, *arrays, None, ep_meta,
                                              durable=self._durable)
-                target = self._data / str(ep_meta["id"])
                 if target.exists():
                     shutil.rmtree(target)
                 os.rename(staging, target)
+            except OSError as e:
+                shutil.rmtree(staging, ignore_errors=True)
+                if e.filename is None or not str(e.filename).startswith(str(staging)):
+                    raise
+                # Name the episode's place in the dataset, not the vanished staging copy.
+                named = str(e.filename).replace(str(staging), str(target), 1)
+                raise OSError(e.errno, f"{e.strerror} (episode not saved; the earlier "
+                              "ones are intact)", named) from e
             except BaseException:
                 shutil.rmtree(staging, ignore_errors=True)
                 raise

@@ -10,6 +10,7 @@ resume; a run with other settings on the same dataset is refused (use --dataset 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -18,12 +19,22 @@ import time
 
 from mixreplay.config import ConfigError, cli_overrides
 from mixreplay.config import add_arguments as add_config_arguments
-from mixreplay.data.datasets import DatasetError, EpisodeWriter, dataset_path, default_data_dir
+from mixreplay.data.datasets import (
+    DatasetError,
+    EpisodeWriter,
+    dataset_metadata,
+    dataset_path,
+    default_data_dir,
+)
 from mixreplay.demos import cli_demonstrators
 from mixreplay.demos.scripted import DemoSettings, generate, settings_dict
 from mixreplay.env.core import EnvParams
+from mixreplay.fileio import check_dir_writable, disk_problem, memory_problem, os_error_line
 
 DEFAULT_DATASET = "mixreplay/scripted-v0"
+BYTES_PER_BATCH_LAYOUT = 1024
+"""A low estimate of the memory each layout of a batch takes (4,096 layouts at once
+measured about 1 KB each), so only batches that surely cannot fit are refused."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -71,10 +82,22 @@ def run(args: argparse.Namespace) -> int:
     if args.batch < 1:
         print(f"error: --batch: must be >= 1, got {args.batch}", file=sys.stderr)
         return 2
+    problem = memory_problem(args.batch * BYTES_PER_BATCH_LAYOUT)
+    if problem:
+        print(f"error: --batch {args.batch}: {problem}", file=sys.stderr)
+        return 2
     params = EnvParams()
     data_dir = args.data_dir if args.data_dir is not None else default_data_dir()
     try:
         path = dataset_path(args.dataset, data_dir)
+        have = 0
+        if path.exists() and not args.overwrite:
+            with contextlib.suppress(DatasetError):
+                have = dataset_metadata(args.dataset, data_dir)["total_steps"]
+        problem = disk_problem(check_dir_writable(path), args.count - have)
+        if problem:
+            print(f"error: --count {args.count}: {problem}", file=sys.stderr)
+            return 2
         if args.overwrite and path.exists():
             shutil.rmtree(path)
         writer = EpisodeWriter(
@@ -84,6 +107,9 @@ def run(args: argparse.Namespace) -> int:
         )
     except DatasetError as e:
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"error: --data-dir: {os_error_line(e)}", file=sys.stderr)
         return 2
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
@@ -97,6 +123,9 @@ def run(args: argparse.Namespace) -> int:
                                                                                  args.count))
             generate(writer, args.count, args.seed, settings, params, batch=args.batch,
                      workers=args.workers, progress=lambda n: bar.advance(task, n))
+    except OSError as e:  # a full disk or a file-size limit: saved episodes stay
+        print(f"error: {os_error_line(e)}", file=sys.stderr)
+        return 1
     finally:
         writer.close()
     elapsed = time.perf_counter() - t0
