@@ -278,6 +278,20 @@ def play_layouts(
     return _play(seed, indices, seeds, states, planned, settings, params, size)
 
 
+def play_layout_seeds(
+    layout_seeds: np.ndarray, settings: DemoSettings, params: EnvParams, *, seed: int = 0
+) -> list[Episode]:
+    """Demonstrate given layout seeds (e.g. the evaluation layouts); slips keyed by
+    fold_in(PRNGKey(seed), i) for the i-th layout of the list."""
+    settings.validate()
+    params = EnvParams.from_dict(params.to_dict())
+    seeds = np.asarray(layout_seeds, np.int32).reshape(-1)
+    indices = np.arange(len(seeds))
+    states = jax.device_get(_layouts(jnp.asarray(seeds), params))
+    planned = plan_batch(*_plan_args(states, len(seeds), params))
+    return _play(seed, indices, seeds, states, planned, settings, params, len(seeds))
+
+
 def quality(episodes: list[Episode], max_steps: int) -> dict[str, float]:
     """The issue's quality figures over episodes whose oracle bound fits in the episode.
 

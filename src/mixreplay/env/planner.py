@@ -58,7 +58,7 @@ _HORIZON_CAP = 256  # steps-to-go beyond this are reported as this (never for ma
 class PlannerSettings:
     """Search budget and ranking of the physics planner."""
 
-    beam: int = 128
+    beam: int = 64
     """Candidates kept per depth and layout (each expanded into 9)."""
     pos_cell: float = 0.02
     """Grid cell (world units) of the position de-duplication."""
@@ -231,82 +231,124 @@ def _field_lookup(field, pos, g: int):
 # ----------------------------------------------------------------------------- search
 
 
-def _plan_one(state: EnvState, params: EnvParams, settings: PlannerSettings):
-    """Beam search for one layout from `state` (any velocity; horizon max_steps - time)."""
+def _detour_fn(state: EnvState, field, params: EnvParams, settings: PlannerSettings):
+    """Ranking term: extra length of the shrunk-obstacle detour, in top-speed steps."""
+    top_speed_step = params.dt * params.dt * _max_accel(params) / params.damping
+
+    def detour(pos):
+        if settings.detour_weight == 0:
+            return jnp.zeros(pos.shape[:-1])
+        geo = _field_lookup(field, pos, settings.grid)
+        straight = jnp.maximum(jnp.linalg.norm(pos - state.goal_pos, axis=-1)
+                               - params.success_radius, 0.0)
+        return settings.detour_weight * jnp.maximum(geo - straight, 0.0) / top_speed_step
+
+    return detour
+
+
+def _init_one(state: EnvState, params: EnvParams, settings: PlannerSettings) -> dict:
+    """Search carry of one layout: the beam holds the start alone."""
+    w, t_max = settings.beam, params.max_steps
+    if settings.detour_weight > 0:
+        field, _ = _detour_field(state, params, settings)
+    else:
+        field = jnp.zeros((settings.grid, settings.grid))
+    return dict(t=jnp.int32(0), pos=jnp.broadcast_to(state.agent_pos, (w, 2)),
+                vel=jnp.broadcast_to(state.agent_vel, (w, 2)), valid=jnp.arange(w) == 0,
+                hist=jnp.zeros((w, t_max), jnp.int32), done=jnp.bool_(False),
+                best=jnp.zeros(t_max, jnp.int32), steps=jnp.int32(-1), field=field,
+                g_pos=state.agent_pos, g_vel=state.agent_vel,
+                g_hist=jnp.zeros(t_max, jnp.int32))
+
+
+def _advance_one(c: dict, state: EnvState, depths: int, params: EnvParams,
+                 settings: PlannerSettings) -> dict:
+    """Up to `depths` more beam-search depths (fewer once solved or at the horizon)."""
     w, t_max = settings.beam, params.max_steps
     n_act = ACTIONS.shape[0]
     actions = jnp.asarray(ACTIONS)
     horizon = params.max_steps - state.time
+    stop = c["t"] + depths
     key = jax.random.PRNGKey(0)  # core.step is deterministic; the key is not consumed
-
-    if settings.detour_weight > 0:
-        field, _ = _detour_field(state, params, settings)
-        # extra length of the detour over the straight line, in "steps" at top speed
-        top_speed_step = params.dt * params.dt * _max_accel(params) / params.damping
-        def detour(pos):
-            geo = _field_lookup(field, pos, settings.grid)
-            straight = jnp.maximum(jnp.linalg.norm(pos - state.goal_pos, axis=-1)
-                                   - params.success_radius, 0.0)
-            return settings.detour_weight * jnp.maximum(geo - straight, 0.0) / top_speed_step
-    else:
-        def detour(pos):
-            return jnp.zeros(pos.shape[:-1])
+    detour = _detour_fn(state, c["field"], params, settings)
 
     def expand(pos, vel):
         s = state.replace(agent_pos=pos, agent_vel=vel)
         _, s2, _, term, _, _ = jax.vmap(lambda a: core.step(key, s, a, params))(actions)
         return s2.agent_pos, s2.agent_vel, term
 
-    def score(pos, vel):
-        _, cont = _steps_to_go(pos, vel, state.goal_pos, params, t_max)
-        return cont + detour(pos)
+    def score_ff(pos, vel):
+        return _steps_to_go(pos, vel, state.goal_pos, params, t_max)[1]
 
-    pos0 = jnp.broadcast_to(state.agent_pos, (w, 2))
-    vel0 = jnp.broadcast_to(state.agent_vel, (w, 2))
-    valid0 = jnp.arange(w) == 0
-    hist0 = jnp.zeros((w, t_max), jnp.int32)
-    carry0 = dict(t=jnp.int32(0), pos=pos0, vel=vel0, valid=valid0, hist=hist0,
-                  done=jnp.bool_(False), best=jnp.zeros(t_max, jnp.int32), steps=jnp.int32(-1))
 
     def cond(c):
-        return (~c["done"]) & (c["t"] < horizon)
+        return (~c["done"]) & (c["t"] < horizon) & (c["t"] < stop)
+
+    dirs = jnp.asarray(KEY_PRESSES[1:], jnp.float32)
+    dirs = dirs / jnp.linalg.norm(dirs, axis=-1, keepdims=True)
 
     def body(c):
         t = c["t"]
         p2, v2, term = jax.vmap(expand)(c["pos"], c["vel"])  # (w, 9, ...)
-        term = term & c["valid"][:, None]
-        hist = jnp.broadcast_to(c["hist"][:, None], (w, n_act, t_max))
-        hist = jax.vmap(jax.vmap(lambda h, a: h.at[t].set(a)))(hist, jnp.broadcast_to(
-            jnp.arange(n_act, dtype=jnp.int32), (w, n_act)))
-        p2, v2, term = p2.reshape(-1, 2), v2.reshape(-1, 2), term.reshape(-1)
-        hist = hist.reshape(-1, t_max)
+        term = (term & c["valid"][:, None]).reshape(-1)
+        p2, v2 = p2.reshape(-1, 2), v2.reshape(-1, 2)
         valid = jnp.repeat(c["valid"], n_act)
+        hist = jnp.repeat(c["hist"], n_act, axis=0).at[:, t].set(
+            jnp.tile(jnp.arange(n_act, dtype=jnp.int32), w))
+        # the straight push's lineage (best-aligned keys toward the goal) is always kept,
+        # so the planner never does worse than that baseline
+        g_act = 1 + jnp.argmax(dirs @ (state.goal_pos - c["g_pos"])).astype(jnp.int32)
+        gs = state.replace(agent_pos=c["g_pos"], agent_vel=c["g_vel"])
+        _, gs2, _, g_term, _, _ = core.step(key, gs, actions[g_act], params)
+        g_hist = c["g_hist"].at[t].set(g_act)
+        p2 = jnp.concatenate([p2, gs2.agent_pos[None]])
+        v2 = jnp.concatenate([v2, gs2.agent_vel[None]])
+        term = jnp.concatenate([term, g_term[None]])
+        valid = jnp.concatenate([valid, jnp.array([True])])
+        hist = jnp.concatenate([hist, g_hist[None]])
         hit = jnp.any(term)
         first = jnp.argmax(term)
-        sc = jnp.where(valid, jax.vmap(score)(p2, v2), jnp.inf)
+        ffv = jax.vmap(score_ff)(p2, v2)
+        sc_a = jnp.where(valid, ffv + detour(p2), jnp.inf).at[-1].set(-jnp.inf)
         # de-duplicate: the best candidate of each (position, velocity) cell survives
         qp = jnp.floor(p2 / settings.pos_cell).astype(jnp.int32)
         qv = jnp.floor(v2 / settings.vel_cell).astype(jnp.int32)
-        order = jnp.lexsort((sc, qv[:, 1], qv[:, 0], qp[:, 1], qp[:, 0]))
+        order = jnp.lexsort((sc_a, qv[:, 1], qv[:, 0], qp[:, 1], qp[:, 0]))
         qs = jnp.concatenate([qp, qv], axis=1)[order]
         new_cell = jnp.concatenate([jnp.array([True]), jnp.any(qs[1:] != qs[:-1], axis=1)])
-        sc_sorted = jnp.where(new_cell, sc[order], jnp.inf)
-        neg, top = jax.lax.top_k(-sc_sorted, w)
+        sc_sorted = jnp.where(new_cell, sc_a[order], jnp.inf)
+        # half the beam by the full ranking, half by free flight alone (no detour term):
+        # the second half keeps the lines that push through soft contacts
+        half = w // 2
+        neg_a, top_a = jax.lax.top_k(-sc_sorted, w - half)
+        ff_sorted = jnp.where(jnp.isfinite(sc_sorted), ffv[order], jnp.inf)
+        ff_sorted = ff_sorted.at[top_a].set(jnp.inf)
+        neg_b, top_b = jax.lax.top_k(-ff_sorted, half)
+        top = jnp.concatenate([top_a, top_b])
+        ok = jnp.concatenate([jnp.isfinite(neg_a) | (neg_a > 0), jnp.isfinite(neg_b)])
         pick = order[top]
-        best = jnp.where(hit, hist[first], hist[pick[0]])
-        return dict(t=t + 1, pos=p2[pick], vel=v2[pick], valid=jnp.isfinite(neg), hist=hist[pick],
-                    done=hit, best=best, steps=jnp.where(hit, t + 1, jnp.int32(-1)))
+        # unsolved so far: the best-ranked line other than the straight push
+        best = jnp.where(hit, hist[first], hist[pick[1] if w - half > 1 else pick[0]])
+        return dict(t=t + 1, pos=p2[pick], vel=v2[pick], valid=ok, hist=hist[pick],
+                    done=hit, best=best, steps=jnp.where(hit, t + 1, jnp.int32(-1)),
+                    field=c["field"], g_pos=gs2.agent_pos, g_vel=gs2.agent_vel, g_hist=g_hist)
 
-    out = jax.lax.while_loop(cond, body, carry0)
-    lb = lower_bound_steps(state, params)
-    ff = free_flight_bound_steps(state, params)
-    steps = out["steps"]
-    return out["done"], steps, out["best"], lb, ff
+    return jax.lax.while_loop(cond, body, c)
 
 
 @partial(jax.jit, static_argnums=(1, 2))
-def _plan_batch(states: EnvState, params: EnvParams, settings: PlannerSettings):
-    return jax.vmap(lambda s: _plan_one(s, params, settings))(states)
+def _init_batch(states: EnvState, params: EnvParams, settings: PlannerSettings):
+    carry = jax.vmap(lambda s: _init_one(s, params, settings))(states)
+    lb = jax.vmap(lambda s: lower_bound_steps(s, params))(states)
+    ff = jax.vmap(lambda s: free_flight_bound_steps(s, params))(states)
+    return carry, lb, ff
+
+
+@partial(jax.jit, static_argnums=(2, 3, 4))
+def _advance_batch(carry, states, depths: int, params: EnvParams, settings: PlannerSettings):
+    carry = jax.vmap(lambda c, s: _advance_one(c, s, depths, params, settings))(carry, states)
+    finished = carry["done"] | (carry["t"] >= params.max_steps - states.time)
+    return carry, finished
 
 
 @partial(jax.jit, static_argnums=1)
@@ -315,7 +357,71 @@ def _layouts(seeds, params: EnvParams):
 
 
 def _bucket(n: int) -> int:
-    return max(8, 1 << max(n - 1, 0).bit_length())
+    """Padded batch size: 8, 32, 128, ... (few shapes, so few compilations)."""
+    size = 8
+    while size < n:
+        size *= 4
+    return size
+
+
+@jax.jit
+def _take(tree, idx):
+    return jax.tree.map(lambda x: x[idx], tree)
+
+
+def _search(states: EnvState, n: int, params: EnvParams, settings: PlannerSettings,
+            chunk: int, depths: int):
+    """Run the beam search on n layouts; finished layouts leave the batch every `depths`
+    depths, the rest are compacted into a smaller power-of-two batch (vmapped loops pay
+    for the slowest lane, so this keeps one hard layout from slowing its whole chunk)."""
+    t_max = params.max_steps
+    solved = np.zeros(n, bool)
+    steps = np.full(n, -1, np.int32)
+    acts = np.zeros((n, t_max), np.int32)
+    lbs = np.zeros(n, np.int32)
+    ffs = np.zeros(n, np.int32)
+    queue = list(range(n))
+    lanes: np.ndarray = np.zeros(0, np.int64)  # layout index per live lane
+    carry = sub = None
+    while queue or len(lanes):
+        # top up the live batch with queued layouts, then pad to a power of two
+        room = chunk - len(lanes)
+        fresh = np.asarray(queue[:room], np.int64)
+        queue = queue[room:]
+        if len(fresh):
+            size = _bucket(len(fresh))
+            idx = np.concatenate([fresh, np.full(size - len(fresh), fresh[-1])])
+            new_states = _take(states, jnp.asarray(idx))
+            new_carry, lb, ff = _init_batch(new_states, params, settings)
+            lbs[fresh] = np.asarray(lb)[: len(fresh)]
+            ffs[fresh] = np.asarray(ff)[: len(fresh)]
+            k = len(fresh)
+            new_carry = _take(new_carry, jnp.arange(k))
+            new_states = _take(new_states, jnp.arange(k))
+            if carry is None or not len(lanes):
+                carry, sub, lanes = new_carry, new_states, fresh
+            else:
+                carry = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), carry, new_carry)
+                sub = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), sub, new_states)
+                lanes = np.concatenate([lanes, fresh])
+        live = len(lanes)
+        size = _bucket(live)
+        pad = jnp.asarray(np.minimum(np.arange(size), live - 1))
+        carry_p, sub_p = _take(carry, pad), _take(sub, pad)
+        carry_p, finished = _advance_batch(carry_p, sub_p, depths, params, settings)
+        finished = np.asarray(finished)[:live]
+        if finished.any():
+            got = jax.device_get(_take({k: carry_p[k] for k in ("done", "steps", "best")},
+                                       jnp.asarray(np.nonzero(finished)[0])))
+            ids = lanes[finished]
+            solved[ids] = got["done"]
+            steps[ids] = got["steps"]
+            acts[ids] = got["best"]
+        keep = np.nonzero(~finished)[0]
+        lanes = lanes[keep]
+        if len(lanes):
+            carry, sub = _take(carry_p, jnp.asarray(keep)), _take(sub_p, jnp.asarray(keep))
+    return solved, steps, acts, lbs, ffs
 
 
 def plan_physics(
@@ -324,37 +430,30 @@ def plan_physics(
     settings: PlannerSettings | None = None,
     *,
     chunk: int = 128,
+    depths: int = 4,
 ) -> PhysicsPlan:
     """Plan many layouts: `layouts` is a 1-D array of layout seeds or a batched EnvState.
 
     Seeds plan from the layout's start at rest; a state plans from its position, velocity
-    and time (horizon max_steps - time). Batches are padded to powers of two (few
-    compilations) and run `chunk` layouts at a time. Returns host (NumPy) arrays.
+    and time (horizon max_steps - time). At most `chunk` layouts search at once; finished
+    ones are replaced every `depths` depths. Returns host (NumPy) arrays.
     """
     params = EnvParams.from_dict((params or EnvParams()).to_dict())  # hashable for jit
     settings = settings or PlannerSettings()
     settings.validate()
     if isinstance(layouts, EnvState):
-        states = layouts
+        states = jax.tree.map(jnp.asarray, layouts)
     else:
         seeds = np.asarray(layouts)
         if seeds.ndim != 1 or not np.issubdtype(seeds.dtype, np.integer):
             raise ValueError(f"plan_physics: layouts must be a 1-D integer array of layout seeds "
                              f"or a batched EnvState, got {seeds.dtype} shape {seeds.shape}")
         states = _layouts(jnp.asarray(seeds, jnp.int32), params)
-    n = int(np.asarray(states.agent_pos).shape[0])
-    parts = []
-    for s in range(0, n, chunk):
-        m = min(chunk, n - s)
-        size = _bucket(m)
-        idx = np.minimum(np.arange(s, s + size), s + m - 1)
-        sub = jax.tree.map(lambda x, i=idx: jnp.asarray(x)[i], states)
-        res = jax.device_get(_plan_batch(sub, params, settings))
-        parts.append([np.asarray(r)[:m] for r in res])
-    if not parts:
+    n = int(states.agent_pos.shape[0])
+    if n == 0:
         z = np.zeros(0, np.int32)
         return PhysicsPlan(np.zeros(0, bool), z, np.zeros((0, params.max_steps), np.int32), z, z)
-    solved, steps, acts, lb, ff = (np.concatenate([p[i] for p in parts]) for i in range(5))
+    solved, steps, acts, lb, ff = _search(states, n, params, settings, chunk, depths)
     return PhysicsPlan(solved=solved, steps=steps, actions=acts, lower_bound=lb,
                        free_flight_bound=ff)
 
@@ -394,3 +493,39 @@ def layout_states(layout_seeds: Any, params: EnvParams | None = None) -> EnvStat
     """Batched start states of layout seeds (device arrays)."""
     params = EnvParams.from_dict((params or EnvParams()).to_dict())
     return _layouts(jnp.asarray(np.asarray(layout_seeds), jnp.int32), params)
+
+
+# ----------------------------------------------------------------------------- baseline
+
+
+@partial(jax.jit, static_argnums=1)
+def _straight_push(states: EnvState, params: EnvParams):
+    acts = jnp.asarray(ACTIONS[1:])  # the 8 directions (no-op never helps here)
+    dirs = jnp.asarray(KEY_PRESSES[1:], jnp.float32)
+    dirs = dirs / jnp.linalg.norm(dirs, axis=-1, keepdims=True)
+    key = jax.random.PRNGKey(0)
+
+    def one(s):
+        def body(carry, _):
+            st, done, steps = carry
+            a = acts[jnp.argmax(dirs @ (st.goal_pos - st.agent_pos))]
+            _, st2, _, term, _, _ = core.step(key, st, a, params)
+            st2 = jax.tree.map(lambda x, y: jnp.where(done, x, y), st, st2)
+            steps = steps + (~done).astype(jnp.int32)
+            return (st2, done | term, steps), None
+
+        (_, done, steps), _ = jax.lax.scan(
+            body, (s, jnp.bool_(False), jnp.int32(0)), None, length=params.max_steps)
+        return done, steps
+
+    return jax.vmap(one)(states)
+
+
+def straight_push(states: EnvState, params: EnvParams | None = None):
+    """Baseline: each step press the key combination best aligned with goal - agent.
+
+    Returns (success (B,), steps (B,)) within max_steps (a competitor the planner must beat).
+    """
+    params = EnvParams.from_dict((params or EnvParams()).to_dict())
+    done, steps = _straight_push(states, params)
+    return np.asarray(done), np.asarray(steps)

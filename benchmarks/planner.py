@@ -1,0 +1,111 @@
+"""Physics planner: speed, completeness against every other policy, solvable fractions.
+
+On the study's 100 evaluation layouts and on --count (default 2,000) layouts of the
+demonstrator's sequence (seed 0), side by side in one run (last line JSON):
+
+* planner speed: layouts/s after a warm-up call of the same shape (wall and CPU time);
+* misses: layouts where a competing policy reached the goal and the planner found
+  nothing (goal 0), and where it needed fewer steps than the planner: the straight
+  full-force binary push toward the goal, the scripted path follower `demos/scripted.py`
+  with its default imperfections, and the same follower without them (reaction delay
+  0, slip 0) = the hard-disk oracle's path followed as well as binary keys can;
+* solvable fraction: planner-solved under the physics vs the hard-disk oracle
+  (a collision-free path exists; and its step bound fits in max_steps);
+* bound gap: mean (found steps - lower bound) for the proven bound and for the
+  free-flight bound, and how often either exceeds the found steps (must be 0).
+
+    python benchmarks/planner.py [--count 2000] [--beam 128]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+import mixreplay  # noqa: F401  (registers the environment)
+from mixreplay.demos.common import layout_seeds
+from mixreplay.demos.scripted import DemoSettings, play_layout_seeds
+from mixreplay.env import oracle, planner
+from mixreplay.env.core import EnvParams
+from mixreplay.study.evaluate import eval_layout_seeds
+
+
+def evaluate_set(name: str, seeds: np.ndarray, params: EnvParams,
+                 settings: planner.PlannerSettings) -> dict:
+    n = len(seeds)
+    planner.plan_physics(seeds, params, settings)  # warm-up: same shapes, compiled
+    c0, t0 = time.process_time(), time.perf_counter()
+    plan = planner.plan_physics(seeds, params, settings)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    states = planner.layout_states(seeds, params)
+    ok, replay_steps = planner.replay(states, plan.actions, params)
+    certified = bool(np.all(ok[plan.solved]) and np.all(replay_steps[plan.solved]
+                                                          == plan.steps[plan.solved]))
+    hard = oracle.plan_seeds(seeds, params)
+    hard_path = np.array([p.solvable for p in hard])
+    hard_fits = np.array([p.solvable and 1 <= p.min_steps <= params.max_steps for p in hard])
+
+    competitors = {}
+    push_ok, push_steps = planner.straight_push(states, params)
+    competitors["straight_push"] = (push_ok, push_steps)
+    for label, demo in (("scripted_default", DemoSettings()),
+                        ("path_follower_clean", DemoSettings(reaction_delay=0, slip=0.0))):
+        eps = play_layout_seeds(seeds, demo, params)
+        competitors[label] = (np.array([e.info["success"] for e in eps]),
+                              np.array([e.info["steps"] for e in eps]))
+    s = plan.solved
+    out = {
+        "layouts": n,
+        "plan_wall_s": round(wall, 2),
+        "plan_cpu_s": round(cpu, 2),
+        "layouts_per_s_wall": round(n / wall, 1),
+        "layouts_per_s_cpu": round(n / cpu, 1),
+        "certificates_replay": certified,
+        "solved_physics": int(s.sum()),
+        "solvable_hard_disk_path": int(hard_path.sum()),
+        "solvable_hard_disk_fits_max_steps": int(hard_fits.sum()),
+        "solved_not_hard_disk": int((s & ~hard_path).sum()),
+        "hard_disk_not_solved": int((hard_path & ~s).sum()),
+        "mean_steps": round(float(plan.steps[s].mean()), 3) if s.any() else None,
+        "mean_gap_lower_bound": round(float((plan.steps - plan.lower_bound)[s].mean()), 3),
+        "mean_gap_free_flight": round(float((plan.steps - plan.free_flight_bound)[s].mean()), 3),
+        "lower_bound_above_steps": int((plan.lower_bound > plan.steps)[s].sum()),
+        "free_flight_above_steps": int((plan.free_flight_bound > plan.steps)[s].sum()),
+        "mean_lower_bound": round(float(plan.lower_bound.mean()), 3),
+        "mean_free_flight_bound": round(float(plan.free_flight_bound.mean()), 3),
+    }
+    for label, (c_ok, c_steps) in competitors.items():
+        out[f"{label}_success"] = int(c_ok.sum())
+        out[f"{label}_missed_by_planner"] = int((c_ok & ~s).sum())
+        out[f"{label}_faster_than_planner"] = int((c_ok & s & (c_steps < plan.steps)).sum())
+        both = c_ok & s
+        out[f"{label}_mean_steps_on_shared"] = round(float(c_steps[both].mean()), 3)
+        out[f"planner_mean_steps_on_{label}_shared"] = round(float(plan.steps[both].mean()), 3)
+    print(f"{name}: " + ", ".join(f"{k}={v}" for k, v in out.items()), flush=True)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--count", type=int, default=2000)
+    parser.add_argument("--beam", type=int, default=planner.PlannerSettings().beam)
+    parser.add_argument("--detour-weight", type=float,
+                        default=planner.PlannerSettings().detour_weight)
+    args = parser.parse_args()
+    params = EnvParams()
+    settings = planner.PlannerSettings(beam=args.beam, detour_weight=args.detour_weight)
+    out: dict = {"cpus": os.cpu_count(), "load_avg_1m": round(os.getloadavg()[0], 2),
+                 "beam": settings.beam, "detour_weight": settings.detour_weight}
+    eval_seeds = eval_layout_seeds(100)
+    out["eval100"] = evaluate_set("eval100", eval_seeds, params, settings)
+    out[f"demo{args.count}"] = evaluate_set(f"demo{args.count}", layout_seeds(0, 0, args.count),
+                                            params, settings)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
