@@ -1,6 +1,12 @@
-"""Scripted demonstrations: plan each layout with the oracle and press the keyboard's
-binary keys along the path, with human-like imperfections (reaction delay, key-hold
-persistence, random slips). The dataset is labelled `scripted`, never `human`.
+"""Scripted demonstrations, labelled `scripted` (never `human`), by one of two
+demonstrators pressing the keyboard's binary keys with human-like imperfections
+(reaction delay, key-hold persistence, random slips):
+
+* `path` (default): follows the hard-disk oracle's shortest path (`demos/scripted.py`);
+* `expert`: plays the physics planner's key sequences, re-planning after a deviation
+  (`demos/expert.py`).
+
+The dataset's metadata records which (`demonstrator_kind`).
 
 Episodes are saved batch by batch: interrupt it and run the same command again to
 resume; a run with other settings on the same dataset is refused (use --dataset or
@@ -10,6 +16,7 @@ resume; a run with other settings on the same dataset is refused (use --dataset 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shutil
@@ -19,10 +26,13 @@ import time
 from mixreplay.config import ConfigError, cli_overrides
 from mixreplay.config import add_arguments as add_config_arguments
 from mixreplay.data.datasets import DatasetError, EpisodeWriter, dataset_path, default_data_dir
+from mixreplay.demos import expert
 from mixreplay.demos.scripted import DemoSettings, generate, settings_dict
 from mixreplay.env.core import EnvParams
+from mixreplay.env.planner import PlannerSettings
 
 DEFAULT_DATASET = "mixreplay/scripted-v0"
+DEFAULT_DATASETS = {"path": DEFAULT_DATASET, "expert": "mixreplay/expert-v0"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -31,8 +41,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="transitions to reach; whole episodes are kept (default: 100000)")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the layout sequence and of the slips (default: 0)")
-    parser.add_argument("--dataset", default=DEFAULT_DATASET,
-                        help=f"dataset id, [namespace/]name-vN (default: {DEFAULT_DATASET})")
+    parser.add_argument("--demonstrator", choices=sorted(DEFAULT_DATASETS), default="path",
+                        help="path: follow the hard-disk oracle's path; expert: play the "
+                        "physics planner's keys (default: path)")
+    parser.add_argument("--dataset", default=None,
+                        help="dataset id, [namespace/]name-vN (default: "
+                        + ", ".join(f"{v} for {k}" for k, v in DEFAULT_DATASETS.items()) + ")")
     parser.add_argument("--data-dir", default=None,
                         help="data directory (default: $MIXREPLAY_DATA_DIR or ./data)")
     parser.add_argument("--overwrite", action="store_true",
@@ -40,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch", type=int, default=256,
                         help="layouts played at once (default: 256)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
-                        help="processes planning the next layouts with the oracle while this "
+                        help="processes planning the next layouts (oracle or planner) while this "
                         "one plays and saves; 0 plans in this process (default: min(2, CPUs))")
     add_config_arguments(parser.add_argument_group("demonstrator settings"), DemoSettings)
 
@@ -63,6 +77,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: --batch: must be >= 1, got {args.batch}", file=sys.stderr)
         return 2
     params = EnvParams()
+    kind = args.demonstrator
+    if args.dataset is None:
+        args.dataset = DEFAULT_DATASETS[kind]
+    metadata = {"operator": "scripted" if kind == "path" else "expert",
+                "demonstrator": settings_dict(settings), "demonstrator_kind": kind,
+                "layout_sequence_seed": args.seed}
+    if kind == "expert":
+        metadata["planner"] = dataclasses.asdict(PlannerSettings())
     data_dir = args.data_dir if args.data_dir is not None else default_data_dir()
     try:
         path = dataset_path(args.dataset, data_dir)
@@ -70,8 +92,7 @@ def run(args: argparse.Namespace) -> int:
             shutil.rmtree(path)
         writer = EpisodeWriter(
             args.dataset, source="scripted", env_params=params, data_dir=data_dir, durable=False,
-            metadata={"operator": "scripted", "demonstrator": settings_dict(settings),
-                      "layout_sequence_seed": args.seed},
+            metadata=metadata,
         )
     except DatasetError as e:
         print(f"error: {e}", file=sys.stderr)
@@ -84,10 +105,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         with Progress("[progress.description]{task.description}", BarColumn(),
                       MofNCompleteColumn(), TimeRemainingColumn(), transient=False) as bar:
-            task = bar.add_task("scripted demos", total=args.count, completed=min(start_steps,
+            task = bar.add_task(f"{kind} demos", total=args.count, completed=min(start_steps,
                                                                                  args.count))
-            generate(writer, args.count, args.seed, settings, params, batch=args.batch,
-                     workers=args.workers, progress=lambda n: bar.advance(task, n))
+            play = expert.generate if kind == "expert" else generate
+            play(writer, args.count, args.seed, settings, params, batch=args.batch,
+                 workers=args.workers, progress=lambda n: bar.advance(task, n))
     finally:
         writer.close()
     elapsed = time.perf_counter() - t0
@@ -99,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         "added": writer.num_steps - start_steps,
         "seconds": round(elapsed, 2),
         "source": "scripted",
+        "demonstrator": kind,
     }
     print(f"saved {summary['transitions']} transitions ({summary['episodes']} episodes) "
           f"to {path}")

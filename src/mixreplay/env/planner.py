@@ -22,6 +22,7 @@ The beam is a heuristic: "not solved" means "not found within this budget", neve
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import partial
@@ -60,6 +61,8 @@ class PlannerSettings:
 
     beam: int = 64
     """Candidates kept per depth and layout (each expanded into 9)."""
+    retry_beam: int = 256
+    """Beam of a second search of the layouts the first did not solve (<= beam: none)."""
     pos_cell: float = 0.02
     """Grid cell (world units) of the position de-duplication."""
     vel_cell: float = 0.1
@@ -133,24 +136,20 @@ def _steps_to_go(pos, vel, goal, params: EnvParams, n: int):
     return j.astype(jnp.int32), (j - 1).astype(jnp.float32) + frac
 
 
-def lower_bound_steps(state: EnvState, params: EnvParams, n: int | None = None) -> jax.Array:
-    """Proven lower bound on the steps any action sequence needs to reach the success disk.
+def reach_bound(state: EnvState, params: EnvParams, n: int = _HORIZON_CAP) -> jax.Array:
+    """(n,) D_j: no action sequence moves the agent farther than D_j from `state` in j steps.
 
     Assumptions (all hold for `core.step`): mass m, thrust |u| <= sensitivity * sqrt(2)
     (any action in [0, 1]^5, binary or not); v <- (1 - damping) v + dt (u + F_c(p)) / m,
-    p <- p + dt v; success needs |p - goal| < rho after a step. Contact forces are NOT
-    assumed harmless: they may push toward the goal. Each obstacle i pushes with
-    |F_i| = c * pen(d_i), pen(d) = k softplus((d_min - d) / k), decreasing in d. If the
-    agent has moved a path length of at most D from its start, d_i >= d_i(0) - D, so
-    |F_c| <= sum_i c pen(max(d_i(0) - D, 0)) =: F(D). Hence the speed bound V and the path
-    length bound D obey V' = (1 - damping) V + dt (a + F(D)) / m, D' = D + dt V' (V_0 =
-    |v_0|, D_0 = 0), and any success after j steps needs D_j >= |p_0 - goal| - rho. The
-    bound is the first such j (>= 1: success is checked after a step).
+    p <- p + dt v. Contact forces are NOT assumed harmless: they may push toward the goal.
+    Each obstacle i pushes with |F_i| = c * pen(d_i), pen(d) = k softplus((d_min - d) / k),
+    decreasing in d. After a path of length at most D from the start, d_i >= d_i(0) - D,
+    so |F_c| <= sum_i c pen(max(d_i(0) - D, 0)) =: F(D). Hence the speed bound V and the
+    path length bound D obey V' = (1 - damping) V + dt (a + F(D) / m), D' = D + dt V'
+    (V_0 = |v_0|, D_0 = 0), a = sensitivity * sqrt(2) / m.
     """
-    n = params.max_steps if n is None else n
     keep, dt, m = 1.0 - params.damping, params.dt, params.agent_mass
     a = _max_accel(params)
-    need = jnp.linalg.norm(state.agent_pos - state.goal_pos) - params.success_radius
     d0 = jnp.linalg.norm(state.obstacle_pos - state.agent_pos, axis=-1)
     d_min = params.agent_radius + params.obstacle_radius
     k = params.contact_margin
@@ -159,19 +158,28 @@ def lower_bound_steps(state: EnvState, params: EnvParams, n: int | None = None) 
         closest = jnp.maximum(d0 - path, 0.0)  # nearest each obstacle can be after `path`
         return jnp.sum(params.contact_force * k * jax.nn.softplus((d_min - closest) / k))
 
-    def body(carry, j):
-        v, d, found = carry
+    def body(carry, _):
+        v, d = carry
         v = keep * v + dt * (a + force_bound(d) / m)
         d = d + dt * v
-        hit = (d >= need) & (found < 0)
-        found = jnp.where(hit, j, found)
-        return (v, d, found), None
+        return (v, d), d
 
     v0 = jnp.linalg.norm(state.agent_vel)
-    (_, _, found), _ = jax.lax.scan(
-        body, (v0, jnp.float32(0.0), jnp.int32(-1)), jnp.arange(1, _HORIZON_CAP + 1)
-    )
-    return jnp.where(found < 0, _HORIZON_CAP, found).astype(jnp.int32)
+    _, reach = jax.lax.scan(body, (v0, jnp.float32(0.0)), None, length=n)
+    return reach
+
+
+def lower_bound_steps(state: EnvState, params: EnvParams) -> jax.Array:
+    """Proven lower bound on the steps any action sequence needs to reach the success disk.
+
+    Success needs |p - goal| < rho after a step, so after j steps D_j >= |p_0 - goal| - rho
+    (`reach_bound`, whose docstring lists the assumptions); the bound is the first such j
+    (>= 1: success is checked after a step; capped at 256).
+    """
+    need = jnp.linalg.norm(state.agent_pos - state.goal_pos) - params.success_radius
+    reach = reach_bound(state, params)
+    ok = reach >= need
+    return jnp.where(jnp.any(ok), jnp.argmax(ok) + 1, _HORIZON_CAP).astype(jnp.int32)
 
 
 def free_flight_bound_steps(state: EnvState, params: EnvParams) -> jax.Array:
@@ -454,6 +462,13 @@ def plan_physics(
         z = np.zeros(0, np.int32)
         return PhysicsPlan(np.zeros(0, bool), z, np.zeros((0, params.max_steps), np.int32), z, z)
     solved, steps, acts, lb, ff = _search(states, n, params, settings, chunk, depths)
+    if settings.retry_beam > settings.beam and not solved.all():
+        again = np.nonzero(~solved)[0]
+        wide = dataclasses.replace(settings, beam=settings.retry_beam)
+        sub = jax.tree.map(lambda x: x[jnp.asarray(again)], states)
+        r = _search(sub, len(again), params, wide, max(8, chunk // 4), depths)
+        solved[again], steps[again] = r[0], r[1]
+        acts[again] = np.where(r[0][:, None], r[2], acts[again])
     return PhysicsPlan(solved=solved, steps=steps, actions=acts, lower_bound=lb,
                        free_flight_bound=ff)
 
