@@ -85,6 +85,8 @@ class PlannerSettings:
             raise ValueError(f"detour_weight: must be >= 0, got {self.detour_weight!r}")
         if not self.shrink >= 0:
             raise ValueError(f"shrink: must be >= 0, got {self.shrink!r}")
+        if not isinstance(self.retry_beam, int) or self.retry_beam < 0:
+            raise ValueError(f"retry_beam: must be an integer >= 0, got {self.retry_beam!r}")
         if not isinstance(self.grid, int) or self.grid < 8:
             raise ValueError(f"grid: must be an integer >= 8, got {self.grid!r}")
 
@@ -372,63 +374,61 @@ def _bucket(n: int) -> int:
     return size
 
 
-@jax.jit
 def _take(tree, idx):
     return jax.tree.map(lambda x: x[idx], tree)
+
+
+def _cat(a, b):
+    return jax.tree.map(lambda x, y: np.concatenate([x, y]), a, b)
 
 
 def _search(states: EnvState, n: int, params: EnvParams, settings: PlannerSettings,
             chunk: int, depths: int):
     """Run the beam search on n layouts; finished layouts leave the batch every `depths`
-    depths, the rest are compacted into a smaller power-of-two batch (vmapped loops pay
-    for the slowest lane, so this keeps one hard layout from slowing its whole chunk)."""
+    depths and queued ones take their place (vmapped loops pay for the slowest lane, so
+    this keeps one hard layout from slowing its whole chunk). Batches are compacted on the
+    host and padded to `_bucket` sizes, so only a few shapes are ever compiled."""
     t_max = params.max_steps
+    states = jax.device_get(states)
     solved = np.zeros(n, bool)
     steps = np.full(n, -1, np.int32)
     acts = np.zeros((n, t_max), np.int32)
     lbs = np.zeros(n, np.int32)
     ffs = np.zeros(n, np.int32)
-    queue = list(range(n))
-    lanes: np.ndarray = np.zeros(0, np.int64)  # layout index per live lane
+    next_fresh = 0
+    lanes = np.zeros(0, np.int64)  # layout index per live lane
     carry = sub = None
-    while queue or len(lanes):
-        # top up the live batch with queued layouts, then pad to a power of two
+    while next_fresh < n or len(lanes):
         room = chunk - len(lanes)
-        fresh = np.asarray(queue[:room], np.int64)
-        queue = queue[room:]
+        fresh = np.arange(next_fresh, min(n, next_fresh + max(room, 0)))
+        next_fresh += len(fresh)
         if len(fresh):
             size = _bucket(len(fresh))
             idx = np.concatenate([fresh, np.full(size - len(fresh), fresh[-1])])
-            new_states = _take(states, jnp.asarray(idx))
-            new_carry, lb, ff = _init_batch(new_states, params, settings)
-            lbs[fresh] = np.asarray(lb)[: len(fresh)]
-            ffs[fresh] = np.asarray(ff)[: len(fresh)]
+            new_states = _take(states, idx)
+            new_carry, lb, ff = jax.device_get(_init_batch(new_states, params, settings))
             k = len(fresh)
-            new_carry = _take(new_carry, jnp.arange(k))
-            new_states = _take(new_states, jnp.arange(k))
+            lbs[fresh], ffs[fresh] = lb[:k], ff[:k]
+            new_carry, new_states = _take(new_carry, slice(0, k)), _take(new_states, slice(0, k))
             if carry is None or not len(lanes):
                 carry, sub, lanes = new_carry, new_states, fresh
             else:
-                carry = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), carry, new_carry)
-                sub = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), sub, new_states)
+                carry, sub = _cat(carry, new_carry), _cat(sub, new_states)
                 lanes = np.concatenate([lanes, fresh])
         live = len(lanes)
-        size = _bucket(live)
-        pad = jnp.asarray(np.minimum(np.arange(size), live - 1))
-        carry_p, sub_p = _take(carry, pad), _take(sub, pad)
-        carry_p, finished = _advance_batch(carry_p, sub_p, depths, params, settings)
-        finished = np.asarray(finished)[:live]
+        pad = np.minimum(np.arange(_bucket(live)), live - 1)
+        carry, finished = jax.device_get(
+            _advance_batch(_take(carry, pad), _take(sub, pad), depths, params, settings))
+        carry = _take(carry, slice(0, live))
+        finished = finished[:live]
         if finished.any():
-            got = jax.device_get(_take({k: carry_p[k] for k in ("done", "steps", "best")},
-                                       jnp.asarray(np.nonzero(finished)[0])))
             ids = lanes[finished]
-            solved[ids] = got["done"]
-            steps[ids] = got["steps"]
-            acts[ids] = got["best"]
-        keep = np.nonzero(~finished)[0]
+            solved[ids] = carry["done"][finished]
+            steps[ids] = carry["steps"][finished]
+            acts[ids] = carry["best"][finished]
+        keep = ~finished
         lanes = lanes[keep]
-        if len(lanes):
-            carry, sub = _take(carry_p, jnp.asarray(keep)), _take(sub_p, jnp.asarray(keep))
+        carry, sub = _take(carry, keep), _take(sub, keep)
     return solved, steps, acts, lbs, ffs
 
 
@@ -465,7 +465,7 @@ def plan_physics(
     if settings.retry_beam > settings.beam and not solved.all():
         again = np.nonzero(~solved)[0]
         wide = dataclasses.replace(settings, beam=settings.retry_beam)
-        sub = jax.tree.map(lambda x: x[jnp.asarray(again)], states)
+        sub = jax.tree.map(lambda x: np.asarray(x)[again], states)
         r = _search(sub, len(again), params, wide, max(8, chunk // 4), depths)
         solved[again], steps[again] = r[0], r[1]
         acts[again] = np.where(r[0][:, None], r[2], acts[again])
