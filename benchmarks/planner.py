@@ -14,7 +14,12 @@ demonstrator's sequence (seed 0), side by side in one run (last line JSON):
 * bound gap: mean (found steps - lower bound) for the proven bound and for the
   free-flight bound, and how often either exceeds the found steps (must be 0).
 
-    python benchmarks/planner.py [--count 2000] [--beam 128]
+And the demonstrators writing --demos transitions (default 100,000; 0 skips) into a
+fresh dataset with 2 planning workers, after a warm-up batch (compilation not counted):
+the expert (`--demonstrator expert`) next to the path follower (`--demonstrator path`),
+with success, mean steps and wall clock.
+
+    python benchmarks/planner.py [--count 2000] [--beam 64] [--demos 100000]
 """
 
 from __future__ import annotations
@@ -89,12 +94,37 @@ def evaluate_set(name: str, seeds: np.ndarray, params: EnvParams,
     return out
 
 
+def bench_demos(kind: str, count: int, root: str) -> dict:
+    from mixreplay.data.datasets import EpisodeWriter, load_transitions
+    from mixreplay.demos import expert, scripted
+
+    play = expert.generate if kind == "expert" else scripted.generate
+    params = EnvParams()
+    with EpisodeWriter(f"bench/warm-{kind}-v0", source="scripted", data_dir=root,
+                       durable=False) as w:
+        play(w, 1, 0, DemoSettings(), params, batch=256)
+    t0 = time.perf_counter()
+    with EpisodeWriter(f"bench/{kind}-v0", source="scripted", data_dir=root,
+                       durable=False) as w:
+        play(w, count, 0, DemoSettings(), params, batch=256, workers=2)
+    wall = time.perf_counter() - t0
+    eps = load_transitions(f"bench/{kind}-v0", data_dir=root)[1]["episodes"]
+    ok = np.array([e["success"] for e in eps])
+    steps = np.array([e["steps"] for e in eps])
+    out = {"seconds": round(wall, 1), "transitions": int(steps.sum()), "episodes": len(eps),
+           "success": round(float(ok.mean()), 4), "mean_steps_success": round(
+               float(steps[ok].mean()), 3), "load_avg_1m": round(os.getloadavg()[0], 2)}
+    print(f"demos {kind}: {out}", flush=True)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=2000)
     parser.add_argument("--beam", type=int, default=planner.PlannerSettings().beam)
     parser.add_argument("--detour-weight", type=float,
                         default=planner.PlannerSettings().detour_weight)
+    parser.add_argument("--demos", type=int, default=100_000)
     args = parser.parse_args()
     params = EnvParams()
     settings = planner.PlannerSettings(beam=args.beam, detour_weight=args.detour_weight)
@@ -104,6 +134,12 @@ def main() -> None:
     out["eval100"] = evaluate_set("eval100", eval_seeds, params, settings)
     out[f"demo{args.count}"] = evaluate_set(f"demo{args.count}", layout_seeds(0, 0, args.count),
                                             params, settings)
+    if args.demos > 0:
+        import tempfile
+
+        with tempfile.TemporaryDirectory() as root:
+            for kind in ("expert", "path"):
+                out[f"demos_{kind}"] = bench_demos(kind, args.demos, root)
     print(json.dumps(out))
 
 

@@ -80,6 +80,7 @@ def test_cli_writes_a_scripted_dataset_and_resumes(tmp_path, capsys):
     assert run_cli("--count", "300", *common) == 0
     tr, meta = load_transitions("mixreplay/scripted-v0", data_dir=tmp_path)
     assert meta["source"] == "scripted" and meta["operators"] == ["scripted"]
+    assert meta["demonstrator_kind"] == "path"
     assert meta["demonstrator"] == {"reaction_delay": 1, "hold": 1, "slip": 0.01,
                                     "lookahead": 0.2, "deadband": 0.2}
     assert 300 <= len(tr) < 300 + P.max_steps  # whole episodes up to the count
