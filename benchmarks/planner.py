@@ -103,15 +103,38 @@ def bench_demos(kind: str, count: int, root: str) -> dict:
     with EpisodeWriter(f"bench/warm-{kind}-v0", source="scripted", data_dir=root,
                        durable=False) as w:
         play(w, 1, 0, DemoSettings(), params, batch=256)
-    t0 = time.perf_counter()
+    import threading
+
+    import psutil
+
+    me, child_cpu, stop = psutil.Process(), {}, threading.Event()
+
+    def sample() -> None:  # CPU seconds of the planning workers, last seen alive
+        while not stop.wait(0.25):
+            for c in me.children(recursive=True):
+                try:
+                    t = c.cpu_times()
+                    first = child_cpu.get(c.pid, (t.user + t.system,))[0]
+                    child_cpu[c.pid] = (first, t.user + t.system)
+                except psutil.Error:
+                    pass
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    c0, t0 = time.process_time(), time.perf_counter()
     with EpisodeWriter(f"bench/{kind}-v0", source="scripted", data_dir=root,
                        durable=False) as w:
         play(w, count, 0, DemoSettings(), params, batch=256, workers=2)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    stop.set()
+    sampler.join()
     eps = load_transitions(f"bench/{kind}-v0", data_dir=root)[1]["episodes"]
     ok = np.array([e["success"] for e in eps])
     steps = np.array([e["steps"] for e in eps])
-    out = {"seconds": round(wall, 1), "transitions": int(steps.sum()), "episodes": len(eps),
+    workers_cpu = sum(last - first for first, last in child_cpu.values())
+    out = {"seconds": round(wall, 1), "cpu_main_s": round(cpu, 1),
+           "cpu_workers_s": round(workers_cpu, 1), "transitions": int(steps.sum()),
+           "episodes": len(eps),
            "success": round(float(ok.mean()), 4), "mean_steps_success": round(
                float(steps[ok].mean()), 3), "load_avg_1m": round(os.getloadavg()[0], 2)}
     print(f"demos {kind}: {out}", flush=True)
