@@ -53,10 +53,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def handles(args: argparse.Namespace) -> bool:
     """Whether this module runs the command (another demonstrator, --like, or any of its
-    options given; with the path follower those are then refused by name)."""
+    options given; with the path follower or the expert those are then refused by name)."""
     from mixreplay.demos.calibrate import FitOptions
 
-    return bool(args.demonstrator not in (None, "path") or args.like
+    return bool(args.demonstrator not in (None, "path", "expert") or args.like
                 or cli_overrides(args, HumanLikeSettings, prefix=PREFIX["human-like"])
                 or cli_overrides(args, RandomKeySettings, prefix=PREFIX["random-keys"])
                 or cli_overrides(args, FitOptions, prefix="fit_"))
