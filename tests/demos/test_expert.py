@@ -86,11 +86,11 @@ def test_cli_expert_dataset_records_its_demonstrator_and_resumes(tmp_path, capsy
     tr, meta = load_transitions("mixreplay/expert-v0", data_dir=tmp_path)
     assert meta["source"] == "scripted" and meta["demonstrator_kind"] == "expert"
     assert meta["operators"] == ["expert"] and meta["planner"]["beam"] >= 1
-    assert 200 <= len(tr) < 200 + P.max_steps
+    assert 200 <= tr.size < 200 + P.max_steps
     assert all(ep["replans"] >= 0 and "physics_solved" in ep for ep in meta["episodes"])
     assert run_cli("--count", "400", *common) == 0  # resume
     tr2, meta2 = load_transitions("mixreplay/expert-v0", data_dir=tmp_path)
-    np.testing.assert_array_equal(tr2.obs[: len(tr)], tr.obs)
+    np.testing.assert_array_equal(tr2.obs[: tr.size], tr.obs)
     assert [e["layout_index"] for e in meta2["episodes"]] == list(range(meta2["total_episodes"]))
     capsys.readouterr()
     # the path follower may not append to the expert's dataset
