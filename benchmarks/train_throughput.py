@@ -48,20 +48,55 @@ def _random_transitions(n: int, obs_dim: int, seed: int):
     )
 
 
-def matmul_peak(seconds: float, n: int = 2048) -> float:
-    """fp32 FLOP/s of a large jnp.dot on this process's core."""
+def _best_rate(f, args, flops: float, seconds: float) -> float:
+    """FLOP/s of the best (CPU time) of repeated calls of f(*args) within `seconds`."""
+    import jax
+
+    jax.block_until_ready(f(*args))
+    best, start = float("inf"), time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        t = time.process_time()  # CPU time: the machine may be shared (one thread here)
+        jax.block_until_ready(f(*args))
+        best = min(best, time.process_time() - t)
+    return flops / best
+
+
+def dot_rates(batch: int, obs_dim: int, seconds: float = 1.0) -> dict[str, float]:
+    """GFLOP/s of fp32 dots on this process's core: XLA at the update's shapes and at 2048,
+    and NumPy (its BLAS, one thread) at 2048.
+
+    The update's dense layers are (batch, k) @ (k, 64) with k = obs_dim (actor input),
+    obs_dim + 5 (critic input) and 64 (hidden), and (batch, 64) @ (64, 5 or 1) outputs;
+    each is timed as 50 dependent dots in one jitted scan.
+    """
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
-    a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
-    b = jax.random.normal(jax.random.PRNGKey(1), (n, n), jnp.float32)
-    f = jax.jit(jnp.dot)
-    f(a, b).block_until_ready()
-    reps, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        f(a, b).block_until_ready()
-        reps += 1
-    return 2.0 * n**3 * reps / (time.perf_counter() - start)
+    rng = np.random.default_rng(0)
+    out: dict[str, float] = {}
+    reps = 50
+    for name, k, m in (("hidden", 64, 64), ("actor_in", obs_dim, 64),
+                       ("critic_in", obs_dim + 5, 64), ("actor_out", 64, 5)):
+        x = jnp.asarray(rng.normal(size=(batch, k)), jnp.float32)
+        w = jnp.asarray(np.linalg.qr(rng.normal(size=(max(k, m), max(k, m))))[0][:k, :m],
+                        jnp.float32)
+
+        def chain(x, w):
+            def body(c, _):
+                y = jnp.dot(x * c, w)
+                return 1.0 + 1e-12 * jnp.sum(y), None
+            return jax.lax.scan(body, jnp.float32(1.0), None, length=reps)[0]
+
+        out[f"dot_{name}_{batch}x{k}x{m}_gflops"] = _best_rate(
+            jax.jit(chain), (x, w), 2.0 * batch * k * m * reps, seconds) / 1e9
+    n = 2048
+    a = jnp.asarray(rng.normal(size=(n, n)), jnp.float32)
+    b = jnp.asarray(rng.normal(size=(n, n)), jnp.float32)
+    out["dot_xla_2048_gflops"] = _best_rate(jax.jit(jnp.dot), (a, b), 2.0 * n**3, seconds) / 1e9
+    an, bn = np.asarray(a), np.asarray(b)
+    out["numpy_2048_gflops"] = _best_rate(np.dot, (an, bn), 2.0 * n**3, seconds) / 1e9
+    return out
 
 
 def ours_job(item: dict, report) -> dict:
@@ -105,9 +140,9 @@ def ours_job(item: dict, report) -> dict:
         calls += 1
     elapsed = time.perf_counter() - start
     rate = calls * SCAN * seeds / elapsed
-    peak = matmul_peak(min(2.0, seconds)) if item.get("peak") else None
+    dots = dot_rates(batch, obs_dim, min(1.0, seconds)) if item.get("peak") else {}
     report({"done": f"ours batch {batch} x{seeds}"})
-    return {"updates_per_s": rate, "flops_per_update": single_flops, "matmul_peak": peak}
+    return {"updates_per_s": rate, "flops_per_update": single_flops, "dots": dots}
 
 
 def _flops(fn, *args) -> float | None:

@@ -23,6 +23,7 @@ from flax import struct
 from mixreplay.agent.networks import Actor, Critic
 from mixreplay.data.transition import SOURCE_DEMO, Transition
 from mixreplay.env.core import ACTION_DIM
+from mixreplay.rng import fast_key
 
 Params = Any
 
@@ -121,8 +122,11 @@ def _optimizer(cfg: LearnerConfig) -> optax.GradientTransformation:
 
 
 def gumbel_softmax(key: jax.Array, logits: jax.Array, temperature: float = 1.0) -> jax.Array:
-    """softmax((logits + Gumbel noise) / temperature): openai/maddpg's SoftCategorical sample."""
-    g = jax.random.gumbel(key, logits.shape, logits.dtype)
+    """softmax((logits + Gumbel noise) / temperature): openai/maddpg's SoftCategorical sample.
+
+    The noise is `jax.random.gumbel(key, ...)` bit for bit, drawn through `fast_key`.
+    """
+    g = jax.random.gumbel(fast_key(key), logits.shape, logits.dtype)
     return jax.nn.softmax((logits + g) / temperature, axis=-1)
 
 

@@ -1,4 +1,13 @@
-"""Actor and critic MLPs (openai/maddpg's `mlp_model`: 2 hidden ReLU layers of 64 units)."""
+"""Actor and critic MLPs (openai/maddpg's `mlp_model`: 2 hidden ReLU layers of 64 units).
+
+The dense layers are flax `nn.Dense` with one change: their matrix product has a
+hand-written backward pass. XLA:CPU runs a layer's weight gradient x^T @ dy (a
+(batch, k)^T @ (batch, m) product, contracting over the batch) at a third of its
+forward rate, and the narrow ones (m = 5 actions, m = 1 Q value) at a tenth;
+splitting the batch into 8 slices, one batched product and a sum of the 8 partial
+gradients, runs 1.4x to 7x faster (benchmarks/update_profile.py). The result is the
+same gradient up to float32 rounding (the sum is taken in a different order).
+"""
 
 from __future__ import annotations
 
@@ -7,6 +16,47 @@ from collections.abc import Sequence
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+
+_SPLITS = 8  # batch slices of a weight gradient
+
+
+def _weight_grad(x: jax.Array, dy: jax.Array) -> jax.Array:
+    """x^T @ dy for x (n, k), dy (n, m): per batch slice, then summed."""
+    n = x.shape[0]
+    if n % _SPLITS or n < 8 * _SPLITS:
+        return x.T @ dy
+    xs = x.reshape(_SPLITS, n // _SPLITS, x.shape[1])
+    dys = dy.reshape(_SPLITS, n // _SPLITS, dy.shape[1])
+    return jnp.sum(jnp.einsum("sbk,sbm->skm", xs, dys), axis=0)
+
+
+@jax.custom_vjp
+def matmul(x: jax.Array, w: jax.Array) -> jax.Array:
+    """x @ w for x (n, k) and w (k, m), with the faster weight gradient above."""
+    return x @ w
+
+
+def _matmul_fwd(x, w):
+    return x @ w, (x, w)
+
+
+def _matmul_bwd(res, dy):
+    x, w = res
+    return dy @ w.T, _weight_grad(x, dy)
+
+
+matmul.defvjp(_matmul_fwd, _matmul_bwd)
+
+
+def _dense_dot(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None):
+    # nn.Dense contracts the last axis of the input with the kernel's first.
+    (lc, rc), (lb, rb) = dimension_numbers
+    if tuple(lc) != (lhs.ndim - 1,) or tuple(rc) != (0,) or lb or rb or rhs.ndim != 2:
+        return jax.lax.dot_general(lhs, rhs, dimension_numbers, precision,
+                                   preferred_element_type)
+    out = matmul(lhs.reshape(-1, lhs.shape[-1]), rhs)
+    return out.reshape(lhs.shape[:-1] + (rhs.shape[1],))
+
 
 # tf.contrib.layers.fully_connected, which openai/maddpg uses, initialises with Glorot uniform.
 _KERNEL_INIT = nn.initializers.glorot_uniform()
@@ -22,11 +72,11 @@ class MLP(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for width in self.hidden:
-            x = nn.Dense(width, kernel_init=_KERNEL_INIT)(x)
+            x = nn.Dense(width, kernel_init=_KERNEL_INIT, dot_general=_dense_dot)(x)
             if self.layer_norm:
                 x = nn.LayerNorm()(x)
             x = nn.relu(x)
-        return nn.Dense(self.out_dim, kernel_init=_KERNEL_INIT)(x)
+        return nn.Dense(self.out_dim, kernel_init=_KERNEL_INIT, dot_general=_dense_dot)(x)
 
 
 class Actor(nn.Module):

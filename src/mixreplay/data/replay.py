@@ -17,6 +17,7 @@ from flax import struct
 
 from mixreplay.data.transition import FIELD_DTYPES, SOURCE_DEMO, SOURCE_SELF, Transition
 from mixreplay.env.core import ACTION_DIM
+from mixreplay.rng import fast_key
 
 MixMode = Literal["bernoulli", "exact"]
 MIX_MODES = ("bernoulli", "exact")
@@ -104,8 +105,11 @@ def buffer_add(buf: ReplayBuffer, tr: Transition, mask: jax.Array | None = None)
 
 
 def buffer_sample(key: jax.Array, buf: ReplayBuffer, batch_size: int) -> Transition:
-    """`batch_size` transitions drawn uniformly with replacement from the valid slots."""
-    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(buf.size, 1))
+    """`batch_size` transitions drawn uniformly with replacement from the valid slots.
+
+    The indices are `jax.random.randint(key, ...)` bit for bit, drawn through `fast_key`.
+    """
+    idx = jax.random.randint(fast_key(key), (batch_size,), 0, jnp.maximum(buf.size, 1))
     return jax.tree.map(lambda a: a[idx], buf.data)
 
 
@@ -131,7 +135,7 @@ def sample_two_sources(
     p = jnp.asarray(p, jnp.float32)
     if mode == "bernoulli":
         # u < p with u in [0, 1): never for p = 0, always for p = 1.
-        from_demo = jax.random.uniform(key_choice, (batch_size,)) < p
+        from_demo = jax.random.uniform(fast_key(key_choice), (batch_size,)) < p
     else:
         n_demo = jnp.round(p * batch_size).astype(jnp.int32)
         from_demo = jnp.arange(batch_size) < n_demo
