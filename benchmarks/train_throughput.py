@@ -11,9 +11,15 @@ XLA / torch thread (mixreplay.study.parallel.map_pinned):
   lr 1e-2, gamma 0.95, tau 0.01 and batch, on our Gymnasium env
   `mixreplay/ObstacleNav-v0`, its `train()` on a pre-filled replay buffer; one process
   and one per core summed;
-- the fp32 matrix-multiply peak of one core (a large `jnp.dot`), measured in the same
-  process as ours; the update's FLOPs come from XLA's cost analysis, so the achieved
-  FLOP/s is a fraction of that peak.
+- the reference dot rates of one core, measured in the same process as ours
+  (`dot_rates`): XLA's fp32 `jnp.dot` at the update's own layer shapes (batch x 64 x
+  64 hidden, batch x obs x 64 inputs) and at 2048 x 2048, and NumPy's (its BLAS, one
+  thread) at 2048; the update's FLOPs come from XLA's cost analysis, so its FLOP/s is
+  a fraction of each.
+
+Every rate is given twice: per second of wall time and per second of the process's
+CPU time (`*_cpu`). On a machine shared with other jobs the CPU-time rate is the one
+that says what a core does; the wall-time rate says what this run got.
 
     python benchmarks/train_throughput.py [--seconds 4]
 
@@ -100,7 +106,7 @@ def dot_rates(batch: int, obs_dim: int, seconds: float = 1.0) -> dict[str, float
 
 
 def ours_job(item: dict, report) -> dict:
-    """Our update rate (optionally `seeds` vmapped) at `batch`, and this core's matmul peak."""
+    """Our update rate (optionally `seeds` vmapped) at `batch`, and the reference dot rates."""
     import jax
 
     from mixreplay.agent.ddpg import LearnerConfig, init_learner, update
@@ -133,16 +139,17 @@ def ours_job(item: dict, report) -> dict:
     step_keys = key if seeds == 1 else jax.random.split(key, seeds)
     state, out = run(state, step_keys)  # compile + warm up
     jax.block_until_ready(out)
-    calls, start = 0, time.perf_counter()
+    calls, start, cpu = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - start < seconds:
         state, out = run(state, step_keys)
         jax.block_until_ready(out)
         calls += 1
-    elapsed = time.perf_counter() - start
-    rate = calls * SCAN * seeds / elapsed
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
+    rate, rate_cpu = calls * SCAN * seeds / elapsed, calls * SCAN * seeds / cpu
     dots = dot_rates(batch, obs_dim, min(1.0, seconds)) if item.get("peak") else {}
     report({"done": f"ours batch {batch} x{seeds}"})
-    return {"updates_per_s": rate, "flops_per_update": single_flops, "dots": dots}
+    return {"updates_per_s": rate, "updates_per_cpu_s": rate_cpu,
+            "flops_per_update": single_flops, "dots": dots}
 
 
 def _flops(fn, *args) -> float | None:
@@ -192,13 +199,14 @@ def sb3_job(item: dict, report) -> dict:
     model._setup_learn(total_timesteps=1)  # logger and progress bookkeeping train() uses
     steps = 20
     model.train(gradient_steps=steps, batch_size=batch)  # warm up
-    calls, start = 0, time.perf_counter()
+    calls, start, cpu = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - start < seconds:
         model.train(gradient_steps=steps, batch_size=batch)
         calls += 1
     rate = calls * steps / (time.perf_counter() - start)
+    rate_cpu = calls * steps / (time.process_time() - cpu)
     report({"done": f"sb3 batch {batch}"})
-    return {"updates_per_s": rate, "torch": torch.__version__}
+    return {"updates_per_s": rate, "updates_per_cpu_s": rate_cpu, "torch": torch.__version__}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -207,6 +215,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=4.0, help="timing per figure")
     parser.add_argument("--skip-sb3", action="store_true", help="only our learner")
+    parser.add_argument("--one-process", action="store_true",
+                        help="only the one-process figures (no per-core sums, no vmap)")
     args = parser.parse_args(argv)
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -220,41 +230,45 @@ def main(argv: list[str] | None = None) -> int:
     for batch in (1024, 256):
         one = map_pinned(bench.ours_job, [{"batch": batch, "seconds": t, "peak": True}],
                          workers=1, on_message=log)[0]
-        per_core = map_pinned(bench.ours_job, [{"batch": batch, "seconds": t, "seed": i}
-                                               for i in range(cores)], on_message=log)
-        vm = map_pinned(bench.ours_job, [{"batch": batch, "seconds": t, "seeds": 8}],
-                        workers=1, on_message=log)[0]
         res[f"ours_{batch}_1proc"] = one["updates_per_s"]
-        res[f"ours_{batch}_per_core_total"] = sum(r["updates_per_s"] for r in per_core)
-        res[f"ours_{batch}_vmap8_total"] = vm["updates_per_s"]
-        res[f"ours_{batch}_vmap8_per_seed"] = vm["updates_per_s"] / 8
-        res[f"flops_per_update_{batch}"] = one["flops_per_update"]
-        res[f"matmul_peak_flops_{batch}_run"] = one["matmul_peak"]
-        if one["flops_per_update"] and one["matmul_peak"]:
-            achieved = one["flops_per_update"] * one["updates_per_s"]
-            res[f"ours_{batch}_achieved_flops"] = achieved
-            res[f"ours_{batch}_fraction_of_matmul_peak"] = achieved / one["matmul_peak"]
+        res[f"ours_{batch}_1proc_cpu"] = one["updates_per_cpu_s"]
+        if not args.one_process:
+            per_core = map_pinned(bench.ours_job, [{"batch": batch, "seconds": t, "seed": i}
+                                                   for i in range(cores)], on_message=log)
+            vm = map_pinned(bench.ours_job, [{"batch": batch, "seconds": t, "seeds": 8}],
+                            workers=1, on_message=log)[0]
+            res[f"ours_{batch}_per_core_total"] = sum(r["updates_per_s"] for r in per_core)
+            res[f"ours_{batch}_vmap8_total"] = vm["updates_per_s"]
+            res[f"ours_{batch}_vmap8_per_seed_cpu"] = vm["updates_per_cpu_s"] / 8
+        flops = one["flops_per_update"]
+        res[f"flops_per_update_{batch}"] = flops
+        for name, gflops in one["dots"].items():
+            res[f"{name}_{batch}run"] = gflops
+        if flops:
+            achieved = flops * one["updates_per_cpu_s"] / 1e9
+            res[f"ours_{batch}_gflops_cpu"] = achieved
+            for name, gflops in one["dots"].items():
+                res[f"ours_{batch}_fraction_of_{name}"] = achieved / gflops
         if not args.skip_sb3:
             s1 = map_pinned(bench.sb3_job, [{"batch": batch, "seconds": t}], workers=1,
                             on_message=log)[0]
-            sp = map_pinned(bench.sb3_job, [{"batch": batch, "seconds": t, "seed": i}
-                                            for i in range(cores)], on_message=log)
             res[f"sb3_{batch}_1proc"] = s1["updates_per_s"]
-            res[f"sb3_{batch}_per_core_total"] = sum(r["updates_per_s"] for r in sp)
+            res[f"sb3_{batch}_1proc_cpu"] = s1["updates_per_cpu_s"]
             res["torch"] = s1["torch"]
-            best = max(res[f"ours_{batch}_1proc"] * 1.0, res[f"ours_{batch}_per_core_total"],
-                       res[f"ours_{batch}_vmap8_total"])
             res[f"ratio_{batch}_1proc"] = res[f"ours_{batch}_1proc"] / res[f"sb3_{batch}_1proc"]
-            res[f"ratio_{batch}_per_core_total"] = (
-                res[f"ours_{batch}_per_core_total"] / res[f"sb3_{batch}_per_core_total"]
-            )
-            res[f"ratio_{batch}_best_layouts"] = best / max(
-                res[f"sb3_{batch}_1proc"], res[f"sb3_{batch}_per_core_total"])
-    peaks = [v for k, v in res.items() if k.startswith("matmul_peak") and v]
-    res["matmul_peak_flops"] = max(peaks) if peaks else None
+            res[f"ratio_{batch}_1proc_cpu"] = (
+                res[f"ours_{batch}_1proc_cpu"] / res[f"sb3_{batch}_1proc_cpu"])
+            if not args.one_process:
+                sp = map_pinned(bench.sb3_job, [{"batch": batch, "seconds": t, "seed": i}
+                                                for i in range(cores)], on_message=log)
+                res[f"sb3_{batch}_per_core_total"] = sum(r["updates_per_s"] for r in sp)
+                res[f"ratio_{batch}_per_core_total"] = (
+                    res[f"ours_{batch}_per_core_total"] / res[f"sb3_{batch}_per_core_total"])
 
     def fmt(v):
-        return f"{v:,.0f}" if isinstance(v, float) and v > 100 else v
+        if isinstance(v, float):
+            return f"{v:,.0f}" if v > 100 else f"{v:.3g}"
+        return v
 
     for k, v in res.items():
         print(f"{k:40s} {fmt(v)}")
