@@ -11,7 +11,9 @@ workers compile once per process and run many cells.
 
     python benchmarks/study_wallclock.py [--episodes 1000] [--updates 1] [--batch 1024]
 
-Last line: one JSON object with both times and the ratios.
+Last line: one JSON object with both times and the ratios, also in CPU time (the
+process's, one thread each), the figure that compares on a machine shared with
+other jobs.
 """
 
 from __future__ import annotations
@@ -47,8 +49,8 @@ def make_buffer(n: int, seed: int = 0):
     return tr.take(np.arange(n))
 
 
-def time_ours(tr, episodes: int, updates: int, batch: int, chunk: int) -> tuple[float, float]:
-    """(first cell incl. compile, warm cell) seconds."""
+def time_ours(tr, episodes: int, updates: int, batch: int, chunk: int) -> tuple[float, ...]:
+    """(first cell incl. compile, warm cell, warm cell's CPU time) seconds."""
     import jax
 
     from mixreplay.agent.ddpg import LearnerConfig
@@ -62,17 +64,17 @@ def time_ours(tr, episodes: int, updates: int, batch: int, chunk: int) -> tuple[
     lc = LearnerConfig(batch_size=batch)
     times = []
     for seed in (0, 1):
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         state = init_train(jax.random.PRNGKey(seed), tc, lc, EnvParams(), buf)
         for _ in range(episodes // chunk):
             state, log = train_episodes(state, chunk)
             jax.block_until_ready(state.learner.actor_params)  # the study saves each chunk
         times.append(time.perf_counter() - t0)
-    return times[0], times[1]
+    return times[0], times[1], time.process_time() - cpu0
 
 
 def time_sb3(tr, episodes: int, updates: int, batch: int) -> tuple[float, int, int]:
-    """(seconds, episodes run, gradient updates) of SB3 DDPG on the fixed buffer."""
+    """(seconds, CPU seconds, episodes run, gradient updates) of SB3 DDPG on the fixed buffer."""
     import gymnasium as gym
     import numpy as np
     import torch
@@ -118,10 +120,11 @@ def time_sb3(tr, episodes: int, updates: int, batch: int) -> tuple[float, int, i
             return True
 
     stop = StopAfter()
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     max_steps = env.unwrapped.params.max_steps
     model.learn(total_timesteps=episodes * max_steps + 1, callback=stop)
-    return time.perf_counter() - t0, stop.done, int(model._n_updates)
+    return (time.perf_counter() - t0, time.process_time() - cpu0, stop.done,
+            int(model._n_updates))
 
 
 def main() -> None:
@@ -136,16 +139,18 @@ def main() -> None:
     print(f"filling a {args.buffer}-transition buffer", file=sys.stderr)
     tr = make_buffer(args.buffer)
     print("ours ...", file=sys.stderr)
-    first, warm = time_ours(tr, args.episodes, args.updates, args.batch, args.chunk)
+    first, warm, warm_cpu = time_ours(tr, args.episodes, args.updates, args.batch, args.chunk)
     print(f"ours: {first:.1f} s first cell (with compile), {warm:.1f} s warm", file=sys.stderr)
     print("stable-baselines3 DDPG ...", file=sys.stderr)
-    sb3, sb3_eps, sb3_updates = time_sb3(tr, args.episodes, args.updates, args.batch)
+    sb3, sb3_cpu, sb3_eps, sb3_updates = time_sb3(tr, args.episodes, args.updates, args.batch)
     print(f"sb3: {sb3:.1f} s for {sb3_eps} episodes, {sb3_updates} updates", file=sys.stderr)
     print(json.dumps({
         "episodes": args.episodes, "updates_per_episode": args.updates, "batch_size": args.batch,
         "buffer": args.buffer, "ours_seconds_warm": round(warm, 2),
         "ours_seconds_with_compile": round(first, 2), "sb3_seconds": round(sb3, 2),
         "sb3_episodes": sb3_eps, "sb3_updates": sb3_updates,
+        "ours_cpu_seconds_warm": round(warm_cpu, 2), "sb3_cpu_seconds": round(sb3_cpu, 2),
+        "ratio_cpu_warm": round(sb3_cpu / warm_cpu, 2),
         "ratio_warm": round(sb3 / warm, 2), "ratio_with_compile": round(sb3 / first, 2),
     }))
 
