@@ -49,5 +49,8 @@ bench: $(STAMP)
 	$(PY) -m pip install -q -e ".[bench]"
 	$(PY) benchmarks/env_throughput.py
 	$(PY) benchmarks/train_throughput.py
+	$(PY) benchmarks/update_profile.py
 	$(PY) benchmarks/study_wallclock.py
 	$(PY) benchmarks/demos_throughput.py
+	$(PY) benchmarks/planner.py
+	$(PY) benchmarks/web_load.py
