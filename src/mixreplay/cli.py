@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from mixreplay.errors import MixreplayError
@@ -40,15 +41,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `mixreplay` command."""
+    from mixreplay.study.parallel import set_numerics_env
+
+    set_numerics_env()  # before JAX starts: results do not depend on the caller's shell
     args = build_parser().parse_args(argv)
     try:
         return int(args._run(args) or 0)
     except MixreplayError as e:  # bad input or a refused state; anything else is a bug
         print(f"mixreplay {args.command}: error: {e}", file=sys.stderr)
         return 1
+    except OSError as e:  # a folder or file the OS refuses: one line naming it
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"mixreplay {args.command}: error: {where}{e.strerror or e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted; finished work is saved", file=sys.stderr)
-        return 130
+        # Exit now, with the conventional status: a normal interpreter shutdown with
+        # XLA's threads still running can crash (SIGSEGV) after the work was saved.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import fcntl
 import io
 import json
 import math
@@ -41,6 +42,10 @@ def atomic_target(path: str | os.PathLike) -> Iterator[Path]:
         os.chmod(tmp, _file_mode())
         yield Path(tmp)
         os.replace(tmp, path)
+    except OSError as e:
+        if e.filename is None:  # e.g. a full disk while writing: name the file
+            raise OSError(e.errno, e.strerror, str(path)) from e
+        raise
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -53,6 +58,32 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, durable: bool = 
         if durable:
             f.flush()
             os.fsync(f.fileno())
+
+
+def hold_lock(path: str | os.PathLike, refusal: str, *, error: type[Exception]) -> Any:
+    """Take the exclusive lock of lock file `path` (created if missing) and return the
+    open file that holds it; raise `error(refusal)` if another process holds it.
+
+    The lock is `fcntl.flock`: closing the file releases it, and so does the OS when
+    the holding process dies, so a killed run leaves no stale lock.
+    """
+    fh = open(path, "a")  # noqa: SIM115 (held until the caller closes it)
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.close()
+        raise error(refusal) from None
+    return fh
+
+
+@contextlib.contextmanager
+def locked(path: str | os.PathLike, refusal: str, *, error: type[Exception]) -> Iterator[None]:
+    """`hold_lock` for the duration of a block."""
+    fh = hold_lock(path, refusal, error=error)
+    try:
+        yield
+    finally:
+        fh.close()
 
 
 # ----------------------------------------------------------------------------- JSON and CSV

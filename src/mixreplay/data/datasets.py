@@ -36,7 +36,7 @@ from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
 from mixreplay.env.core import ACTION_DIM, EnvParams
 from mixreplay.env.registration import ENV_ID, register_envs
 from mixreplay.errors import MixreplayError
-from mixreplay.fileio import json_bytes, read_json, to_json_safe, write_json
+from mixreplay.fileio import hold_lock, json_bytes, read_json, to_json_safe, write_json
 
 SOURCES = ("human", "scripted", "self-exploration", "mixed")
 """Allowed values of a dataset's `source`."""
@@ -593,14 +593,9 @@ class EpisodeWriter:
             raise DatasetError(f"metadata: key {bad[0]!r} is reserved (set by the dataset layer)")
         if not self.path.exists():
             self._create(extra)
-        self._lock = open(self._data / ".lock", "a")  # noqa: SIM115 (held until close)
-        try:
-            fcntl.flock(self._lock.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            self._lock.close()
-            raise DatasetError(
-                f"{self.path}: dataset is being written by another process"
-            ) from None
+        self._lock = hold_lock(self._data / ".lock",
+                               f"{self.path}: dataset is being written by another process",
+                               error=DatasetError)
         try:
             self._meta = _read_json(self._meta_file, "metadata")
             self._check_compatible(extra)

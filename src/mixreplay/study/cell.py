@@ -72,6 +72,11 @@ class _Cell:
     def dir(self) -> Path:
         return self.job.cell_dir
 
+    def note(self, text: str) -> None:
+        """A one-line notice for the user (e.g. what is recomputed, and why)."""
+        self.report({"cell": self.job.name, "episode": 0, "episodes": self.cfg.episodes,
+                     "phase": "note", "note": text})
+
     def tell(self, episode: int, phase: str, **extra: Any) -> None:
         self.report({"cell": self.job.name, "episode": episode,
                      "episodes": self.cfg.episodes, "phase": phase, **extra})
@@ -161,14 +166,22 @@ def _saved_part(cell: _Cell, state: Any) -> Any:
 
 def _resume(cell: _Cell, state: Any) -> Any:
     """The state after the last finished chunk (the initial one if none)."""
+    from mixreplay.agent.checkpoint import CheckpointError
     from mixreplay.study.train import load_train_state
 
     path = cell.dir / TRAIN_STATE_FILE
     if path.exists():
-        restored = load_train_state(path, _saved_part(cell, state))
-        if cell.cfg.mode == "fixed":
-            restored = restored.replace(buffer=state.buffer, demo_buffer=state.demo_buffer)
-        state = restored
+        try:
+            restored = load_train_state(path, _saved_part(cell, state))
+        except CheckpointError as e:
+            # The chunks' checkpoints hold no optimiser state or buffer: start the cell
+            # again (deterministic, so it ends with the same result).
+            cell.note(f"{e}; restarting the cell from episode 0")
+            path.unlink()
+        else:
+            if cell.cfg.mode == "fixed":
+                restored = restored.replace(buffer=state.buffer, demo_buffer=state.demo_buffer)
+            state = restored
     episodes_done = int(state.episode)
     every = cell.cfg.checkpoint_every
     for episode in range(every, episodes_done + 1, every):
@@ -181,7 +194,7 @@ def _resume(cell: _Cell, state: Any) -> Any:
 
 
 def _train_chunks(cell: _Cell, state: Any) -> Any:
-    from mixreplay.study.chunks import run_chunks
+    from mixreplay.study.chunks import check_finite_losses, run_chunks
     from mixreplay.study.train import save_train_state, train_episodes
 
     cfg = cell.cfg
@@ -191,10 +204,15 @@ def _train_chunks(cell: _Cell, state: Any) -> Any:
     def write(state: Any, log: Any) -> None:
         metrics_of_last.update(_write_chunk(cell, state, log, eval_layouts))
 
+    def run_chunk(state: Any) -> tuple[Any, Any]:
+        state, log = train_episodes(state, cfg.checkpoint_every)
+        check_finite_losses(log, int(state.episode), f"cell {cell.job.name}")
+        return state, log
+
     return run_chunks(
         state,
         finished=lambda s: int(s.episode) >= cfg.episodes,
-        run_chunk=lambda s: train_episodes(s, cfg.checkpoint_every),
+        run_chunk=run_chunk,
         write_chunk=write,
         commit=lambda s, _: save_train_state(cell.dir / TRAIN_STATE_FILE, _saved_part(cell, s)),
         progress=lambda s, _: cell.tell(int(s.episode), "train",

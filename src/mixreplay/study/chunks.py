@@ -13,6 +13,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, TypeVar
 
+from mixreplay.errors import MixreplayError
+
 State = TypeVar("State")
 Output = TypeVar("Output")
 
@@ -39,3 +41,32 @@ def run_chunks(
         if progress is not None:
             progress(state, output)
     return state
+
+
+class NonFiniteLossError(MixreplayError, ValueError):
+    """A chunk's training losses went NaN or infinite (the learner diverged)."""
+
+
+def check_finite_losses(log: Any, last_episode: int, where: str) -> None:
+    """Raise NonFiniteLossError naming `where` and the first episode whose losses (of the
+    episodes with updates) are not finite.
+
+    `log` is the chunk's `EpisodeLog` (one entry per episode, the last being
+    `last_episode`); losses of episodes without updates are NaN by definition and are
+    not checked.
+    """
+    import numpy as np
+
+    updated = np.asarray(log.updates) > 0
+    bad = np.zeros(updated.shape, bool)
+    for name in ("critic_loss", "actor_loss"):
+        bad |= updated & ~np.isfinite(np.asarray(getattr(log, name), np.float64))
+    if bad.any():
+        first = int(np.argmax(bad))
+        episode = last_episode - updated.shape[0] + 1 + first
+        losses = ", ".join(f"{name} {float(np.asarray(getattr(log, name))[first])}"
+                           for name in ("critic_loss", "actor_loss"))
+        raise NonFiniteLossError(
+            f"{where}: the learner diverged at episode {episode} ({losses}); check the "
+            "datasets (e.g. actions outside [0, 1]) and the learner settings (e.g. --lr)"
+        )

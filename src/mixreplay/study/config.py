@@ -16,6 +16,7 @@ of `LearnerConfig` fields (SPEC §5 options such as `twin_critics`, `bc_weight`)
 from __future__ import annotations
 
 import dataclasses
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +41,44 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 """Each preset: the fields it changes from the `StudyConfig` defaults."""
+
+MAX_SEED = 2**31 - 1
+"""Largest training or data seed (seeds are int32 PRNG seeds)."""
+MAX_EVAL_SEEDS = 2**31 - 1
+"""Most evaluation layouts (their seeds are the negative int32 values; study.evaluate)."""
+MAX_CELLS = 100_000
+"""Most (p, seed) cells of one study (each is a folder and a process's work)."""
+
+
+def learner_param_bytes(learner: LearnerConfig) -> int:
+    """Bytes of the learner's float32 parameters, target copies and Adam moments."""
+    from mixreplay.env.core import ACTION_DIM, EnvParams
+
+    obs = EnvParams().obs_dim
+
+    def mlp(widths: list[int]) -> int:
+        return sum((a + 1) * b for a, b in zip(widths, widths[1:], strict=False))
+
+    hidden = [int(h) for h in learner.hidden]
+    actor = mlp([obs, *hidden, ACTION_DIM])
+    critic = mlp([obs + ACTION_DIM, *hidden, 1]) * (2 if learner.twin_critics else 1)
+    return 4 * 4 * (actor + critic)  # params, target, Adam mu and nu
+
+
+def check_learner_memory(learner: LearnerConfig, option: str) -> None:
+    """Refuse layer widths whose parameters alone would not fit in half this machine's
+    memory (ConfigError naming `option`)."""
+    need = learner_param_bytes(learner)
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError):
+        return
+    if need > total // 2:
+        raise ConfigError(
+            f"{option}: {list(learner.hidden)} needs about {need / 2**30:.3g} GiB for the "
+            f"networks' parameters alone; this machine has {total / 2**30:.3g} GiB "
+            "(use narrower layers)")
+
 
 EXECUTION_FIELDS = ("workers", "backend", "address")
 """Fields that change how the study runs, never its results (not part of fingerprints)."""
@@ -73,6 +112,9 @@ class StudyConfig:
     """Self-exploration dataset id to use; default: collected by the study."""
     data_dir: str | None = None
     """Where --demos and --exploration are looked up (default: the datasets' usual place)."""
+    allow_source_mismatch: bool = False
+    """Use --demos / --exploration datasets whose recorded source does not fit the role
+    (e.g. self-exploration data as demonstrations); the report then says so."""
     data_seed: int = 0
     """Seed of the self-exploration run, the scripted demonstrator and the mixing."""
     exhausted: Literal["error", "cycle"] = "error"
@@ -119,6 +161,18 @@ class StudyConfig:
         for name in ("first_seed", "data_seed", "workers"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name}: must be 0 or more, got {getattr(self, name)}")
+        for name in ("first_seed", "data_seed"):
+            if getattr(self, name) > MAX_SEED:
+                raise ConfigError(f"{name}: at most {MAX_SEED}, got {getattr(self, name)}")
+        if self.first_seed + self.seeds - 1 > MAX_SEED:
+            raise ConfigError(f"seeds: first_seed + seeds - 1 must be at most {MAX_SEED} "
+                              f"(the seed range), got {self.first_seed + self.seeds - 1}")
+        if len(self.ratios) * self.seeds > MAX_CELLS:
+            raise ConfigError(f"seeds: {len(self.ratios)} ratios x {self.seeds} seeds = "
+                              f"{len(self.ratios) * self.seeds} cells; at most {MAX_CELLS}")
+        if self.eval_layouts > MAX_EVAL_SEEDS:
+            raise ConfigError(f"eval_layouts: at most {MAX_EVAL_SEEDS} (the evaluation seed "
+                              f"space), got {self.eval_layouts}")
         if self.episodes % self.checkpoint_every:
             raise ConfigError(
                 f"checkpoint_every: {self.checkpoint_every} does not divide "
@@ -134,6 +188,7 @@ class StudyConfig:
             self.learner_config().validate()
         except ValueError as e:
             raise ConfigError(str(e).replace("LearnerConfig.", "learner.", 1)) from None
+        check_learner_memory(self.learner_config(), "learner.hidden")
 
     def learner_config(self) -> LearnerConfig:
         """The learner's config with the study's batch size."""
@@ -158,7 +213,7 @@ class StudyConfig:
     def fingerprint(self, *, exclude: tuple[str, ...] = ()) -> dict[str, Any]:
         """The fields that decide results (execution fields and `exclude` left out)."""
         d = self.to_dict()
-        for k in (*EXECUTION_FIELDS, "success_fraction", *exclude):
+        for k in (*EXECUTION_FIELDS, "success_fraction", "allow_source_mismatch", *exclude):
             d.pop(k, None)
         return d
 
@@ -210,9 +265,16 @@ def load_study_config(
     if config_file is not None:
         path = Path(config_file)
         try:
-            data = tomllib.loads(path.read_text())
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"{path}: config file not found") from None
+        except IsADirectoryError:
+            raise ConfigError(f"{path}: --config: is a folder, not a TOML file") from None
+        except UnicodeDecodeError as e:
+            raise ConfigError(f"{path}: --config: not UTF-8 text ({e.reason} at byte "
+                              f"{e.start})") from None
+        except OSError as e:
+            raise ConfigError(f"{path}: --config: cannot read ({e.strerror or e})") from None
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"{path}: not valid TOML ({e})") from None
         cfg = _merge(cfg, data, where=f"{path}: ")

@@ -27,7 +27,9 @@ from mixreplay.data.transition import FIELD_DTYPES, Transition
 from mixreplay.env.core import EnvParams
 from mixreplay.errors import MixreplayError
 from mixreplay.fileio import atomic_write_bytes, read_json, to_json_safe, write_json
+from mixreplay.study.config import MAX_EVAL_SEEDS, check_learner_memory
 from mixreplay.study.metrics import eval_metrics
+from mixreplay.study.preflight import check_output_dir
 from mixreplay.study.train import TrainConfig
 
 DEFAULT_DATASET = "mixreplay/self-exploration-v0"
@@ -131,7 +133,7 @@ def run_explore(
 
     from mixreplay.data.datasets import dataset_path, write_transitions
     from mixreplay.env.oracle import plan_seeds
-    from mixreplay.study.chunks import run_chunks
+    from mixreplay.study.chunks import check_finite_losses, run_chunks
     from mixreplay.study.evaluate import eval_layout_seeds, evaluate
     from mixreplay.study.train import (
         collect_episodes,
@@ -199,6 +201,7 @@ def run_explore(
 
     def run_chunk(state: Any) -> tuple[Any, tuple[Any, Transition]]:
         state, log, collected, active = collect_episodes(state, train_cfg.checkpoint_every)
+        check_finite_losses(log, int(state.episode), "self-exploration")
         return state, (log, flatten_collected(collected, active))
 
     bar = _progress(progress, transitions)
@@ -321,6 +324,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     cfgmod.add_arguments(learner, LearnerConfig)
 
 
+def _from_options(cls: type, values: dict[str, Any]) -> Any:
+    """`cls` from command-line values; errors name the option (--lr), not the field."""
+    try:
+        return cfgmod.from_mapping(cls, values, where="--")
+    except ValueError as e:
+        text = str(e)
+        prefix = f"{cls.__name__}."
+        if text.startswith(prefix):
+            name, _, rest = text[len(prefix):].partition(":")
+            text = f"--{name.replace('_', '-')}:{rest}"
+        raise cfgmod.ConfigError(text) from None
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the stage from parsed arguments; prints the evaluation figures."""
     try:
@@ -329,13 +345,17 @@ def run(args: argparse.Namespace) -> int:
             raise cfgmod.ConfigError(
                 "--episodes: does not apply to explore (it runs until --transitions)"
             )
-        train_cfg = cfgmod.from_mapping(TrainConfig, over, where="--")
-        learner_cfg = cfgmod.from_mapping(
-            LearnerConfig, cfgmod.cli_overrides(args, LearnerConfig), where="--"
-        )
-        if args.eval_layouts < 1:
-            raise cfgmod.ConfigError("--eval-layouts: must be at least 1")
+        train_cfg = _from_options(TrainConfig, over)
+        learner_cfg = _from_options(LearnerConfig, cfgmod.cli_overrides(args, LearnerConfig))
+        check_learner_memory(learner_cfg, "--hidden")
+        if not 1 <= args.eval_layouts <= MAX_EVAL_SEEDS:
+            raise cfgmod.ConfigError(f"--eval-layouts: must be in [1, {MAX_EVAL_SEEDS}]")
         out = args.out or f"runs/explore-seed{args.seed}"
+        # The outputs before the training: a bad folder is refused now, not after it.
+        check_output_dir(out, "--out", error=ExploreError)
+        from mixreplay.data.datasets import default_data_dir
+
+        check_output_dir(args.data_dir or default_data_dir(), "--data-dir", error=ExploreError)
         res = run_explore(
             transitions=args.transitions,
             seed=args.seed,
@@ -355,8 +375,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"agent checkpoint: {res.checkpoint} (sha256 {res.agent_sha256})")
     print(f"trained: {res.episodes} episodes, {res.updates} updates, "
           f"{res.transitions_collected} transitions collected")
+    steps = (f"mean steps to goal {res.mean_steps:.2f}" if math.isfinite(res.mean_steps)
+             else "no successes, so no mean steps to goal")
     print(f"evaluation on {res.eval_layouts} fixed layouts: success {res.success_rate:.1f}%, "
-          f"mean steps to goal {res.mean_steps:.2f}")
+          f"{steps}")
     if math.isfinite(res.success_rate_solvable):
         print(f"  on the {res.solvable_layouts} solvable ones (oracle): success "
               f"{res.success_rate_solvable:.1f}%")

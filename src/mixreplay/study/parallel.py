@@ -33,9 +33,35 @@ def available_cores() -> list[int]:
 
 
 def _one_thread_flags(flags: str) -> str:
-    if "intra_op_parallelism_threads" in flags:
-        return flags
-    return (flags + " " + XLA_ONE_THREAD).strip()
+    """`flags` with XLA's threading flags replaced by the one-thread ones."""
+    ours = XLA_ONE_THREAD.split()
+    names = {f.lstrip("-").split("=")[0] for f in ours}
+    kept = [f for f in flags.split() if f.lstrip("-").split("=")[0] not in names]
+    return " ".join([*kept, *ours])
+
+
+_FIXED_ENV = {**_THREAD_ENV, "JAX_ENABLE_X64": "0"}
+_UNSET_ENV = ("JAX_DEFAULT_MATMUL_PRECISION", "JAX_DISABLE_JIT", "JAX_DEFAULT_DTYPE_BITS")
+"""Variables that change JAX's numerics if the caller's shell happens to set them."""
+
+
+def numerics_env(environ: Any = None) -> dict[str, str]:
+    """The environment variables that decide the study's numerics, as every process of
+    a study sets them (whatever the caller's shell holds): XLA on one thread, one BLAS
+    thread, 32-bit JAX. The caller's other XLA flags are kept."""
+    environ = os.environ if environ is None else environ
+    return {"XLA_FLAGS": _one_thread_flags(environ.get("XLA_FLAGS", "")), **_FIXED_ENV}
+
+
+def set_numerics_env() -> None:
+    """Set `numerics_env()` in this process (and so in the processes it starts).
+
+    XLA reads its flags when JAX first starts its backend: call this before any JAX
+    computation of the process (the CLI does it first thing; workers before importing
+    the job's module)."""
+    os.environ.update(numerics_env())
+    for k in _UNSET_ENV:
+        os.environ.pop(k, None)
 
 
 def _fn_ref(fn: Callable) -> tuple[str, str]:
@@ -57,9 +83,7 @@ def _resolve(module: str, qualname: str) -> Callable:
 
 def _worker(core: int, fn_ref: tuple[str, str], tasks: Any, results: Any) -> None:
     # Before any import of jax: one XLA thread, pinned to one core.
-    os.environ["XLA_FLAGS"] = _one_thread_flags(os.environ.get("XLA_FLAGS", ""))
-    for k, v in _THREAD_ENV.items():
-        os.environ.setdefault(k, v)
+    set_numerics_env()
     os.sched_setaffinity(0, {core})
     try:
         fn = _resolve(*fn_ref)
@@ -120,10 +144,8 @@ def map_pinned(
     ]
     # Spawned children inherit the environment at start: set the thread limits there too,
     # in case the parent's __main__ (re-imported by spawn) imports jax first.
-    saved = {k: os.environ.get(k) for k in ("XLA_FLAGS", *_THREAD_ENV)}
-    os.environ["XLA_FLAGS"] = _one_thread_flags(saved["XLA_FLAGS"] or "")
-    for k, v in _THREAD_ENV.items():
-        os.environ.setdefault(k, v)
+    saved = {k: os.environ.get(k) for k in ("XLA_FLAGS", *_FIXED_ENV, *_UNSET_ENV)}
+    set_numerics_env()
     try:
         for proc in procs:
             proc.start()

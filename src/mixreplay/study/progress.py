@@ -47,6 +47,10 @@ class SweepProgress:
     def on_message(self, index: int, msg: dict[str, Any]) -> None:
         """A cell's message: {cell, episode, episodes, phase[, success_rate]}."""
         name, episode = msg["cell"], int(msg["episode"])
+        if msg["phase"] == "note":
+            self.progress.console.print(f"[yellow]{name}[/]: {msg['note']}", markup=True,
+                                        highlight=False)
+            return
         bars = self.cell_bars
         if name not in bars and msg["phase"] != "done":
             bars[name] = self.progress.add_task(f"  {name}", total=msg["episodes"],

@@ -24,7 +24,7 @@ from typing import Any
 
 from mixreplay.fileio import atomic_write_bytes
 from mixreplay.study.backends import CellFn, OnMessage
-from mixreplay.study.parallel import XLA_ONE_THREAD, _fn_ref, _resolve
+from mixreplay.study.parallel import _fn_ref, _resolve, numerics_env, set_numerics_env
 from mixreplay.study.run_folder import RESULT_FILE, CellData, CellJob, StudyError
 
 RAY_MISSING = (
@@ -48,12 +48,7 @@ def import_ray():
 
 def worker_env() -> dict[str, str]:
     """Environment variables every cell task runs with."""
-    env = {
-        "XLA_FLAGS": XLA_ONE_THREAD,
-        "OMP_NUM_THREADS": "1",
-        "OPENBLAS_NUM_THREADS": "1",
-        "MKL_NUM_THREADS": "1",
-    }
+    env = numerics_env()
     env.update({k: os.environ[k] for k in _PASSED_ENV if k in os.environ})
     return env
 
@@ -61,6 +56,7 @@ def worker_env() -> dict[str, str]:
 def _run_cell_task(fn_ref: tuple[str, str], job: CellJob, data: CellData, queue: Any
                    ) -> tuple[dict[str, Any], dict[str, bytes]]:
     """Body of a cell's Ray task: train in a scratch folder, return (result, files)."""
+    set_numerics_env()  # also unsets what runtime_env cannot (a cluster's own shell)
     fn = _resolve(*fn_ref)
     pid = os.getpid()
 

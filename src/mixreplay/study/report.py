@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from mixreplay.errors import MixreplayError
-from mixreplay.fileio import atomic_write_bytes, read_json, write_csv, write_json
+from mixreplay.fileio import atomic_target, atomic_write_bytes, read_json, write_csv, write_json
 from mixreplay.study.run_folder import (
     STUDY_FILE,
     StudyError,
@@ -412,10 +412,11 @@ def plot_metric(data: dict[str, Any], metric: str, path: Path) -> Path:
     ax.set_title(f"{label}: mean over seeds, 95% bootstrap band", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        with atomic_target(path) as tmp:  # a unique temporary name: concurrent reports are safe
+            fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
+    finally:
+        plt.close(fig)
     return path
 
 

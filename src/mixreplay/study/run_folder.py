@@ -6,7 +6,10 @@ folder through these names; this module imports none of them.
 Layout (everything is JSON, CSV, safetensors or flax msgpack, all written
 atomically through `mixreplay.fileio`, nothing pickled):
 
-    study.json                 the StudyConfig (to_dict), package version
+    .lock                      locked (flock) while a `mixreplay study` runs on the folder
+    study.json                 the StudyConfig (to_dict), package version, and
+                               source_mismatch: {role: source} of datasets allowed by
+                               --allow-source-mismatch (written once the inputs pass)
     timing.json                wall-clock seconds of each `mixreplay study` session
     stages/exploration.json    dataset id, data_dir, digest, settings of the stage
     stages/demos.json          same for the demonstrations
@@ -49,6 +52,7 @@ from mixreplay.fileio import read_json, to_json_safe
 from mixreplay.study.config import SWEEP_FIELDS, StudyConfig
 
 STUDY_FILE = "study.json"
+LOCK_FILE = ".lock"
 TIMING_FILE = "timing.json"
 RESULT_FILE = "result.json"
 CELL_FILE = "cell.json"
@@ -159,10 +163,18 @@ class CellData:
 # ----------------------------------------------------------------------------- reading
 
 
-def read_stage(out: str | Path, name: str) -> dict[str, Any] | None:
-    """The record of stage `name`, or None if the stage has not run."""
+def read_stage(out: str | Path, name: str, keys: tuple[str, ...] = ()) -> dict[str, Any] | None:
+    """The record of stage `name`, or None if the stage has not run; StudyError naming
+    the file if it is not a JSON object holding `keys`."""
     path = stage_path(out, name)
-    return read_json(path, f"stage {name}", error=StudyError) if path.exists() else None
+    if not path.exists():
+        return None
+    record = read_json(path, f"stage {name}", error=StudyError)
+    missing = [k for k in keys if k not in record] if isinstance(record, dict) else keys
+    if not isinstance(record, dict) or missing:
+        raise StudyError(f"{path}: stage {name}: expected a JSON object with "
+                         f"{', '.join(keys) or 'the stage record'}")
+    return record
 
 
 def read_study_config(out: str | Path) -> StudyConfig:
@@ -180,7 +192,12 @@ def read_study_config(out: str | Path) -> StudyConfig:
 
 def read_result(cell_dir: Path) -> dict[str, Any]:
     """The result.json of a finished cell."""
-    return read_json(cell_dir / RESULT_FILE, "cell result", error=StudyError)
+    path = cell_dir / RESULT_FILE
+    result = read_json(path, "cell result", error=StudyError)
+    if not isinstance(result, dict) or not isinstance(result.get("evaluation"), list):
+        raise StudyError(f"{path}: cell result: expected a JSON object with an 'evaluation' "
+                         "list (delete the file to recompute the cell)")
+    return result
 
 
 def cell_finished(job: CellJob) -> bool:

@@ -19,12 +19,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from mixreplay.fileio import read_json, write_json
+from mixreplay.fileio import locked, read_json, write_json
 from mixreplay.study.backends import Backend, make_backend
 from mixreplay.study.cell import train_cell
 from mixreplay.study.config import StudyConfig
+from mixreplay.study.parallel import set_numerics_env
+from mixreplay.study.preflight import check_output_dir, check_study_inputs
 from mixreplay.study.progress import SweepProgress
 from mixreplay.study.run_folder import (
+    LOCK_FILE,
     RESULT_FILE,
     STUDY_FILE,
     TIMING_FILE,
@@ -98,14 +101,28 @@ def run_study(cfg: StudyConfig, out: str | Path, *, console: Any = None,
 
     console = console or Console(stderr=True)
     out = Path(out)
+    set_numerics_env()
+    check_output_dir(out, "--out")
+    with locked(out / LOCK_FILE, f"--out {out}: the run folder is in use by another "
+                f"`mixreplay study` (wait for it to end, or use another --out)", error=StudyError):
+        return _run_study_locked(cfg, out, console, make_report, show_progress)
+
+
+def _run_study_locked(cfg: StudyConfig, out: Path, console: Any, make_report: bool,
+                      show_progress: bool) -> Path:
+    # Every check first: study.json records only settings that passed them.
     check_run_folder(cfg, out)
+    mismatched = check_study_inputs(cfg, out)
     backend = make_backend(cfg.backend, address=cfg.address, workers=cfg.workers)
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / STUDY_FILE, {"config": cfg.to_dict(), "package_version": package_version()})
+    write_json(out / STUDY_FILE, {"config": cfg.to_dict(), "package_version": package_version(),
+                                  "source_mismatch": mismatched})
+    for role, source in mismatched.items():
+        console.print(f"[bold yellow]warning[/]: --{role} holds {source!r} data "
+                      "(allowed by --allow-source-mismatch; the report says so)")
     started = time.time()
     exploration = stage_exploration(cfg, out, console)
     demos = stage_demos(cfg, out, console)
-    layouts = stage_eval_layouts(cfg, out)
+    layouts = stage_eval_layouts(cfg, out, console)
     stage_mixing(cfg, out, demos, exploration)
     jobs = cell_jobs(cfg, out, demos.ref, exploration.ref, layouts)
     console.print(f"[bold]training[/]: {len(jobs)} cells ({len(cfg.ratios)} ratios x "

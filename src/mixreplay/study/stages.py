@@ -9,6 +9,7 @@ them again.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -56,6 +57,23 @@ def check_run_folder(cfg: StudyConfig, out: Path) -> None:
         )
 
 
+_DATASET_KEYS = ("dataset_id", "data_dir", "digest")
+
+
+def _stage_record(out: Path, name: str, keys: tuple[str, ...], console: Any
+                  ) -> dict[str, Any] | None:
+    """The stage's record; None (the stage is redone, saying so) if it is unreadable."""
+    try:
+        return read_stage(out, name, keys)
+    except StudyError as e:
+        if console is None:
+            from rich.console import Console
+
+            console = Console(stderr=True)
+        console.print(f"[yellow]{e}[/]; redoing the stage", highlight=False)
+        return None
+
+
 def _loaded(dataset_id: str, data_dir: str | None) -> SourceDataset:
     """A dataset loaded now, its digest computed from what was loaded."""
     from mixreplay.data.datasets import DatasetError, load_transitions
@@ -76,9 +94,9 @@ def _record(out: Path, name: str, source: SourceDataset, **fields: Any) -> Sourc
     return source
 
 
-def _given_dataset(out: Path, name: str, dataset_id: str, data_dir: str | None
-                   ) -> SourceDataset:
-    record = read_stage(out, name)
+def _given_dataset(out: Path, name: str, dataset_id: str, data_dir: str | None,
+                   console: Any = None) -> SourceDataset:
+    record = _stage_record(out, name, _DATASET_KEYS, console)
     if record and record["dataset_id"] == dataset_id and record["data_dir"] == data_dir:
         return SourceDataset(DatasetRef(dataset_id, data_dir, record["digest"]))
     return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=False)
@@ -87,11 +105,11 @@ def _given_dataset(out: Path, name: str, dataset_id: str, data_dir: str | None
 def stage_exploration(cfg: StudyConfig, out: Path, console: Any) -> SourceDataset:
     """The self-exploration dataset: the given one, or collected now (once)."""
     if cfg.exploration is not None:
-        return _given_dataset(out, "exploration", cfg.exploration, cfg.data_dir)
+        return _given_dataset(out, "exploration", cfg.exploration, cfg.data_dir, console)
     settings = {"transitions": cfg.exploration_transitions, "seed": cfg.data_seed,
                 "learner": cfg.learner_config().to_dict(),
                 "updates_per_episode": cfg.updates_per_episode}
-    record = read_stage(out, "exploration")
+    record = _stage_record(out, "exploration", _DATASET_KEYS, console)
     data_dir = str(out / "datasets")
     dataset_id = f"mixreplay/study-exploration-s{cfg.data_seed}-v0"
     if record and record.get("settings") == to_json_safe(settings):
@@ -111,9 +129,10 @@ def stage_exploration(cfg: StudyConfig, out: Path, console: Any) -> SourceDatase
     info = {"episodes": res.episodes, "updates": res.updates,
             "agent_sha256": res.agent_sha256, "eval_success_rate": res.success_rate,
             "eval_mean_steps": res.mean_steps, "eval_layouts": res.eval_layouts}
+    steps = (f"mean steps {res.mean_steps:.1f}" if math.isfinite(res.mean_steps)
+             else "no successes")
     console.print(f"  exploration agent: {res.episodes} episodes, {res.updates} updates; "
-                  f"evaluation success {res.success_rate:.1f}%, mean steps "
-                  f"{res.mean_steps:.1f}")
+                  f"evaluation success {res.success_rate:.1f}%, {steps}")
     return _record(out, "exploration", _loaded(dataset_id, data_dir), made_by_study=True,
                    settings=settings, info=info)
 
@@ -121,9 +140,9 @@ def stage_exploration(cfg: StudyConfig, out: Path, console: Any) -> SourceDatase
 def stage_demos(cfg: StudyConfig, out: Path, console: Any) -> SourceDataset:
     """The demonstrations: the given dataset, or the scripted demonstrator's (once)."""
     if cfg.demos is not None:
-        return _given_dataset(out, "demos", cfg.demos, cfg.data_dir)
+        return _given_dataset(out, "demos", cfg.demos, cfg.data_dir, console)
     settings = {"transitions": cfg.demo_transitions, "seed": cfg.data_seed}
-    record = read_stage(out, "demos")
+    record = _stage_record(out, "demos", _DATASET_KEYS, console)
     data_dir = str(out / "datasets")
     dataset_id = f"mixreplay/study-scripted-s{cfg.data_seed}-v0"
     if record and record.get("settings") == to_json_safe(settings):
@@ -159,10 +178,14 @@ def _scripted_demos(dataset_id: str, data_dir: str, count: int, seed: int,
                 "settings": scripted.settings_dict(settings)}
 
 
-def stage_eval_layouts(cfg: StudyConfig, out: Path) -> dict[str, Any]:
+_LAYOUT_KEYS = ("seeds", "solvable", "length", "min_steps")
+
+
+def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict[str, Any]:
     """The fixed evaluation layouts and the oracle's answer for each (once)."""
-    record = read_stage(out, "eval_layouts")
-    if record and len(record["seeds"]) == cfg.eval_layouts:
+    record = _stage_record(out, "eval_layouts", _LAYOUT_KEYS, console)
+    if record and all(isinstance(record[k], list) and len(record[k]) == cfg.eval_layouts
+                      for k in _LAYOUT_KEYS):
         return record
     from mixreplay.env.core import EnvParams
     from mixreplay.env.oracle import plan_seeds
@@ -179,18 +202,43 @@ def stage_eval_layouts(cfg: StudyConfig, out: Path) -> dict[str, Any]:
 
 def _mixture_on_disk(cfg: StudyConfig, out: Path, p: float, demos: DatasetRef,
                      exploration: DatasetRef) -> bool:
-    """True if the mixed buffer of ratio p is saved and drawn with these settings."""
-    manifest_path = mixed_path(out, p).with_suffix(".json")
+    """True if the mixed buffer of ratio p is saved, intact and drawn with these settings
+    (a damaged one is reported and drawn again)."""
+    path = mixed_path(out, p)
+    manifest_path = path.with_suffix(".json")
     if not manifest_path.exists():
         return False
+    from safetensors.numpy import load_file
+
     from mixreplay.fileio import read_json
 
-    manifest = read_json(manifest_path, "mixed buffer manifest", error=StudyError)
-    return (manifest["sources"]["demonstrations"]["digest"] == demos.digest
-            and manifest["sources"]["self_exploration"]["digest"] == exploration.digest
-            and manifest["size"] == cfg.buffer_size
-            and manifest.get("data_seed") == cfg.data_seed
-            and manifest.get("exhausted") == cfg.exhausted)
+    try:
+        manifest = read_json(manifest_path, "mixed buffer manifest", error=StudyError)
+        try:
+            sources = manifest["sources"]
+            same = (sources["demonstrations"]["digest"] == demos.digest
+                    and sources["self_exploration"]["digest"] == exploration.digest
+                    and manifest["size"] == cfg.buffer_size
+                    and manifest.get("data_seed") == cfg.data_seed
+                    and manifest.get("exhausted") == cfg.exhausted)
+        except (KeyError, TypeError, AttributeError):
+            raise StudyError(f"{manifest_path}: mixed buffer manifest: not the expected "
+                             "record") from None
+        if same:
+            try:
+                tensors = load_file(str(path))
+                ok = all(tensors[k].shape == (cfg.buffer_size,)
+                         for k in ("slot_source", "slot_index"))
+            except Exception as e:  # noqa: BLE001 (safetensors raises several types)
+                raise StudyError(f"{path}: unreadable mixed buffer ({e})") from None
+            if not ok:
+                raise StudyError(f"{path}: mixed buffer: slot arrays of the wrong size")
+        return same
+    except StudyError as e:
+        from rich.console import Console
+
+        Console(stderr=True).print(f"[yellow]{e}[/]; drawing it again", highlight=False)
+        return False
 
 
 def stage_mixing(cfg: StudyConfig, out: Path, demos: SourceDataset,

@@ -1,0 +1,87 @@
+"""Checks of a study's inputs before any stage runs (so a bad value poisons nothing).
+
+`check_study_inputs(cfg, out)` refuses, naming the option: an --out that is not a
+writable folder, a --demos / --exploration id that is malformed, escapes its data
+folder, is missing or has unreadable metadata, and a dataset whose recorded `source`
+does not fit its role (unless --allow-source-mismatch). Sizes the config can check
+alone (seed ranges, cell count, learner memory) are `StudyConfig.validate`'s.
+`check_output_dir(path, option)` is the folder check, shared with `mixreplay explore`.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from mixreplay.study.config import StudyConfig
+from mixreplay.study.run_folder import StudyError
+
+ROLE_SOURCES = {"demos": ("human", "scripted"), "exploration": ("self-exploration",)}
+"""The dataset `source` values each role accepts (`mixed` datasets fit neither)."""
+
+
+def check_output_dir(path: str | os.PathLike, option: str, *, error: type[Exception] = StudyError
+                     ) -> Path:
+    """Create folder `path` if needed and prove it writable; else `error` naming `option`."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise error(f"{option} {path}: exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path, prefix=".write-check-"):
+            pass
+    except OSError as e:
+        raise error(f"{option} {path}: cannot write there ({e.strerror or e})") from None
+    return path
+
+
+def dataset_info(role: str, dataset_id: str, data_dir: str | None) -> dict[str, Any]:
+    """The metadata of the dataset given as --`role`, refusing bad ids and missing data."""
+    from mixreplay.data.datasets import DatasetError, dataset_metadata, dataset_path
+
+    option = f"--{role}"
+    try:
+        path = dataset_path(dataset_id, data_dir)
+    except DatasetError as e:
+        raise StudyError(f"{option}: {e}") from None
+    root = path.parents[len(Path(dataset_id).parts) - 1].resolve()
+    if ".." in Path(dataset_id).parts or root not in path.resolve().parents:
+        raise StudyError(f"{option} {dataset_id!r}: a dataset id may not leave its data folder "
+                         f"({root})")
+    try:
+        return dataset_metadata(dataset_id, data_dir)
+    except DatasetError as e:
+        raise StudyError(f"{option} {dataset_id!r}: {e} (see --data-dir)") from None
+
+
+def check_source(role: str, dataset_id: str, source: str, allow_mismatch: bool) -> bool:
+    """True if the dataset's source fits `role`; False if it does not but is allowed."""
+    allowed = ROLE_SOURCES[role]
+    if source in allowed:
+        return True
+    if allow_mismatch:
+        return False
+    raise StudyError(
+        f"--{role} {dataset_id!r}: its source is {source!r}, but --{role} takes "
+        f"{' or '.join(repr(s) for s in allowed)} data (swapped --demos and --exploration?). "
+        "Pass --allow-source-mismatch to use it anyway (the report then says so)."
+    )
+
+
+def check_study_inputs(cfg: StudyConfig, out: str | os.PathLike) -> dict[str, str]:
+    """Refuse bad --out and dataset options before any stage runs.
+
+    Returns {role: source} of each given dataset whose source does not fit its role
+    (only when --allow-source-mismatch allows it; empty otherwise).
+    """
+    check_output_dir(out, "--out")
+    mismatched: dict[str, str] = {}
+    for role, dataset_id in (("demos", cfg.demos), ("exploration", cfg.exploration)):
+        if dataset_id is None:
+            continue
+        source = dataset_info(role, dataset_id, cfg.data_dir)["source"]
+        if not check_source(role, dataset_id, source, cfg.allow_source_mismatch):
+            mismatched[role] = source
+    return mismatched
