@@ -52,3 +52,38 @@ def test_refuses_corrupt_and_mismatched(tmp_path):
         load_checkpoint(path, _params(cfg=LearnerConfig(hidden=(4, 8))))
     with pytest.raises(CheckpointError, match="cannot read"):
         load_checkpoint(tmp_path / "missing.msgpack", _params())
+
+
+def _paths(tree, prefix=()):
+    """Leaf key paths in the dict's own (insertion) order."""
+    if isinstance(tree, dict):
+        return [q for k in tree for q in _paths(tree[k], (*prefix, k))]
+    return [prefix]
+
+
+def _reversed_keys(tree):
+    if isinstance(tree, dict):
+        return {k: _reversed_keys(tree[k]) for k in reversed(list(tree))}
+    return tree
+
+
+def test_hash_ignores_key_order_of_a_restored_dict(tmp_path):
+    """A resumed run restores the same weights into a dict with another key order: the
+    hash (and the saved file) must be the same (issue 15, item 4)."""
+    import flax.serialization
+
+    params = jax.tree.map(np.asarray, _params())
+    params = flax.serialization.to_state_dict(params)
+    other = _reversed_keys(params)
+    assert _paths(other) == _paths(params)[::-1]  # really another order
+    digest = save_checkpoint(tmp_path / "a.msgpack", params, {})
+    assert params_hash(other) == params_hash(params) == digest
+    assert save_checkpoint(tmp_path / "b.msgpack", other, {}) == digest
+    assert (tmp_path / "a.msgpack").read_bytes() == (tmp_path / "b.msgpack").read_bytes()
+    # restore (the resume path) -> same hash; each restore into either order
+    restored, meta = load_checkpoint(tmp_path / "b.msgpack", other)
+    assert meta["params_sha256"] == digest and params_hash(restored) == digest
+    # a one-ulp change in one weight still changes it
+    leaves, tree = jax.tree.flatten(params)
+    leaves[0] = np.nextafter(leaves[0], np.inf)
+    assert params_hash(jax.tree.unflatten(tree, leaves)) != digest

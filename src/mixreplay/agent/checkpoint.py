@@ -1,7 +1,10 @@
 """Checkpoints as flax msgpack (a format that cannot run code), with a sha256 content hash.
 
 A checkpoint file is one msgpack map {"format", "params", "metadata"}: the parameters
-as flax's state dict and the metadata as plain JSON text. Loading restores into a
+as flax's state dict and the metadata as plain JSON text. The parameters are written in
+a canonical form (every mapping's keys sorted), so the hash depends on the weights and
+their names only, not on the key order of the dict they came in (a restored dict may
+order its keys differently from the one that was saved). Loading restores into a
 template pytree, so shapes and structure are checked against what the caller expects.
 Writes are atomic: a temporary file in the same directory, then os.replace.
 """
@@ -32,9 +35,21 @@ def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def _sorted_state(state: Any) -> Any:
+    if isinstance(state, dict):
+        return {k: _sorted_state(state[k]) for k in sorted(state, key=str)}
+    return state
+
+
+def canonical_bytes(params: Any) -> bytes:
+    """msgpack bytes of `params`' flax state dict with every mapping's keys sorted."""
+    state = flax.serialization.to_state_dict(params)
+    return flax.serialization.msgpack_serialize(_sorted_state(state))
+
+
 def params_hash(params: Any) -> str:
-    """Content hash of a parameter pytree (sha256 of its msgpack bytes)."""
-    return sha256_bytes(flax.serialization.to_bytes(params))
+    """Content hash of a parameter pytree: sha256 of its canonical msgpack bytes."""
+    return sha256_bytes(canonical_bytes(params))
 
 
 def save_checkpoint(
@@ -42,10 +57,11 @@ def save_checkpoint(
 ) -> str:
     """Save `params` (any pytree of arrays) and JSON-able `metadata` atomically.
 
-    Returns the content hash: sha256 of the parameters' msgpack bytes (independent of
-    the metadata, so the same network always has the same hash).
+    Returns the content hash: sha256 of the parameters' canonical msgpack bytes
+    (independent of the metadata and of key order, so the same network always has the
+    same hash).
     """
-    params_bytes = flax.serialization.to_bytes(params)
+    params_bytes = canonical_bytes(params)
     digest = sha256_bytes(params_bytes)
     meta = dict(metadata or {})
     meta["params_sha256"] = digest
