@@ -193,3 +193,18 @@ def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
     with pytest.raises(FileExistsError, match="explore-a-v0"):
         run_explore(dataset_id="test/explore-a-v0", work_dir=tmp_path / "c", **kw)
     assert not (tmp_path / "c").exists()
+
+
+def test_explore_rerun_after_its_last_chunk_records_the_same_hash(tmp_path):
+    """Killed after the last chunk was saved, run again: the agent is restored from the
+    saved state, and its hash must be that of the uninterrupted run (issue 15, item 4)."""
+    from mixreplay.study.explore import run_explore
+
+    kw = dict(transitions=300, seed=5, train_cfg=TC, learner_cfg=LC, env_params=EP0,
+              eval_layouts=3, data_dir=tmp_path / "data", progress=False,
+              dataset_id="test/explore-h-v0", work_dir=tmp_path / "w")
+    whole = run_explore(**kw)
+    # Every chunk is committed in the work folder: a rerun trains nothing, restores the state.
+    again = run_explore(**kw, overwrite=True)
+    assert again.episodes == whole.episodes
+    assert again.agent_sha256 == whole.agent_sha256

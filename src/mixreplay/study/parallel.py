@@ -19,12 +19,19 @@ import traceback
 from collections.abc import Callable, Iterable
 from typing import Any
 
+from mixreplay.errors import MixreplayError
+
 XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 _THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
 class WorkerError(RuntimeError):
     """A job raised in its worker (the message names the item and holds its traceback)."""
+
+
+class JobRefused(MixreplayError, RuntimeError):
+    """A job raised a MixreplayError in its worker; the message is that error's (one line,
+    naming the file or cell at fault)."""
 
 
 def available_cores() -> list[int]:
@@ -101,6 +108,9 @@ def _worker(core: int, fn_ref: tuple[str, str], tasks: Any, results: Any) -> Non
 
         try:
             value = fn(item, report)
+        except MixreplayError as e:  # a refusal the job explains itself: its message only
+            results.put(("refused", index, str(e)))
+            continue
         except BaseException:
             results.put(("error", index, traceback.format_exc()))
             continue
@@ -180,6 +190,8 @@ def map_pinned(
                     on_message(index, payload)
             elif kind == "result":
                 out[index] = payload
+            elif kind == "refused":
+                raise JobRefused(payload)
             elif kind == "error":
                 raise WorkerError(f"job {index} (item {items[index]!r}) failed:\n{payload}")
             else:

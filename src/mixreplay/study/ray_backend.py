@@ -22,6 +22,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from mixreplay.errors import MixreplayError
 from mixreplay.fileio import atomic_write_bytes
 from mixreplay.study.backends import CellFn, OnMessage
 from mixreplay.study.parallel import _fn_ref, _resolve, numerics_env, set_numerics_env
@@ -181,6 +182,9 @@ class RayBackend:
                     try:
                         result, files = ray.get(ref)
                     except Exception as e:  # a RayTaskError carries the remote traceback
+                        cause = getattr(e, "cause", None)
+                        if isinstance(cause, MixreplayError):  # a refusal: its message only
+                            raise StudyError(str(cause)) from None
                         raise StudyError(f"cell {jobs[i].name} failed on Ray: {e}") from None
                     _store_cell_files(jobs[i].cell_dir, files, RESULT_FILE)
                     results[i] = result

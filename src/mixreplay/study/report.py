@@ -471,11 +471,15 @@ def write_report(run_dir: str | Path) -> Path:
     lines.append(f"- mixed buffer: {cfg['buffer_size']} slots; mode {cfg['mode']}; batch "
                  f"mixing {cfg['batch_mixing']}; batch {cfg['batch_size']}, "
                  f"{cfg['updates_per_episode']} updates per episode")
+    mismatch = _source_mismatch(run_dir)
     for name in ("demos", "exploration"):
         if name in stages:
             s = stages[name]
             lines.append(f"- {name}: `{s['dataset_id']}` (digest {s['digest'][:12]}, "
                          f"{'made by the study' if s.get('made_by_study') else 'given'})")
+        if name in mismatch:
+            lines.append(f"  - **warning**: this dataset's source is {mismatch[name]!r}, not "
+                         f"what --{name} should hold; used because of --allow-source-mismatch")
     if "eval_layouts" in stages:
         sol = stages["eval_layouts"]["solvable"]
         lines.append(f"- evaluation: {len(sol)} fixed layouts, {sum(sol)} "
@@ -500,6 +504,13 @@ def write_report(run_dir: str | Path) -> Path:
     lines.append("")
     atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
     return out / "report.md"
+
+
+def _source_mismatch(run_dir: Path) -> dict[str, str]:
+    """{role: source} of the datasets --allow-source-mismatch let through (study.json)."""
+    study = read_json(Path(run_dir) / STUDY_FILE, "study config", error=ReportError)
+    found = study.get("source_mismatch") if isinstance(study, dict) else None
+    return found if isinstance(found, dict) else {}
 
 
 def add_arguments(parser: Any) -> None:
