@@ -55,7 +55,8 @@ def test_local_and_ray_agree_from_an_empty_environment(tmp_path):
         assert len(list((tmp_path / run / "cells").glob("*/result.json"))) == 1, run
     for name in ("mixed/p0.5000.safetensors", "cells/p0.5000_s0/result.json",
                  "cells/p0.5000_s0/training.csv"):
-        assert (tmp_path / "local" / name).read_bytes() == (tmp_path / "ray" / name).read_bytes(), name
+        local, ray = ((tmp_path / run / name).read_bytes() for run in ("local", "ray"))
+        assert local == ray, name
     for stage in ("exploration", "demos"):  # the datasets the driver made, by content
         digests = [json.loads((tmp_path / run / "stages" / f"{stage}.json").read_text())["digest"]
                    for run in ("local", "ray")]
