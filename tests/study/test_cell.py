@@ -127,3 +127,75 @@ def test_changed_dataset_is_refused(finished, tmp_path):
                               demos=dataclasses.replace(finished.job.demos, digest="0" * 64))
     with pytest.raises(StudyError, match="content changed"):
         train_cell(job)
+
+
+def test_diverging_learner_stops_the_cell_naming_cell_and_episode(finished, tmp_path):
+    shutil.copytree(finished.run, tmp_path / "run")
+    cfg = dataclasses.replace(CFG, learner=LearnerConfig(hidden=(16, 16), lr=1e30))
+    job = dataclasses.replace(finished.job, run_dir=str(tmp_path / "run"),
+                              config=cfg.to_dict())
+    shutil.rmtree(job.cell_dir)
+    from mixreplay.errors import MixreplayError
+
+    with pytest.raises(MixreplayError, match=r"cell p0\.5000_s0: the learner diverged at "
+                                         r"episode \d+ \(critic_loss"):
+        train_cell(job)
+    assert not (job.cell_dir / "result.json").exists()
+
+
+def test_corrupt_train_state_restarts_the_cell_saying_so(finished, tmp_path):
+    setup = _setup(tmp_path / "run", finished.job.cell_dir.parents[2] / "data")
+
+    def stop(msg):
+        if msg["phase"] == "train" and msg["episode"] == 2:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        train_cell(setup.job, stop)
+    state = setup.job.cell_dir / "train_state.msgpack"
+    state.write_bytes(state.read_bytes()[:100])  # truncated
+    messages = []
+    train_cell(setup.job, messages.append)
+    notes = [m["note"] for m in messages if m["phase"] == "note"]
+    assert len(notes) == 1 and str(state) in notes[0] and "restarting" in notes[0]
+    assert (setup.job.cell_dir / "result.json").read_bytes() == \
+        (finished.job.cell_dir / "result.json").read_bytes()
+
+
+def test_result_that_is_not_an_object_is_named_and_recomputed(finished, tmp_path):
+    from mixreplay.study.run_folder import read_result
+
+    shutil.copytree(finished.run, tmp_path / "run")
+    job = dataclasses.replace(finished.job, run_dir=str(tmp_path / "run"))
+    result = job.cell_dir / "result.json"
+    result.write_text("[1, 2]\n")
+    with pytest.raises(StudyError, match=f"{result}: cell result: expected a JSON object"):
+        read_result(job.cell_dir)
+    train_cell(job)
+    assert result.read_bytes() == (finished.job.cell_dir / "result.json").read_bytes()
+
+
+def test_tampered_mixed_buffer_and_stage_record_are_redone(finished, tmp_path, capsys):
+    from mixreplay.study.stages import stage_demos
+
+    run = tmp_path / "run"
+    shutil.copytree(finished.run, run)
+    demos, exploration = SourceDataset(finished.job.demos), SourceDataset(finished.job.exploration)
+    mixed = run / "mixed" / "p0.5000.safetensors"
+    good = {p: p.read_bytes() for p in (mixed, mixed.with_suffix(".json"))}
+    for path, bad in ((mixed.with_suffix(".json"), b"{not json"), (mixed, good[mixed][:40])):
+        path.write_bytes(bad)
+        stage_mixing(CFG, run, demos, exploration)
+        assert str(path) in capsys.readouterr().err
+        assert path.read_bytes() == good[path]
+    record = run / "stages" / "demos.json"
+    record.parent.mkdir(exist_ok=True)
+    record.write_text("[]")
+    cfg = dataclasses.replace(CFG, demos=finished.job.demos.dataset_id,
+                              data_dir=finished.job.demos.data_dir)
+    from rich.console import Console
+
+    got = stage_demos(cfg, run, Console(stderr=True))
+    assert got.ref.digest == finished.job.demos.digest
+    assert str(record) in capsys.readouterr().err
+    assert read_json(record)["digest"] == finished.job.demos.digest

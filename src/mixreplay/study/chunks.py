@@ -58,9 +58,12 @@ def check_finite_losses(log: Any, last_episode: int, where: str) -> None:
     import numpy as np
 
     updated = np.asarray(log.updates) > 0
-    bad = np.zeros(updated.shape, bool)
-    for name in ("critic_loss", "actor_loss"):
-        bad |= updated & ~np.isfinite(np.asarray(getattr(log, name), np.float64))
+    critic = np.asarray(log.critic_loss, np.float64)
+    actor = np.asarray(log.actor_loss, np.float64)
+    # The actor's loss is NaN by definition in an episode whose updates all skipped the
+    # actor (policy_delay > 1), so only an infinite one counts; a NaN actor soon makes
+    # the critic's loss NaN too.
+    bad = updated & (~np.isfinite(critic) | np.isinf(actor))
     if bad.any():
         first = int(np.argmax(bad))
         episode = last_episode - updated.shape[0] + 1 + first

@@ -48,7 +48,9 @@ class SweepProgress:
         """A cell's message: {cell, episode, episodes, phase[, success_rate]}."""
         name, episode = msg["cell"], int(msg["episode"])
         if msg["phase"] == "note":
-            self.progress.console.print(f"[yellow]{name}[/]: {msg['note']}", markup=True,
+            from rich.markup import escape
+
+            self.progress.console.print(f"[yellow]{name}[/]: {escape(msg['note'])}", soft_wrap=True,
                                         highlight=False)
             return
         bars = self.cell_bars

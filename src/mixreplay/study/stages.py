@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rich.markup import escape
+
 from mixreplay.fileio import to_json_safe, write_json
 from mixreplay.study.cell import load_source
 from mixreplay.study.config import SWEEP_FIELDS, StudyConfig
@@ -70,7 +72,8 @@ def _stage_record(out: Path, name: str, keys: tuple[str, ...], console: Any
             from rich.console import Console
 
             console = Console(stderr=True)
-        console.print(f"[yellow]{e}[/]; redoing the stage", highlight=False)
+        console.print(f"[yellow]{escape(str(e))}[/]; redoing the stage", highlight=False,
+                      soft_wrap=True)
         return None
 
 
@@ -237,7 +240,8 @@ def _mixture_on_disk(cfg: StudyConfig, out: Path, p: float, demos: DatasetRef,
     except StudyError as e:
         from rich.console import Console
 
-        Console(stderr=True).print(f"[yellow]{e}[/]; drawing it again", highlight=False)
+        Console(stderr=True).print(f"[yellow]{escape(str(e))}[/]; drawing it again",
+                                   highlight=False, soft_wrap=True)
         return False
 
 
