@@ -133,7 +133,8 @@ class RayBackend:
             node_ip = os.environ.get("MIXREPLAY_RAY_NODE_IP")
             if node_ip:
                 kwargs["_node_ip_address"] = node_ip
-            ray.init(**kwargs)
+            # "local": a new instance, not whatever cluster this machine last started.
+            ray.init(address="local", **kwargs)
         return True
 
     def map(self, fn: CellFn, jobs: list[CellJob], on_message: OnMessage | None = None, *,
