@@ -35,6 +35,7 @@ def _clean_env(tmp: Path) -> dict[str, str]:
     """What `env -i PATH=... HOME=...` leaves (plus a private Ray temp folder)."""
     return {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": str(tmp),
             "RAY_USAGE_STATS_ENABLED": "0", "MIXREPLAY_RAY_NODE_IP": "127.0.0.1",
+            "RAY_ADDRESS": "local",  # never another run's cluster on this machine
             **{k: os.environ[k] for k in ("PYTHONPATH",) if k in os.environ}}
 
 
