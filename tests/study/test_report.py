@@ -89,3 +89,17 @@ def test_bootstrap_interval_and_errors(tmp_path):
     assert bootstrap_ci(np.array([5.0, 5.0])) == (5.0, 5.0, 5.0)
     with pytest.raises(ReportError, match="not a study run folder"):
         write_report(tmp_path)
+
+
+def test_report_says_when_a_dataset_of_another_source_was_allowed(tmp_path):
+    t = np.arange(1, 5, dtype=float)
+    run = _fake_run(tmp_path, {0.0: np.tile(10 * t, (2, 1)), 1.0: np.tile(20 * t, (2, 1))})
+    md = write_report(run).read_text()
+    assert "allow-source-mismatch" not in md
+    study = json.loads((run / "study.json").read_text())
+    write_json(run / "study.json", {**study, "source_mismatch": {"demos": "self-exploration"}})
+    md = write_report(run).read_text()
+    assert "this dataset's source is 'self-exploration'" in md
+    assert "--allow-source-mismatch" in md
+    # Figures are written under unique temporary names: no fixed .tmp.png left behind.
+    assert not list((run / "report").glob(".*"))
