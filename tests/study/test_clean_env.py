@@ -1,6 +1,8 @@
 """Results do not depend on the caller's shell: a study run from an empty environment
 (no XLA_FLAGS, no thread limits) gives byte-identical cells on the local backend and
-on a local Ray instance (issue 15, item 1)."""
+on a local Ray instance (issue 15, item 1). The networks and batches are large enough
+for XLA's CPU compiler to split work when a process may use several cores: a Ray task
+not pinned to one core, as local workers are, then trains to other numbers."""
 
 from __future__ import annotations
 
@@ -19,15 +21,15 @@ ratios = [0.5]
 seeds = 1
 episodes = 4
 checkpoint_every = 2
-exploration_transitions = 150
-demo_transitions = 150
-buffer_size = 120
+exploration_transitions = 300
+demo_transitions = 300
+buffer_size = 300
 eval_layouts = 3
-batch_size = 16
+batch_size = 512
 updates_per_episode = 2
 workers = 1
 [learner]
-hidden = [16, 16]
+hidden = [256, 256]
 """
 
 

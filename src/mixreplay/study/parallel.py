@@ -60,6 +60,16 @@ def numerics_env(environ: Any = None) -> dict[str, str]:
     return {"XLA_FLAGS": _one_thread_flags(environ.get("XLA_FLAGS", "")), **_FIXED_ENV}
 
 
+def pin_to_one_core(core: int | None = None) -> None:
+    """Pin this process to one core (`core`, or one of its allowed cores chosen by pid).
+
+    XLA's CPU compiler splits work by the number of cores the process may use, which
+    changes the numbers: every process that trains or evaluates a cell runs on one
+    core (before JAX starts), so results do not depend on where it runs."""
+    cores = available_cores()
+    os.sched_setaffinity(0, {core if core is not None else cores[os.getpid() % len(cores)]})
+
+
 def set_numerics_env() -> None:
     """Set `numerics_env()` in this process (and so in the processes it starts).
 
@@ -91,7 +101,7 @@ def _resolve(module: str, qualname: str) -> Callable:
 def _worker(core: int, fn_ref: tuple[str, str], tasks: Any, results: Any) -> None:
     # Before any import of jax: one XLA thread, pinned to one core.
     set_numerics_env()
-    os.sched_setaffinity(0, {core})
+    pin_to_one_core(core)
     try:
         fn = _resolve(*fn_ref)
     except Exception:

@@ -25,7 +25,13 @@ from typing import Any
 from mixreplay.errors import MixreplayError
 from mixreplay.fileio import atomic_write_bytes
 from mixreplay.study.backends import CellFn, OnMessage
-from mixreplay.study.parallel import _fn_ref, _resolve, numerics_env, set_numerics_env
+from mixreplay.study.parallel import (
+    _fn_ref,
+    _resolve,
+    numerics_env,
+    pin_to_one_core,
+    set_numerics_env,
+)
 from mixreplay.study.run_folder import RESULT_FILE, CellData, CellJob, StudyError
 
 RAY_MISSING = (
@@ -58,6 +64,7 @@ def _run_cell_task(fn_ref: tuple[str, str], job: CellJob, data: CellData, queue:
                    ) -> tuple[dict[str, Any], dict[str, bytes]]:
     """Body of a cell's Ray task: train in a scratch folder, return (result, files)."""
     set_numerics_env()  # also unsets what runtime_env cannot (a cluster's own shell)
+    pin_to_one_core()  # as a local worker is: XLA compiles for the cores it may use
     fn = _resolve(*fn_ref)
     pid = os.getpid()
 
