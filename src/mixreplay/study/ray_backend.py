@@ -22,9 +22,16 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from mixreplay.errors import MixreplayError
 from mixreplay.fileio import atomic_write_bytes
 from mixreplay.study.backends import CellFn, OnMessage
-from mixreplay.study.parallel import XLA_ONE_THREAD, _fn_ref, _resolve
+from mixreplay.study.parallel import (
+    _fn_ref,
+    _resolve,
+    numerics_env,
+    pin_to_one_core,
+    set_numerics_env,
+)
 from mixreplay.study.run_folder import RESULT_FILE, CellData, CellJob, StudyError
 
 RAY_MISSING = (
@@ -48,12 +55,7 @@ def import_ray():
 
 def worker_env() -> dict[str, str]:
     """Environment variables every cell task runs with."""
-    env = {
-        "XLA_FLAGS": XLA_ONE_THREAD,
-        "OMP_NUM_THREADS": "1",
-        "OPENBLAS_NUM_THREADS": "1",
-        "MKL_NUM_THREADS": "1",
-    }
+    env = numerics_env()
     env.update({k: os.environ[k] for k in _PASSED_ENV if k in os.environ})
     return env
 
@@ -61,6 +63,8 @@ def worker_env() -> dict[str, str]:
 def _run_cell_task(fn_ref: tuple[str, str], job: CellJob, data: CellData, queue: Any
                    ) -> tuple[dict[str, Any], dict[str, bytes]]:
     """Body of a cell's Ray task: train in a scratch folder, return (result, files)."""
+    set_numerics_env()  # also unsets what runtime_env cannot (a cluster's own shell)
+    pin_to_one_core()  # as a local worker is: XLA compiles for the cores it may use
     fn = _resolve(*fn_ref)
     pid = os.getpid()
 
@@ -136,7 +140,8 @@ class RayBackend:
             node_ip = os.environ.get("MIXREPLAY_RAY_NODE_IP")
             if node_ip:
                 kwargs["_node_ip_address"] = node_ip
-            ray.init(**kwargs)
+            # "local": a new instance, not whatever cluster this machine last started.
+            ray.init(address="local", **kwargs)
         return True
 
     def map(self, fn: CellFn, jobs: list[CellJob], on_message: OnMessage | None = None, *,
@@ -185,6 +190,9 @@ class RayBackend:
                     try:
                         result, files = ray.get(ref)
                     except Exception as e:  # a RayTaskError carries the remote traceback
+                        cause = getattr(e, "cause", None)
+                        if isinstance(cause, MixreplayError):  # a refusal: its message only
+                            raise StudyError(str(cause)) from None
                         raise StudyError(f"cell {jobs[i].name} failed on Ray: {e}") from None
                     _store_cell_files(jobs[i].cell_dir, files, RESULT_FILE)
                     results[i] = result

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from mixreplay.errors import MixreplayError
-from mixreplay.fileio import atomic_write_bytes, read_json, write_csv, write_json
+from mixreplay.fileio import atomic_target, atomic_write_bytes, read_json, write_csv, write_json
 from mixreplay.study.run_folder import (
     STUDY_FILE,
     StudyError,
@@ -412,10 +412,11 @@ def plot_metric(data: dict[str, Any], metric: str, path: Path) -> Path:
     ax.set_title(f"{label}: mean over seeds, 95% bootstrap band", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        with atomic_target(path) as tmp:  # a unique temporary name: concurrent reports are safe
+            fig.savefig(tmp, format=path.suffix.lstrip(".") or "png")
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -470,11 +471,15 @@ def write_report(run_dir: str | Path) -> Path:
     lines.append(f"- mixed buffer: {cfg['buffer_size']} slots; mode {cfg['mode']}; batch "
                  f"mixing {cfg['batch_mixing']}; batch {cfg['batch_size']}, "
                  f"{cfg['updates_per_episode']} updates per episode")
+    mismatch = _source_mismatch(run_dir)
     for name in ("demos", "exploration"):
         if name in stages:
             s = stages[name]
             lines.append(f"- {name}: `{s['dataset_id']}` (digest {s['digest'][:12]}, "
                          f"{'made by the study' if s.get('made_by_study') else 'given'})")
+        if name in mismatch:
+            lines.append(f"  - **warning**: this dataset's source is {mismatch[name]!r}, not "
+                         f"what --{name} should hold; used because of --allow-source-mismatch")
     if "eval_layouts" in stages:
         sol = stages["eval_layouts"]["solvable"]
         lines.append(f"- evaluation: {len(sol)} fixed layouts, {sum(sol)} "
@@ -499,6 +504,13 @@ def write_report(run_dir: str | Path) -> Path:
     lines.append("")
     atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
     return out / "report.md"
+
+
+def _source_mismatch(run_dir: Path) -> dict[str, str]:
+    """{role: source} of the datasets --allow-source-mismatch let through (study.json)."""
+    study = read_json(Path(run_dir) / STUDY_FILE, "study config", error=ReportError)
+    found = study.get("source_mismatch") if isinstance(study, dict) else None
+    return found if isinstance(found, dict) else {}
 
 
 def add_arguments(parser: Any) -> None:
