@@ -13,7 +13,7 @@ Polyak targets), then `act`.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -42,7 +42,11 @@ class LearnerConfig:
     tau: float = 0.01
     """Polyak rate of the target networks: target <- (1 - tau) * target + tau * online."""
     grad_clip: float = 0.5
-    """Global gradient-norm clip of each network's update."""
+    """Gradient-norm clip of each network's update (see grad_clip_mode)."""
+    grad_clip_mode: Literal["global", "per_variable"] = "global"
+    """'global': clip the norm of all of a network's gradients together; 'per_variable':
+    clip each variable's (kernel, bias) gradient norm on its own, as openai/maddpg's
+    tf.clip_by_norm per variable."""
     logit_penalty: float = 1e-3
     """Weight of mean(logits^2) in the actor loss."""
     temperature: float = 1.0
@@ -78,6 +82,7 @@ class LearnerConfig:
             "batch_size": self.batch_size >= 1,
             "tau": 0 < self.tau <= 1,
             "grad_clip": self.grad_clip > 0,
+            "grad_clip_mode": self.grad_clip_mode in ("global", "per_variable"),
             "logit_penalty": self.logit_penalty >= 0,
             "temperature": self.temperature > 0,
             "policy_delay": self.policy_delay >= 1,
@@ -116,8 +121,23 @@ def _critic(cfg: LearnerConfig) -> Critic:
     return Critic(tuple(cfg.hidden), cfg.critic_layer_norm)
 
 
+def clip_by_norm_per_variable(max_norm: float) -> optax.GradientTransformation:
+    """Scale each leaf whose L2 norm exceeds `max_norm` down to it (tf.clip_by_norm per
+    variable; optax has global-norm, element-wise and unit-wise clipping, not this)."""
+
+    def clip_leaf(g: jax.Array) -> jax.Array:
+        norm = jnp.sqrt(jnp.sum(jnp.square(g)))
+        return jnp.where(norm > max_norm, g * (max_norm / jnp.maximum(norm, 1e-30)), g)
+
+    return optax.stateless(lambda updates, params=None: jax.tree.map(clip_leaf, updates))
+
+
 def _optimizer(cfg: LearnerConfig) -> optax.GradientTransformation:
-    return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.lr))
+    if cfg.grad_clip_mode == "per_variable":
+        clip = clip_by_norm_per_variable(cfg.grad_clip)
+    else:
+        clip = optax.clip_by_global_norm(cfg.grad_clip)
+    return optax.chain(clip, optax.adam(cfg.lr))
 
 
 def gumbel_softmax(key: jax.Array, logits: jax.Array, temperature: float = 1.0) -> jax.Array:

@@ -123,7 +123,7 @@ def _buffers(cell: _Cell, data: CellData | None) -> tuple[Any, Any, float | None
     if cfg.batch_mixing != "none":
         return buffer_from_transitions(exploration), buffer_from_transitions(demos), None
     mixed = (data.mixed.get(job.p) if data is not None else None) or load_mixed(
-        mixed_path(job.run_dir, job.p), demos, exploration
+        mixed_path(job.run_dir, job.p, job.mixed_seed), demos, exploration
     )
     # Online cells append what they collect to the mixed buffer: room for all of it.
     room = cfg.episodes * cell.env_params.max_steps if cfg.mode == "online" else 0
@@ -139,10 +139,13 @@ def _initial_state(cell: _Cell, buffer: Any, demo_buffer: Any) -> Any:
     cfg = cell.cfg
     train_cfg = TrainConfig(
         episodes=cfg.episodes,
+        update_schedule=cfg.update_schedule,
         updates_per_episode=cfg.updates_per_episode,
+        update_every_steps=cfg.update_every_steps,
+        learning_starts=cfg.learning_starts,
         mode=cfg.mode,
         batch_mixing=cfg.batch_mixing,
-        checkpoint_every=cfg.checkpoint_every,
+        checkpoint_every=cfg.evaluation_interval(),
         buffer_capacity=buffer.capacity,
     )
     # Seed s gives the same initial networks at every ratio (common random numbers).
@@ -170,7 +173,7 @@ def _resume(cell: _Cell, state: Any) -> Any:
             restored = restored.replace(buffer=state.buffer, demo_buffer=state.demo_buffer)
         state = restored
     episodes_done = int(state.episode)
-    every = cell.cfg.checkpoint_every
+    every = cell.cfg.evaluation_interval()
     for episode in range(every, episodes_done + 1, every):
         if not chunk_path(cell.dir, episode).exists():
             raise StudyError(f"{cell.dir}: chunk {chunk_path(cell.dir, episode).name} missing "
@@ -194,7 +197,7 @@ def _train_chunks(cell: _Cell, state: Any) -> Any:
     return run_chunks(
         state,
         finished=lambda s: int(s.episode) >= cfg.episodes,
-        run_chunk=lambda s: train_episodes(s, cfg.checkpoint_every),
+        run_chunk=lambda s: train_episodes(s, cfg.evaluation_interval()),
         write_chunk=write,
         commit=lambda s, _: save_train_state(cell.dir / TRAIN_STATE_FILE, _saved_part(cell, s)),
         progress=lambda s, _: cell.tell(int(s.episode), "train",
@@ -217,39 +220,44 @@ class _EvalLayouts:
 
 
 def _write_chunk(cell: _Cell, state: Any, log: Any, layouts: _EvalLayouts) -> dict[str, Any]:
-    """Checkpoint and evaluate the state after a chunk; write the chunk record; its metrics."""
+    """Checkpoint (every checkpoint_every episodes) and evaluate the state after a chunk
+    with both policies; write the chunk record; return the deterministic metrics."""
     from mixreplay.agent.checkpoint import save_checkpoint
     from mixreplay.study.evaluate import evaluate
 
     job = cell.job
     episode = int(state.episode)
-    checkpoint = checkpoint_name(episode)
-    params = {"actor": state.learner.actor_params, "critic": state.learner.critic_params}
-    digest = save_checkpoint(cell.dir / checkpoint, params, {
-        "p": job.p, "seed": job.seed, "episode": episode, "updates": int(state.updates),
-        "learner": cell.learner_cfg.to_dict(),
-    })
-    evaluation = evaluate(state.learner.actor_params, layouts.seeds, cell.env_params,
-                          cell.learner_cfg)
-    success = np.asarray(evaluation.success, bool)
-    steps = np.asarray(evaluation.steps, np.int64)
-    metrics = eval_metrics(success, steps, layouts.solvable, layouts.min_steps).to_dict()
-    write_json(chunk_path(cell.dir, episode), {
-        "episode": episode, "checkpoint": checkpoint, "checkpoint_sha256": digest,
-        "updates": int(state.updates), "eval": metrics,
-        "eval_layouts": {"success": success.tolist(), "steps": steps.tolist()},
-        "train_log": {k: np.asarray(v).tolist() for k, v in log._asdict().items()},
-    })
-    return metrics
+    checkpoint = digest = None
+    if episode % cell.cfg.checkpoint_every == 0:
+        checkpoint = checkpoint_name(episode)
+        params = {"actor": state.learner.actor_params, "critic": state.learner.critic_params}
+        digest = save_checkpoint(cell.dir / checkpoint, params, {
+            "p": job.p, "seed": job.seed, "episode": episode, "updates": int(state.updates),
+            "learner": cell.learner_cfg.to_dict(),
+        })
+    record: dict[str, Any] = {"episode": episode, "checkpoint": checkpoint,
+                              "checkpoint_sha256": digest, "updates": int(state.updates)}
+    for policy, suffix in (("deterministic", ""), ("sampled", "_sampled")):
+        evaluation = evaluate(state.learner.actor_params, layouts.seeds, cell.env_params,
+                              cell.learner_cfg, policy=policy)
+        success = np.asarray(evaluation.success, bool)
+        steps = np.asarray(evaluation.steps, np.int64)
+        record[f"eval{suffix}"] = eval_metrics(success, steps, layouts.solvable,
+                                               layouts.min_steps).to_dict()
+        record[f"eval_layouts{suffix}"] = {"success": success.tolist(), "steps": steps.tolist()}
+    record["train_log"] = {k: np.asarray(v).tolist() for k, v in log._asdict().items()}
+    write_json(chunk_path(cell.dir, episode), record)
+    return record["eval"]
 
 
 def finish_cell(job: CellJob, cfg: StudyConfig, mixed_fraction: float | None) -> dict[str, Any]:
     """Gather the chunks into training.csv, evaluation.csv and (last) result.json."""
     chunks = [read_json(chunk_path(job.cell_dir, ep), "chunk", error=StudyError)
-              for ep in cfg.checkpoint_episodes()]
+              for ep in cfg.eval_episodes()]
     evaluation = [{"episode": c["episode"], "checkpoint": c["checkpoint"],
                    "checkpoint_sha256": c["checkpoint_sha256"], "updates": c["updates"],
-                   **c["eval"]} for c in chunks]
+                   **c["eval"], **{f"{k}_sampled": v for k, v in c["eval_sampled"].items()}}
+                  for c in chunks]
     train_rows = [row for c in chunks for row in _training_rows(c)]
     demo_fractions = [r["demo_fraction"] for r in train_rows if r["demo_fraction"] is not None]
     write_csv(job.cell_dir / TRAINING_CSV, train_rows)

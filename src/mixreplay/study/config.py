@@ -25,7 +25,19 @@ from mixreplay.agent.ddpg import LearnerConfig
 from mixreplay.config import ConfigError, from_mapping
 
 PRESETS: dict[str, dict[str, Any]] = {
-    "paper": {"ratios": (0.0, 0.5, 1.0), "seeds": 10},
+    # Klein & Cosgun (2021) on openai/maddpg's protocol: one update per 100 env steps,
+    # learning from 25,600 transitions in self-exploration, per-variable gradient clip,
+    # the Gumbel-softmax sample as the acting policy, a checkpoint every 100 episodes.
+    "paper": {
+        "ratios": (0.0, 0.5, 1.0),
+        "seeds": 10,
+        "update_schedule": "every_steps",
+        "update_every_steps": 100,
+        "learning_starts": 25_600,
+        "checkpoint_every": 100,
+        "eval_policy": "sampled",
+        "learner": {"grad_clip_mode": "per_variable"},
+    },
     "default": {},
     "quick": {
         "ratios": (0.0, 1.0),
@@ -87,9 +99,28 @@ class StudyConfig:
     ratio p from the two source datasets instead of a mixed buffer."""
     batch_size: int = 1024
     """Transitions per gradient update (openai/maddpg's 1024)."""
+    update_schedule: Literal["per_episode", "every_steps"] = "per_episode"
+    """per_episode: updates_per_episode updates after each episode; every_steps: one update
+    per update_every_steps environment steps (openai/maddpg), in the cells and in
+    self-exploration."""
     updates_per_episode: int = 1
-    """Gradient updates after every training episode (openai/maddpg: one every 100 steps,
-    i.e. every 4 full episodes; one per episode lets 1,000 episodes learn to convergence)."""
+    """Schedule per_episode: gradient updates after every training episode (one per episode
+    lets 1,000 episodes learn to convergence; openai/maddpg does one per 4 episodes)."""
+    update_every_steps: int = 100
+    """Schedule every_steps: environment steps per gradient update, K (openai/maddpg: 100)."""
+    learning_starts: int = 1024
+    """Self-exploration: no updates until its buffer holds this many transitions
+    (openai/maddpg: batch x episode length = 25,600)."""
+    data_seeds: Literal["shared", "per-seed"] = "shared"
+    """shared: one self-exploration run and one scripted demonstration set (data_seed) for
+    every seed; per-seed: seed s gets its own (data seed data_seed + s), so the intervals
+    cover data variance too."""
+    eval_every: int | None = None
+    """Episodes between evaluations (both policies); must divide checkpoint_every
+    (default: checkpoint_every, i.e. 100, the paper's)."""
+    eval_policy: Literal["deterministic", "sampled"] = "deterministic"
+    """Report: the evaluation policy of the headline table and verdicts (both are evaluated
+    and tested): softmax(logits), or the Gumbel-softmax sample openai/maddpg acts with."""
     learner: LearnerConfig = field(default_factory=LearnerConfig, metadata={"cli": False})
     """Learner hyper-parameters (TOML table [learner]); its batch_size is replaced by the
     study's batch_size."""
@@ -113,7 +144,8 @@ class StudyConfig:
             raise ConfigError(f"ratios: {list(self.ratios)} repeats a value")
         for name in ("seeds", "episodes", "checkpoint_every", "buffer_size",
                      "exploration_transitions", "demo_transitions", "eval_layouts",
-                     "batch_size", "updates_per_episode"):
+                     "batch_size", "updates_per_episode", "update_every_steps",
+                     "learning_starts"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: must be at least 1, got {getattr(self, name)}")
         for name in ("first_seed", "data_seed", "workers"):
@@ -124,6 +156,14 @@ class StudyConfig:
                 f"checkpoint_every: {self.checkpoint_every} does not divide "
                 f"episodes={self.episodes}"
             )
+        if self.eval_every is not None:
+            if self.eval_every < 1:
+                raise ConfigError(f"eval_every: must be at least 1, got {self.eval_every}")
+            if self.checkpoint_every % self.eval_every:
+                raise ConfigError(
+                    f"eval_every: {self.eval_every} does not divide "
+                    f"checkpoint_every={self.checkpoint_every}"
+                )
         if not 0.0 < self.success_fraction <= 1.0:
             raise ConfigError(f"success_fraction: {self.success_fraction} is outside (0, 1]")
         if self.address is not None and self.backend != "ray":
@@ -140,8 +180,25 @@ class StudyConfig:
         return dataclasses.replace(self.learner, batch_size=self.batch_size)
 
     def checkpoint_episodes(self) -> list[int]:
-        """Episode counts at which checkpoints are saved and evaluated."""
+        """Episode counts at which checkpoints are saved."""
         return list(range(self.checkpoint_every, self.episodes + 1, self.checkpoint_every))
+
+    def evaluation_interval(self) -> int:
+        """Episodes between evaluations (eval_every, or checkpoint_every if unset)."""
+        return self.checkpoint_every if self.eval_every is None else self.eval_every
+
+    def eval_episodes(self) -> list[int]:
+        """Episode counts at which the policy is evaluated (each ends a training chunk)."""
+        every = self.evaluation_interval()
+        return list(range(every, self.episodes + 1, every))
+
+    def data_seed_of(self, seed: int) -> int:
+        """The data seed of training seed `seed`: data_seed (shared), data_seed + seed."""
+        return self.data_seed if self.data_seeds == "shared" else self.data_seed + seed
+
+    def data_seed_list(self) -> list[int]:
+        """The data seeds the sweep's seeds use, in order, without repeats."""
+        return sorted({self.data_seed_of(s) for _, s in self.cells()})
 
     def cells(self) -> list[tuple[float, int]]:
         """Every (p, seed) of the sweep, ratio-major."""
@@ -158,7 +215,7 @@ class StudyConfig:
     def fingerprint(self, *, exclude: tuple[str, ...] = ()) -> dict[str, Any]:
         """The fields that decide results (execution fields and `exclude` left out)."""
         d = self.to_dict()
-        for k in (*EXECUTION_FIELDS, "success_fraction", *exclude):
+        for k in (*EXECUTION_FIELDS, "success_fraction", "eval_policy", *exclude):
             d.pop(k, None)
         return d
 
@@ -206,7 +263,7 @@ def load_study_config(
     """The preset, updated by the TOML file, updated by `overrides` (CLI values)."""
     if preset not in PRESETS:
         raise ConfigError(f"preset: {preset!r} is not one of {list(PRESETS)}")
-    cfg = from_mapping(StudyConfig, dict(PRESETS[preset]), where=f"preset {preset}: ")
+    cfg = _merge(StudyConfig(), dict(PRESETS[preset]), where=f"preset {preset}: ")
     if config_file is not None:
         path = Path(config_file)
         try:

@@ -1,4 +1,11 @@
-"""Evaluation of a policy on fixed layouts, deterministic actions, vmapped over layouts.
+"""Evaluation of a policy on fixed layouts, vmapped over layouts.
+
+Two acting policies (`POLICIES`): 'deterministic', softmax(logits), no noise; and
+'sampled', the actor's Gumbel-softmax sample, how openai/maddpg (the paper's learner)
+acts, in training and in its evaluation alike (it has no other acting function). The
+sampled policy's noise is seeded: layout seed s draws its noise from
+fold_in(PRNGKey(SAMPLED_EVAL_SEED), s), so every checkpoint meets the same noise on the
+same layout (common random numbers) and a re-run gives the same numbers.
 
 Evaluation layout seeds are disjoint from every training seed. Training (and every
 other stage that draws layouts with `env.core.reset`) draws its layout seeds with
@@ -22,6 +29,10 @@ from mixreplay.env.core import EnvParams, reset_to_seed, step
 from mixreplay.study import metrics
 
 MAX_EVAL_SEEDS = 2**31 - 1
+POLICIES = ("deterministic", "sampled")
+"""The evaluation's acting policies: softmax(logits), or the Gumbel-softmax sample."""
+SAMPLED_EVAL_SEED = 20210
+"""Root of the sampled policy's noise keys (one per layout seed)."""
 
 
 class EvalResult(NamedTuple):
@@ -55,15 +66,18 @@ def eval_layout_seeds(n: int = 100, offset: int = 0) -> np.ndarray:
 
 
 def _evaluate_one(
-    actor_params: Any, layout_seed: jax.Array, env_params: EnvParams, learner_cfg: LearnerConfig
+    actor_params: Any, layout_seed: jax.Array, env_params: EnvParams, learner_cfg: LearnerConfig,
+    sampled: bool,
 ):
     obs, state = reset_to_seed(layout_seed, env_params)
-    # Neither key is consumed (deterministic actions and dynamics); the calls take one.
-    key_act, key_env = jax.random.split(jax.random.PRNGKey(0))
+    # The env key is not consumed (deterministic dynamics); the call takes one.
+    key_env = jax.random.PRNGKey(0)
+    noise = jax.random.fold_in(jax.random.PRNGKey(SAMPLED_EVAL_SEED), layout_seed)
+    step_keys = jax.random.split(noise, env_params.max_steps)
 
-    def body(carry, _):
+    def body(carry, key_act):
         obs, state, active, ret, steps, success = carry
-        action = act(actor_params, obs, key_act, False, learner_cfg)
+        action = act(actor_params, obs, key_act, sampled, learner_cfg)
         obs, state, reward, terminated, truncated, _ = step(key_env, state, action, env_params)
         ret = ret + jnp.where(active, reward, 0.0)
         steps = steps + active.astype(jnp.int32)
@@ -72,17 +86,17 @@ def _evaluate_one(
         return (obs, state, active, ret, steps, success), None
 
     init = (obs, state, jnp.bool_(True), jnp.float32(0.0), jnp.int32(0), jnp.bool_(False))
-    (_, _, _, ret, steps, success), _ = jax.lax.scan(body, init, None, length=env_params.max_steps)
+    (_, _, _, ret, steps, success), _ = jax.lax.scan(body, init, step_keys)
     return EvalResult(jnp.asarray(layout_seed, jnp.int32), success, steps, ret)
 
 
-def _evaluate(actor_params, layout_seeds, env_params, learner_cfg):
-    return jax.vmap(_evaluate_one, in_axes=(None, 0, None, None))(
-        actor_params, layout_seeds, env_params, learner_cfg
+def _evaluate(actor_params, layout_seeds, env_params, learner_cfg, sampled):
+    return jax.vmap(_evaluate_one, in_axes=(None, 0, None, None, None))(
+        actor_params, layout_seeds, env_params, learner_cfg, sampled
     )
 
 
-_evaluate_jit = jax.jit(_evaluate, static_argnums=(2, 3))
+_evaluate_jit = jax.jit(_evaluate, static_argnums=(2, 3, 4))
 
 
 def evaluate(
@@ -90,12 +104,15 @@ def evaluate(
     layout_seeds: jax.Array | np.ndarray,
     env_params: EnvParams,
     learner_cfg: LearnerConfig | None = None,
+    policy: str = "deterministic",
 ) -> EvalResult:
-    """Run the deterministic policy (softmax of the logits) once on each layout seed.
+    """Run `policy` (one of POLICIES, see the module docstring) once on each layout seed.
 
     Jitted (configs static) and vmapped over `layout_seeds` (n,) int32; vmap this
     function again over stacked `actor_params` to evaluate many checkpoints at once.
     """
+    if policy not in POLICIES:
+        raise ValueError(f"policy: {policy!r} is not one of {list(POLICIES)}")
     learner_cfg = LearnerConfig() if learner_cfg is None else learner_cfg
     seeds = jnp.asarray(layout_seeds, jnp.int32)
-    return _evaluate_jit(actor_params, seeds, env_params, learner_cfg)
+    return _evaluate_jit(actor_params, seeds, env_params, learner_cfg, policy == "sampled")

@@ -3,6 +3,12 @@
 `write_report(run_dir)` reads `study.json`, `stages/*.json` and every finished cell's
 `result.json` (format: `study.run_folder`) and writes into `run_dir/report/`:
 
+Every evaluation is made with two acting policies (`study.evaluate`): 'deterministic'
+(softmax of the logits) and 'sampled' (the Gumbel-softmax sample, openai/maddpg's only
+acting function, hence what the paper's figures show). Everything below is made for
+each: unsuffixed files are the deterministic policy's, `_sampled` files the sampled
+one's; the config's `eval_policy` names the headline one (first in report.md).
+
 - `success.png`, `steps.png`, `success_solvable.png`, `steps_over_min.png`: the metric
   against training episodes, one line per p (mean over seeds), with a 95% bootstrap
   confidence band over seeds (scipy.stats.bootstrap, percentile method, seeds as the
@@ -11,7 +17,8 @@
   checkpoints of each seed, then over seeds) and the area under the curve (trapezoid
   over checkpoints divided by the episode span, i.e. the curve's mean height), each
   with its 95% bootstrap interval over seeds.
-- `claims.json`: the paper's four claims, each with its test, numbers and verdict.
+- `claims.json` (`claims_sampled.json`): the paper's four claims, each with its test,
+  numbers and verdict.
 - `report.md`: all of it, figures embedded.
 
 The claims and their tests (ALPHA = 0.05; a claim "holds" only if the effect has the
@@ -21,10 +28,12 @@ claimed direction and the test is significant, except claim 1, a claim of simila
    test (TOST, two one-sided Welch t-tests) with margin SIMILAR_MARGIN percentage
    points. Holds if both one-sided tests reject at ALPHA (the difference is shown to
    lie within the margin; a mere failure to find a difference does not count).
-2. p=1 converges faster: per seed, episodes until the success rate first reaches
-   `success_fraction` x the lower of the two ratios' mean final success (a seed that
-   never does counts as episodes + checkpoint_every). One-sided Mann-Whitney U test
-   (p=1 fewer episodes).
+2. p=1 converges faster: per seed, the episode at which the success curve first reaches
+   `success_fraction` x the lower of the two ratios' mean final success, the curve
+   taken linear between evaluations and from (episode 0, success 0) before the first
+   one (so seeds do not tie on the evaluation grid); a seed that never reaches it
+   counts as episodes + eval_every. One-sided Mann-Whitney U test (p=1 fewer
+   episodes). Also shown: the success AUC over the first half of training.
 3. p=1 takes fewer steps: final mean steps over successes, one-sided Welch t-test.
 4. p=0.5 is the most volatile and the worst: volatility = mean absolute change of the
    success rate between consecutive checkpoints of the second half of training
@@ -69,6 +78,14 @@ METRICS = {
 }
 
 
+POLICIES = {"deterministic": "", "sampled": "_sampled"}
+"""Evaluation policy -> suffix of its metrics in result.json and of its report files."""
+NO_SUCCESS_RULE = ("a checkpoint with no success counts as the episode limit "
+                   "({max_steps} steps) in mean steps (each of its episodes ran that long); "
+                   "steps / bound averages the checkpoints that have a value")
+"""How checkpoints without any solved layout enter the steps figures (no n/a)."""
+
+
 class ReportError(MixreplayError, RuntimeError):
     """The run folder cannot be reported; the message says why."""
 
@@ -104,15 +121,41 @@ def collect(run_dir: str | Path) -> dict[str, Any]:
     for r in results:
         if [e["episode"] for e in r["evaluation"]] != episodes:
             raise ReportError(f"{r['cell']}: checkpoints differ from the other cells'")
-        d = by_p.setdefault(float(r["p"]), {"seeds": [], **{m: [] for m in METRICS}})
+        keys = [m + suffix for m in METRICS for suffix in POLICIES.values()]
+        d = by_p.setdefault(float(r["p"]), {"seeds": [], **{k: [] for k in keys}})
         d["seeds"].append(r["seed"])
-        for m in METRICS:
-            d[m].append([math.nan if e[m] is None else float(e[m]) for e in r["evaluation"]])
+        for k in keys:
+            d[k].append([math.nan if e.get(k) is None else float(e[k])
+                         for e in r["evaluation"]])
+    max_steps = _max_steps()
     for d in by_p.values():
-        for m in METRICS:
-            d[m] = np.asarray(d[m], float)
+        for k in list(d):
+            if k != "seeds":
+                d[k] = np.asarray(d[k], float)
+        for suffix in POLICIES.values():  # the no-success rule (NO_SUCCESS_RULE)
+            no_success = np.isnan(d["mean_steps" + suffix]) & (d["success_rate" + suffix] == 0)
+            d["mean_steps" + suffix][no_success] = max_steps
+    eval_every = config.get("eval_every") or config["checkpoint_every"]
+    policies = [pol for pol, suffix in POLICIES.items()
+                if all(("success_rate" + suffix) in e for r in results for e in r["evaluation"])]
     return {"config": config, "episodes": np.asarray(episodes, float),
-            "by_p": dict(sorted(by_p.items())), "results": results}
+            "by_p": dict(sorted(by_p.items())), "results": results,
+            "eval_every": eval_every, "max_steps": max_steps, "policies": policies,
+            "final_window": max(1, FINAL_WINDOW * config["checkpoint_every"] // eval_every)}
+
+
+def _max_steps() -> int:
+    from mixreplay.env.core import EnvParams
+
+    return int(EnvParams().max_steps)
+
+
+def policy_view(data: dict[str, Any], policy: str) -> dict[str, Any]:
+    """`data` with the metrics of `policy` (one of POLICIES) under the plain names."""
+    suffix = POLICIES[policy]
+    by_p = {p: {"seeds": d["seeds"], **{m: d[m + suffix] for m in METRICS}}
+            for p, d in data["by_p"].items()}
+    return {**data, "by_p": by_p, "policy": policy}
 
 
 def _nanmean(x: np.ndarray) -> float:
@@ -122,20 +165,33 @@ def _nanmean(x: np.ndarray) -> float:
     return float(x.mean()) if x.size else math.nan
 
 
-def _final(a: np.ndarray) -> np.ndarray:
-    """Per seed: the mean of the last FINAL_WINDOW checkpoints (NaNs ignored)."""
-    tail = a[:, -FINAL_WINDOW:]
+def _final(a: np.ndarray, window: int = FINAL_WINDOW) -> np.ndarray:
+    """Per seed: the mean of the last `window` evaluations (NaNs ignored)."""
+    tail = a[:, -window:]
     with np.errstate(all="ignore"):
         out = np.array([np.nanmean(r) if np.isfinite(r).any() else math.nan for r in tail])
     return out
 
 
 def _auc(a: np.ndarray, episodes: np.ndarray) -> np.ndarray:
-    """Per seed: the mean height of the curve (trapezoid / episode span); NaN if any gap."""
-    if len(episodes) == 1:
-        return a[:, 0].copy()
-    span = episodes[-1] - episodes[0]
-    return np.trapezoid(a, episodes, axis=1) / span
+    """Per seed: the mean height of the curve (trapezoid / episode span), over the
+    evaluations that have a value (NaN only if none has)."""
+    out = []
+    for row in np.atleast_2d(a):
+        ok = np.isfinite(row)
+        x, y = episodes[ok], row[ok]
+        if y.size == 0:
+            out.append(math.nan)
+        elif y.size == 1 or x[-1] == x[0]:
+            out.append(float(y.mean()))
+        else:
+            out.append(float(np.trapezoid(y, x) / (x[-1] - x[0])))
+    return np.asarray(out, float)
+
+
+def _final_of(data: dict[str, Any], a: np.ndarray) -> np.ndarray:
+    """`_final` over the study's final window (the last FINAL_WINDOW checkpoint intervals)."""
+    return _final(a, data.get("final_window", FINAL_WINDOW))
 
 
 def _volatility(a: np.ndarray) -> np.ndarray:
@@ -154,7 +210,8 @@ def summary_table(data: dict[str, Any]) -> list[dict[str, Any]]:
     for p, d in data["by_p"].items():
         row: dict[str, Any] = {"p": p, "seeds": len(d["seeds"])}
         for m in METRICS:
-            for label, values in (("final", _final(d[m])), ("auc", _auc(d[m], data["episodes"]))):
+            final = _final(d[m], data.get("final_window", FINAL_WINDOW))
+            for label, values in (("final", final), ("auc", _auc(d[m], data["episodes"]))):
                 mean, lo, hi = bootstrap_ci(values)
                 row[f"{m}_{label}"] = mean
                 row[f"{m}_{label}_lo"] = lo
@@ -229,7 +286,7 @@ def claim_similar_success(data: dict[str, Any]) -> ClaimRecord:
     by_p = data["by_p"]
     if not {0.0, 1.0} <= set(by_p):
         return _not_testable(title, [0.0, 1.0], set(by_p))
-    a, b = _final(by_p[0.0]["success_rate"]), _final(by_p[1.0]["success_rate"])
+    a, b = _final_of(data, by_p[0.0]["success_rate"]), _final_of(data, by_p[1.0]["success_rate"])
     diff = _nanmean(b) - _nanmean(a)
     p_low = _welch(b + SIMILAR_MARGIN, a, "greater")  # H0: diff <= -margin
     p_high = _welch(b - SIMILAR_MARGIN, a, "less")  # H0: diff >= +margin
@@ -260,18 +317,48 @@ def _episodes_to_threshold(curves: np.ndarray, episodes: np.ndarray, threshold: 
     return np.asarray(out)
 
 
+def interpolated_episodes_to_threshold(curves: np.ndarray, episodes: np.ndarray,
+                                       threshold: float, never: float) -> np.ndarray:
+    """Per seed: where the success curve first reaches `threshold` (> 0), the curve linear
+    between evaluations and from (0, 0) before the first; `never` if it does not."""
+    xs = np.r_[0.0, np.asarray(episodes, float)]
+    out = []
+    for row in curves:
+        ys = np.r_[0.0, np.asarray(row, float)]
+        hit = np.flatnonzero(ys[1:] >= threshold)
+        if not hit.size:
+            out.append(never)
+            continue
+        i = hit[0] + 1
+        x0, x1, y0, y1 = xs[i - 1], xs[i], ys[i - 1], ys[i]
+        out.append(float(x0 + (threshold - y0) / (y1 - y0) * (x1 - x0)))
+    return np.asarray(out)
+
+
+def _first_half_auc(a: np.ndarray, episodes: np.ndarray) -> np.ndarray:
+    """Per seed: the success AUC over the evaluations of the first half of training."""
+    half = episodes <= episodes[-1] / 2
+    if half.sum() < 1:
+        half[0] = True
+    return _auc(a[:, half], episodes[half])
+
+
 def claim_faster_convergence(data: dict[str, Any]) -> ClaimRecord:
-    """Claim 2: p=1 reaches the success threshold in fewer episodes (Mann-Whitney U)."""
+    """Claim 2: p=1 reaches the success threshold in fewer episodes (Mann-Whitney U on the
+    interpolated episodes to threshold)."""
     title = "p=1 converges faster"
     by_p, episodes, cfg = data["by_p"], data["episodes"], data["config"]
     if not {0.0, 1.0} <= set(by_p):
         return _not_testable(title, [0.0, 1.0], set(by_p))
     s0, s1 = by_p[0.0]["success_rate"], by_p[1.0]["success_rate"]
-    level = min(_nanmean(_final(s0)), _nanmean(_final(s1)))
+    level = min(_nanmean(_final_of(data, s0)), _nanmean(_final_of(data, s1)))
     threshold = cfg.get("success_fraction", 0.8) * level
-    never = float(episodes[-1] + cfg["checkpoint_every"])
-    e0 = _episodes_to_threshold(s0, episodes, threshold, never)
-    e1 = _episodes_to_threshold(s1, episodes, threshold, never)
+    eval_every = data.get("eval_every", cfg["checkpoint_every"])
+    never = float(episodes[-1] + eval_every)
+    e0 = interpolated_episodes_to_threshold(s0, episodes, threshold, never)
+    e1 = interpolated_episodes_to_threshold(s1, episodes, threshold, never)
+    grid0 = _episodes_to_threshold(s0, episodes, threshold, never)
+    grid1 = _episodes_to_threshold(s1, episodes, threshold, never)
     if not threshold > 0:
         p_value, direction = math.nan, None
     else:
@@ -288,17 +375,25 @@ def claim_faster_convergence(data: dict[str, Any]) -> ClaimRecord:
         verdict = "not testable (no learning: final success is 0 for p=0 or p=1)"
     auc0 = float(_nanmean(_auc(s0, episodes)))
     auc1 = float(_nanmean(_auc(s1, episodes)))
+    half0 = _first_half_auc(s0, episodes)
+    half1 = _first_half_auc(s1, episodes)
     return ClaimRecord(
         title, holds, verdict,
         test=(f"episodes until success first reaches {cfg.get('success_fraction', 0.8)}"
               f" x the lower final success of p=0 and p=1 ({_fmt(threshold)}%), per "
-              f"seed (never = {int(never)}); one-sided Mann-Whitney U"),
+              f"seed, interpolated linearly between evaluations (from 0% at episode 0; "
+              f"never = {int(never)}); one-sided Mann-Whitney U"),
         numbers={"threshold": threshold, "episodes_p0": e0.tolist(),
                  "episodes_p1": e1.tolist(), "p_value": p_value,
-                 "success_auc_p0": auc0, "success_auc_p1": auc1},
+                 "grid_episodes_p0": grid0.tolist(), "grid_episodes_p1": grid1.tolist(),
+                 "success_auc_p0": auc0, "success_auc_p1": auc1,
+                 "first_half_auc_p0": _nanmean(half0), "first_half_auc_p1": _nanmean(half1),
+                 "first_half_auc_p_value": _welch(half1, half0, "greater")},
         detail=(f"mean episodes to {_fmt(threshold)}%: {_fmt(e0.mean(), 0)} (p=0) vs "
-                f"{_fmt(e1.mean(), 0)} (p=1), U-test p = {_fmt(p_value, 3)}; success AUC "
-                f"{_fmt(auc0)} vs {_fmt(auc1)}"),
+                f"{_fmt(e1.mean(), 0)} (p=1), U-test p = {_fmt(p_value, 3)}; first-half "
+                f"success AUC {_fmt(_nanmean(half0))} vs {_fmt(_nanmean(half1))} (Welch p = "
+                f"{_fmt(_welch(half1, half0, 'greater'), 3)}); success AUC {_fmt(auc0)} vs "
+                f"{_fmt(auc1)}"),
     )
 
 
@@ -308,7 +403,7 @@ def claim_fewer_steps(data: dict[str, Any]) -> ClaimRecord:
     by_p = data["by_p"]
     if not {0.0, 1.0} <= set(by_p):
         return _not_testable(title, [0.0, 1.0], set(by_p))
-    a, b = _final(by_p[0.0]["mean_steps"]), _final(by_p[1.0]["mean_steps"])
+    a, b = _final_of(data, by_p[0.0]["mean_steps"]), _final_of(data, by_p[1.0]["mean_steps"])
     steps_p0, steps_p1 = _finite_mean(a), _finite_mean(b)
     if np.isfinite(a).any() and np.isfinite(b).any():
         direction = bool(np.nanmean(b) < np.nanmean(a))
@@ -316,8 +411,8 @@ def claim_fewer_steps(data: dict[str, Any]) -> ClaimRecord:
         direction = None
     p_value = _welch(b, a, "less")
     holds, verdict = _verdict(direction, p_value)
-    ratio_p0 = _nanmean(_final(by_p[0.0]["steps_over_min"]))
-    ratio_p1 = _nanmean(_final(by_p[1.0]["steps_over_min"]))
+    ratio_p0 = _nanmean(_final_of(data, by_p[0.0]["steps_over_min"]))
+    ratio_p1 = _nanmean(_final_of(data, by_p[1.0]["steps_over_min"]))
     return ClaimRecord(
         title, holds, verdict,
         test=(f"one-sided Welch t-test on final mean steps over successes (last "
@@ -339,7 +434,7 @@ def claim_half_most_volatile(data: dict[str, Any]) -> ClaimRecord:
         return _not_testable(title, [0.0, 0.5, 1.0], set(by_p))
     vol = {p: _volatility(d["success_rate"]) for p, d in by_p.items()}
     auc = {p: _auc(d["success_rate"], episodes) for p, d in by_p.items()}
-    steps = {p: _final(d["mean_steps"]) for p, d in by_p.items()}
+    steps = {p: _final_of(data, d["mean_steps"]) for p, d in by_p.items()}
     mean = _finite_mean
     most_volatile = max(vol, key=lambda p: mean(vol[p]))
     worst_auc = min(auc, key=lambda p: mean(auc[p]))
@@ -443,21 +538,62 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
+                    ) -> tuple[list[str], list[ClaimRecord]]:
+    """Figures, table and claims of one evaluation policy; its report.md lines."""
+    view = policy_view(data, policy)
+    suffix = POLICIES[policy]
+    figures = {m: plot_metric(view, m, out / fname.replace(".png", f"{suffix}.png"))
+               for m, (_, fname) in METRICS.items()}
+    rows = summary_table(view)
+    write_csv(out / f"table{suffix}.csv", rows)
+    table_md = markdown_table(rows)
+    atomic_write_bytes(out / f"table{suffix}.md", table_md.encode())
+    claims = check_claims(view)
+    write_json(out / f"claims{suffix}.json", [c.to_dict() for c in claims])
+    what = ("softmax(logits), no noise" if policy == "deterministic" else
+            "the Gumbel-softmax sample, seeded per layout: openai/maddpg's acting function, "
+            "so the policy the paper's figures show")
+    lines = [f"## {'Headline: ' if headline else ''}{policy} policy ({what})", "",
+             "### Learning curves", ""]
+    for m, path in figures.items():
+        lines += [f"![{METRICS[m][0]}]({path.name})", ""]
+    lines += ["### Final values and area under the curve", "", table_md,
+              "### The paper's claims", "",
+              "| claim | verdict | numbers | test |", "|---|---|---|---|"]
+    for c in claims:
+        note = "" if c.verdict in ("holds", "does not hold") else f" ({c.verdict})"
+        lines.append(f"| {c.claim} | **{'HOLDS' if c.holds else 'does not hold'}**"
+                     f"{note} | {c.detail} | {c.test} |")
+    lines.append("")
+    return lines, claims
+
+
+def _provenance_lines(run_dir: Path) -> list[str]:
+    study = read_json(run_dir / STUDY_FILE, "study config", error=ReportError)
+    prov = study.get("provenance")
+    if not prov:
+        return []
+    versions = ", ".join(f"{k} {v}" for k, v in prov.get("versions", {}).items())
+    machine = prov.get("machine", {})
+    return [f"- made by mixreplay {prov.get('package_version')} (source digest "
+            f"{str(prov.get('source_digest'))[:12]}), {versions}; machine: "
+            f"{machine.get('cpu_model')}, {machine.get('cpu_count')} cores"]
+
+
 def write_report(run_dir: str | Path) -> Path:
-    """Write run_dir/report/ (figures, table.csv/.md, claims.json, report.md); returns report.md."""
+    """Write run_dir/report/ (figures, tables, claims per policy, report.md); returns
+    report.md."""
     run_dir = Path(run_dir)
     data = collect(run_dir)
     out = run_dir / "report"
     out.mkdir(parents=True, exist_ok=True)
-    figures = {m: plot_metric(data, m, out / fname) for m, (_, fname) in METRICS.items()}
-    rows = summary_table(data)
-    write_csv(out / "table.csv", rows)
-    table_md = markdown_table(rows)
-    atomic_write_bytes(out / "table.md", table_md.encode())
-    claims = check_claims(data)
-    write_json(out / "claims.json", [c.to_dict() for c in claims])
-
     cfg = data["config"]
+    headline = cfg.get("eval_policy", "deterministic")
+    policies = sorted(data["policies"], key=lambda pol: pol != headline)
+    if not policies:
+        raise ReportError(f"{run_dir}: the results hold no evaluation metrics")
+
     expected = len(cfg["ratios"]) * cfg["seeds"]
     stages = {n: read_stage(run_dir, n) for n in ("demos", "exploration", "eval_layouts")
               if stage_path(run_dir, n).exists()}
@@ -466,10 +602,27 @@ def write_report(run_dir: str | Path) -> Path:
     lines.append("")
     lines.append(f"- ratios p: {', '.join(f'{p:g}' for p in cfg['ratios'])}; seeds: "
                  f"{cfg['seeds']} (from {cfg['first_seed']}); {cfg['episodes']} episodes per "
-                 f"cell, a checkpoint every {cfg['checkpoint_every']}")
+                 f"cell, a checkpoint every {cfg['checkpoint_every']}, an evaluation every "
+                 f"{data['eval_every']}")
+    if cfg.get("update_schedule", "per_episode") == "every_steps":
+        schedule = f"one update per {cfg['update_every_steps']} environment steps"
+    else:
+        schedule = f"{cfg['updates_per_episode']} updates per episode"
+    learner = cfg.get("learner", {})
     lines.append(f"- mixed buffer: {cfg['buffer_size']} slots; mode {cfg['mode']}; batch "
-                 f"mixing {cfg['batch_mixing']}; batch {cfg['batch_size']}, "
-                 f"{cfg['updates_per_episode']} updates per episode")
+                 f"mixing {cfg['batch_mixing']}; batch {cfg['batch_size']}, {schedule}; "
+                 f"gradient clip {learner.get('grad_clip')} "
+                 f"({learner.get('grad_clip_mode', 'global')}); self-exploration learns from "
+                 f"{cfg.get('learning_starts', 1024)} transitions")
+    data_seeds = cfg.get("data_seeds", "shared")
+    if data_seeds == "shared":
+        lines.append(f"- data: **shared**, one self-exploration run and one demonstration set "
+                     f"(data seed {cfg['data_seed']}) for every seed, so the intervals and "
+                     "tests cover learner seeds only, not data variance")
+    else:
+        lines.append(f"- data: **per-seed**, seed s has its own self-exploration run and "
+                     f"demonstrations (data seed {cfg['data_seed']} + s), so the intervals and "
+                     "tests cover data variance too")
     for name in ("demos", "exploration"):
         if name in stages:
             s = stages[name]
@@ -479,24 +632,20 @@ def write_report(run_dir: str | Path) -> Path:
         sol = stages["eval_layouts"]["solvable"]
         lines.append(f"- evaluation: {len(sol)} fixed layouts, {sum(sol)} "
                      f"({100 * sum(sol) / len(sol):.0f}%) solvable according to the oracle, "
-                     "deterministic policy")
-    lines += ["", "## Learning curves", ""]
-    for m, path in figures.items():
-        lines.append(f"![{METRICS[m][0]}]({path.name})")
-        lines.append("")
-    lines += ["## Final values and area under the curve", "",
-              f"Mean over seeds with 95% bootstrap intervals. *Final*: mean of each seed's last "
-              f"{FINAL_WINDOW} checkpoints. *AUC*: the curve's mean height over training "
-              "(trapezoid over checkpoints / episode span). *Volatility*: mean absolute change "
-              "of success between consecutive checkpoints of the second half of training.",
-              "", table_md,
-              "## The paper's claims", "",
-              "| claim | verdict | numbers | test |", "|---|---|---|---|"]
-    for c in claims:
-        note = "" if c.verdict in ("holds", "does not hold") else f" ({c.verdict})"
-        lines.append(f"| {c.claim} | **{'HOLDS' if c.holds else 'does not hold'}**"
-                     f"{note} | {c.detail} | {c.test} |")
-    lines.append("")
+                     f"both policies (headline: {headline})")
+    lines += _provenance_lines(run_dir)
+    lines += ["", "How to read the tables: mean over seeds with 95% bootstrap intervals. "
+              f"*Final*: mean of each seed's last {data['final_window']} evaluations (the "
+              f"last {FINAL_WINDOW} checkpoint intervals). *AUC*: the curve's mean height over "
+              "training (trapezoid over evaluations / episode span). *Volatility*: mean "
+              "absolute change of success between consecutive evaluations of the second half "
+              f"of training. No value is left out: {NO_SUCCESS_RULE.format(**data)}. "
+              "*Convergence* (claim 2): episodes until the success curve, linear between "
+              "evaluations, first reaches the threshold, so seeds do not tie on the "
+              f"{data['eval_every']}-episode grid.", ""]
+    for policy in policies:
+        section, _ = _policy_section(data, policy, out, policy == headline)
+        lines += section
     atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
     return out / "report.md"
 

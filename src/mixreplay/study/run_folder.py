@@ -7,7 +7,8 @@ Layout (everything is JSON, CSV, safetensors or flax msgpack, all written
 atomically through `mixreplay.fileio`, nothing pickled):
 
     study.json                 the StudyConfig (to_dict), package version
-    timing.json                wall-clock seconds of each `mixreplay study` session
+    timing.json                per `mixreplay study` session: total, set-up (stages) and
+                               cells wall-clock seconds, cells run
     stages/exploration.json    dataset id, data_dir, digest, settings of the stage
     stages/demos.json          same for the demonstrations
     stages/eval_layouts.json   evaluation layout seeds and the oracle's verdict per seed:
@@ -15,12 +16,15 @@ atomically through `mixreplay.fileio`, nothing pickled):
     datasets/                  Minari datasets the study made (scripted demos, exploration)
     work/exploration/          resumable state of the self-exploration stage
     mixed/p0.2500.safetensors  slot -> (source, index) map of the mixed buffer (see
-    mixed/p0.2500.json         data.mixing) and its manifest
+    mixed/p0.2500.json         data.mixing) and its manifest (per-seed data: mixed/dS/,
+                               and stages/exploration-dS.json, stages/demos-dS.json)
     cells/p0.2500_s0/          one folder per cell:
         cell.json              the cell's fingerprint (settings deciding its result)
         checkpoints/ep000100.msgpack   actor and critic parameters (agent.checkpoint)
-        chunks/ep000100.json   per chunk of checkpoint_every episodes: the training log
-                               of its episodes and the evaluation of its checkpoint
+        chunks/ep000100.json   per chunk of eval_every episodes: the training log of its
+                               episodes and the evaluation of its state by both policies
+                               (eval: deterministic, eval_sampled: Gumbel-softmax sample);
+                               "checkpoint" is null between checkpoints
         train_state.msgpack    the TrainState after the last finished chunk (resume);
                                removed once the cell is finished
         training.csv           one row per training episode
@@ -33,7 +37,9 @@ atomically through `mixreplay.fileio`, nothing pickled):
 `result.json`: {"cell", "p", "seed", "fingerprint" (the settings that decide the
 result), "episodes", "mixed_demo_fraction", "train_demo_fraction",
 "train_success_last_100", "evaluation": [one dict per checkpoint: episode,
-checkpoint, checkpoint_sha256, updates, and the metrics of `study.metrics`], "eval_layouts": n}.
+checkpoint, checkpoint_sha256 (null between checkpoints), updates, the metrics of
+`study.metrics` of the deterministic policy and the same with the suffix `_sampled` for
+the Gumbel-softmax sample], "eval_layouts": n}.
 A metric with no value (e.g. mean steps when no layout was solved) is null.
 """
 
@@ -75,9 +81,13 @@ def cell_path(out: str | Path, p: float, seed: int) -> Path:
     return Path(out) / "cells" / cell_name(p, seed)
 
 
-def mixed_path(out: str | Path, p: float) -> Path:
-    """Slot map of the mixed buffer of ratio p (its manifest: the same name, .json)."""
-    return Path(out) / "mixed" / f"p{p:.4f}.safetensors"
+def mixed_path(out: str | Path, p: float, data_seed: int | None = None) -> Path:
+    """Slot map of the mixed buffer of ratio p (its manifest: the same name, .json);
+    with per-seed data (`data_seed` given), the one drawn from that data seed's sources."""
+    folder = Path(out) / "mixed"
+    if data_seed is not None:
+        folder = folder / f"d{data_seed}"
+    return folder / f"p{p:.4f}.safetensors"
 
 
 def stage_path(out: str | Path, name: str) -> Path:
@@ -121,6 +131,9 @@ class CellJob:
     eval_seeds: tuple[int, ...]
     eval_solvable: tuple[bool, ...]
     eval_min_steps: tuple[int, ...]
+    mixed_seed: int | None = None
+    """Per-seed data: the data seed whose sources and mixed buffer the cell uses (None:
+    the shared ones)."""
 
     @property
     def name(self) -> str:

@@ -40,6 +40,7 @@ from mixreplay.study.run_folder import (
 from mixreplay.study.stages import (
     SourceDataset,
     check_run_folder,
+    mixed_seed,
     stage_demos,
     stage_eval_layouts,
     stage_exploration,
@@ -49,15 +50,21 @@ from mixreplay.study.stages import (
 __all__ = ["RESULT_FILE", "StudyError", "cell_jobs", "run_cells", "run_study"]
 
 
-def cell_jobs(cfg: StudyConfig, out: Path, demos: DatasetRef, exploration: DatasetRef,
+def cell_jobs(cfg: StudyConfig, out: Path, demos: DatasetRef | dict[int, DatasetRef],
+              exploration: DatasetRef | dict[int, DatasetRef],
               layouts: dict[str, Any]) -> list[CellJob]:
-    """One job per (p, seed) of the config."""
+    """One job per (p, seed) of the config. With per-seed data, `demos` and
+    `exploration` map each data seed to its dataset."""
     conf = cfg.to_dict()
-    return [
-        CellJob(str(out), p, seed, conf, demos, exploration, tuple(layouts["seeds"]),
-                tuple(layouts["solvable"]), tuple(layouts["min_steps"]))
-        for p, seed in cfg.cells()
-    ]
+    jobs = []
+    for p, seed in cfg.cells():
+        ds = cfg.data_seed_of(seed)
+        jobs.append(CellJob(
+            str(out), p, seed, conf, demos[ds] if isinstance(demos, dict) else demos,
+            exploration[ds] if isinstance(exploration, dict) else exploration,
+            tuple(layouts["seeds"]), tuple(layouts["solvable"]), tuple(layouts["min_steps"]),
+            mixed_seed(cfg, ds)))
+    return jobs
 
 
 def run_cells(jobs: list[CellJob], backend: Backend, *, console: Any = None,
@@ -103,23 +110,38 @@ def run_study(cfg: StudyConfig, out: str | Path, *, console: Any = None,
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / STUDY_FILE, {"config": cfg.to_dict(), "package_version": package_version()})
     started = time.time()
-    exploration = stage_exploration(cfg, out, console)
-    demos = stage_demos(cfg, out, console)
+    explorations: dict[int, SourceDataset] = {}
+    demo_sets: dict[int, SourceDataset] = {}
+    for ds in cfg.data_seed_list():
+        explorations[ds] = stage_exploration(cfg, out, console, ds)
+        demo_sets[ds] = stage_demos(cfg, out, console, ds)
     layouts = stage_eval_layouts(cfg, out)
-    stage_mixing(cfg, out, demos, exploration)
-    jobs = cell_jobs(cfg, out, demos.ref, exploration.ref, layouts)
+    for ds in cfg.data_seed_list():
+        stage_mixing(cfg, out, demo_sets[ds], explorations[ds], ds)
+        if cfg.data_seeds != "shared":  # free the memory before the next data seed
+            explorations[ds].transitions = demo_sets[ds].transitions = None
+    jobs = cell_jobs(cfg, out, {d: s.ref for d, s in demo_sets.items()},
+                     {d: s.ref for d, s in explorations.items()}, layouts)
+    first = cfg.data_seed_list()[0]  # the only one with shared data
+    exploration, demos = explorations[first], demo_sets[first]
     console.print(f"[bold]training[/]: {len(jobs)} cells ({len(cfg.ratios)} ratios x "
                   f"{cfg.seeds} seeds) x {cfg.episodes} episodes, backend {backend.name}")
+    setup_done = time.time()
     pending = [j for j in jobs if not cell_finished(j)]
     data = None
-    if backend.shares_data and pending:
+    if backend.shares_data and pending and cfg.data_seeds == "shared":
         data = shared_data(cfg, out, pending, demos, exploration)
-    del demos, exploration  # the local workers load their own copies
+    del demos, exploration, explorations, demo_sets  # local workers load their own copies
     run_cells(jobs, backend, console=console, show_progress=show_progress, data=data)
     timing_path = out / TIMING_FILE
     timing = read_json(timing_path, "timing", error=StudyError) if timing_path.exists() else {}
-    timing[time.strftime("%Y-%m-%dT%H:%M:%S")] = time.time() - started
+    now = time.time()
+    timing[time.strftime("%Y-%m-%dT%H:%M:%S")] = {
+        "total_seconds": now - started, "setup_seconds": setup_done - started,
+        "cells_seconds": now - setup_done, "cells_run": len(pending)}
     write_json(timing_path, timing)
+    console.print(f"wall clock: set-up {setup_done - started:.0f} s, {len(pending)} cells "
+                  f"{now - setup_done:.0f} s")
     if make_report:
         from mixreplay.study.report import write_report
 

@@ -84,28 +84,41 @@ def _given_dataset(out: Path, name: str, dataset_id: str, data_dir: str | None
     return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=False)
 
 
-def stage_exploration(cfg: StudyConfig, out: Path, console: Any) -> SourceDataset:
-    """The self-exploration dataset: the given one, or collected now (once)."""
+def stage_name(cfg: StudyConfig, base: str, data_seed: int) -> str:
+    """The record name of a dataset stage: `base` (shared data) or `base-dS` (per-seed)."""
+    return base if cfg.data_seeds == "shared" else f"{base}-d{data_seed}"
+
+
+def stage_exploration(cfg: StudyConfig, out: Path, console: Any,
+                      data_seed: int | None = None) -> SourceDataset:
+    """The self-exploration dataset of `data_seed` (default: cfg.data_seed): the given
+    one, or collected now (once)."""
+    seed = cfg.data_seed if data_seed is None else data_seed
+    name = stage_name(cfg, "exploration", seed)
     if cfg.exploration is not None:
-        return _given_dataset(out, "exploration", cfg.exploration, cfg.data_dir)
-    settings = {"transitions": cfg.exploration_transitions, "seed": cfg.data_seed,
-                "learner": cfg.learner_config().to_dict(),
-                "updates_per_episode": cfg.updates_per_episode}
-    record = read_stage(out, "exploration")
-    data_dir = str(out / "datasets")
-    dataset_id = f"mixreplay/study-exploration-s{cfg.data_seed}-v0"
-    if record and record.get("settings") == to_json_safe(settings):
-        return SourceDataset(DatasetRef(record["dataset_id"], data_dir, record["digest"]))
-    console.print(f"[bold]self-exploration[/]: collecting {cfg.exploration_transitions} "
-                  "transitions with a learner trained from scratch")
-    from mixreplay.study.explore import run_explore
+        return _given_dataset(out, name, cfg.exploration, cfg.data_dir)
     from mixreplay.study.train import TrainConfig
 
+    train_cfg = TrainConfig(mode="online", update_schedule=cfg.update_schedule,
+                            updates_per_episode=cfg.updates_per_episode,
+                            update_every_steps=cfg.update_every_steps,
+                            learning_starts=cfg.learning_starts)
+    settings = {"transitions": cfg.exploration_transitions, "seed": seed,
+                "learner": cfg.learner_config().to_dict(), "train": train_cfg.to_dict()}
+    record = read_stage(out, name)
+    data_dir = str(out / "datasets")
+    dataset_id = f"mixreplay/study-exploration-s{seed}-v0"
+    if record and record.get("settings") == to_json_safe(settings):
+        return SourceDataset(DatasetRef(record["dataset_id"], data_dir, record["digest"]))
+    console.print(f"[bold]self-exploration[/] (data seed {seed}): collecting "
+                  f"{cfg.exploration_transitions} transitions with a learner trained from "
+                  "scratch")
+    from mixreplay.study.explore import run_explore
+
     res = run_explore(
-        transitions=cfg.exploration_transitions, seed=cfg.data_seed,
-        train_cfg=TrainConfig(mode="online", updates_per_episode=cfg.updates_per_episode),
+        transitions=cfg.exploration_transitions, seed=seed, train_cfg=train_cfg,
         learner_cfg=cfg.learner_config(), dataset_id=dataset_id, data_dir=data_dir,
-        work_dir=out / "work" / "exploration", eval_layouts=cfg.eval_layouts,
+        work_dir=out / "work" / name, eval_layouts=cfg.eval_layouts,
         overwrite=True, progress=True,
     )
     info = {"episodes": res.episodes, "updates": res.updates,
@@ -114,24 +127,28 @@ def stage_exploration(cfg: StudyConfig, out: Path, console: Any) -> SourceDatase
     console.print(f"  exploration agent: {res.episodes} episodes, {res.updates} updates; "
                   f"evaluation success {res.success_rate:.1f}%, mean steps "
                   f"{res.mean_steps:.1f}")
-    return _record(out, "exploration", _loaded(dataset_id, data_dir), made_by_study=True,
+    return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=True,
                    settings=settings, info=info)
 
 
-def stage_demos(cfg: StudyConfig, out: Path, console: Any) -> SourceDataset:
-    """The demonstrations: the given dataset, or the scripted demonstrator's (once)."""
+def stage_demos(cfg: StudyConfig, out: Path, console: Any,
+                data_seed: int | None = None) -> SourceDataset:
+    """The demonstrations of `data_seed` (default: cfg.data_seed): the given dataset, or
+    the scripted demonstrator's (once)."""
+    seed = cfg.data_seed if data_seed is None else data_seed
+    name = stage_name(cfg, "demos", seed)
     if cfg.demos is not None:
-        return _given_dataset(out, "demos", cfg.demos, cfg.data_dir)
-    settings = {"transitions": cfg.demo_transitions, "seed": cfg.data_seed}
-    record = read_stage(out, "demos")
+        return _given_dataset(out, name, cfg.demos, cfg.data_dir)
+    settings = {"transitions": cfg.demo_transitions, "seed": seed}
+    record = read_stage(out, name)
     data_dir = str(out / "datasets")
-    dataset_id = f"mixreplay/study-scripted-s{cfg.data_seed}-v0"
+    dataset_id = f"mixreplay/study-scripted-s{seed}-v0"
     if record and record.get("settings") == to_json_safe(settings):
         return SourceDataset(DatasetRef(record["dataset_id"], data_dir, record["digest"]))
-    console.print(f"[bold]demonstrations[/]: {cfg.demo_transitions} transitions from the "
-                  "scripted demonstrator")
-    info = _scripted_demos(dataset_id, data_dir, cfg.demo_transitions, cfg.data_seed, console)
-    return _record(out, "demos", _loaded(dataset_id, data_dir), made_by_study=True,
+    console.print(f"[bold]demonstrations[/] (data seed {seed}): {cfg.demo_transitions} "
+                  "transitions from the scripted demonstrator")
+    info = _scripted_demos(dataset_id, data_dir, cfg.demo_transitions, seed, console)
+    return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=True,
                    settings=settings, info=info)
 
 
@@ -178,9 +195,9 @@ def stage_eval_layouts(cfg: StudyConfig, out: Path) -> dict[str, Any]:
 
 
 def _mixture_on_disk(cfg: StudyConfig, out: Path, p: float, demos: DatasetRef,
-                     exploration: DatasetRef) -> bool:
+                     exploration: DatasetRef, data_seed: int) -> bool:
     """True if the mixed buffer of ratio p is saved and drawn with these settings."""
-    manifest_path = mixed_path(out, p).with_suffix(".json")
+    manifest_path = mixed_path(out, p, mixed_seed(cfg, data_seed)).with_suffix(".json")
     if not manifest_path.exists():
         return False
     from mixreplay.fileio import read_json
@@ -189,12 +206,17 @@ def _mixture_on_disk(cfg: StudyConfig, out: Path, p: float, demos: DatasetRef,
     return (manifest["sources"]["demonstrations"]["digest"] == demos.digest
             and manifest["sources"]["self_exploration"]["digest"] == exploration.digest
             and manifest["size"] == cfg.buffer_size
-            and manifest.get("data_seed") == cfg.data_seed
+            and manifest.get("data_seed") == data_seed
             and manifest.get("exhausted") == cfg.exhausted)
 
 
+def mixed_seed(cfg: StudyConfig, data_seed: int) -> int | None:
+    """The data seed naming a mixed buffer's folder: None with shared data."""
+    return None if cfg.data_seeds == "shared" else data_seed
+
+
 def stage_mixing(cfg: StudyConfig, out: Path, demos: SourceDataset,
-                 exploration: SourceDataset) -> None:
+                 exploration: SourceDataset, data_seed: int | None = None) -> None:
     """One mixed buffer (slot map) per ratio, drawn once with the data seed."""
     if cfg.batch_mixing != "none":
         return
@@ -202,10 +224,11 @@ def stage_mixing(cfg: StudyConfig, out: Path, demos: SourceDataset,
 
     from mixreplay.data.mixing import MixingError, mix_buffers, save_mixed
 
+    seed = cfg.data_seed if data_seed is None else data_seed
     # The same key for every ratio: nested buffers (see data.mixing).
-    key = jax.random.fold_in(jax.random.PRNGKey(cfg.data_seed), 2)
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), 2)
     for p in cfg.ratios:
-        if _mixture_on_disk(cfg, out, p, demos.ref, exploration.ref):
+        if _mixture_on_disk(cfg, out, p, demos.ref, exploration.ref, seed):
             continue
         try:
             mixed = mix_buffers(key, demos.load(), exploration.load(), p, cfg.buffer_size,
@@ -213,7 +236,8 @@ def stage_mixing(cfg: StudyConfig, out: Path, demos: SourceDataset,
         except MixingError as e:
             raise StudyError(f"mixing p={p}: {e} (options: --buffer-size, --exhausted cycle)"
                              ) from None
-        save_mixed(mixed_path(out, p), mixed, demos_id=demos.ref.dataset_id,
+        save_mixed(mixed_path(out, p, mixed_seed(cfg, seed)), mixed,
+                   demos_id=demos.ref.dataset_id,
                    demos_digest=demos.ref.digest, exploration_id=exploration.ref.dataset_id,
                    exploration_digest=exploration.ref.digest,
-                   extra={"data_seed": cfg.data_seed, "exhausted": cfg.exhausted})
+                   extra={"data_seed": seed, "exhausted": cfg.exhausted})

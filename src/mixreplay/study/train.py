@@ -1,11 +1,24 @@
 """The one training loop: episodes in the JAX env, a JAX replay buffer, learner updates.
 
 Each episode is a `lax.scan` over `env_params.max_steps` steps with an `active` mask
-after the episode ends (so "1,000 episodes" is exact), followed by
-`updates_per_episode` learner updates. `train_episodes` scans over episodes inside
-one jitted call, so a run advances in chunks (e.g. 100 episodes = one checkpoint):
-the caller shows progress and saves a `TrainState` between chunks, and a resumed run
-equals an uninterrupted one bit for bit.
+after the episode ends (so "1,000 episodes" is exact), followed by its learner
+updates: `updates_per_episode` of them (schedule 'per_episode'), or one per
+`update_every_steps` environment steps (schedule 'every_steps', openai/maddpg's one
+update per 100 steps). The step schedule counts the environment steps since the last
+update slot in the state and, after each episode, runs floor((since + steps) / K)
+updates, carrying the remainder: over a run, the updates after the episode that ends at
+step t total floor(t / K), exactly as openai/maddpg's `train_step % 100 == 0` counted
+over all env steps, the episode-end step included: its episodes are always 25 steps
+(MPE's simple scenario has no `done`), so every 4th episode end is such a step and an
+update at the episode end is the same thing. Our episodes end early at the goal, so a
+slot that falls inside an episode is taken at that episode's end (the rest of the
+episode acts with the pre-update actor) instead of mid-way; the number of updates per
+environment step is the same. As in openai/maddpg, a slot reached while the online
+buffer holds fewer than `learning_starts` transitions is skipped, not deferred.
+
+`train_episodes` scans over episodes inside one jitted call, so a run advances in
+chunks (e.g. 100 episodes = one checkpoint): the caller shows progress and saves a
+`TrainState` between chunks, and a resumed run equals an uninterrupted one bit for bit.
 
 Two modes. 'online': the agent appends its own experience to its ring buffer and
 samples from it (self-exploration, SPEC §1 step 1). 'fixed': the paper's study, the
@@ -47,11 +60,18 @@ class TrainConfig:
 
     episodes: int = 1000
     """Training episodes of a run (each at most max_steps environment steps)."""
+    update_schedule: Literal["per_episode", "every_steps"] = "per_episode"
+    """'per_episode': updates_per_episode updates after every episode; 'every_steps': one
+    update per update_every_steps environment steps (openai/maddpg), taken at episode ends."""
     updates_per_episode: int = 1
-    """Learner updates after every episode (1, close to openai/maddpg's one update per
-    100 steps; 25 = one per step of a full episode, which over-fits, see the README)."""
+    """Schedule 'per_episode': learner updates after every episode (25 = one per step of a
+    full episode, which over-fits, see the README)."""
+    update_every_steps: int = 100
+    """Schedule 'every_steps': environment steps per learner update, K (openai/maddpg: 100,
+    i.e. one update per 4 full episodes of 25 steps)."""
     learning_starts: int = 1024
-    """Online mode: no updates until the agent's own buffer holds this many transitions."""
+    """Online mode: no updates until the agent's own buffer holds this many transitions
+    (openai/maddpg: batch x episode length = 25,600)."""
     buffer_capacity: int = 100_000
     """Slots of the agent's own ring buffer (online mode)."""
     mode: Literal["online", "fixed"] = "online"
@@ -74,7 +94,9 @@ class TrainConfig:
         """Raise ValueError naming the first invalid field."""
         checks = {
             "episodes": self.episodes >= 1,
+            "update_schedule": self.update_schedule in ("per_episode", "every_steps"),
             "updates_per_episode": self.updates_per_episode >= 0,
+            "update_every_steps": self.update_every_steps >= 1,
             "learning_starts": self.learning_starts >= 1,
             "buffer_capacity": self.buffer_capacity >= 1,
             "mode": self.mode in ("online", "fixed"),
@@ -104,6 +126,7 @@ class TrainState:
     episode: jax.Array  # () int32, episodes done
     env_steps: jax.Array  # () int32, environment steps done (active ones)
     updates: jax.Array  # () int32, learner updates done
+    steps_since_update: jax.Array  # () int32, env steps since the last update slot
     train_cfg: TrainConfig = struct.field(pytree_node=False)
     env_params: EnvParams = struct.field(pytree_node=False)
 
@@ -157,6 +180,7 @@ def init_train(
         episode=jnp.int32(0),
         env_steps=jnp.int32(0),
         updates=jnp.int32(0),
+        steps_since_update=jnp.int32(0),
         train_cfg=train_cfg,
         env_params=env_params,
     )
@@ -213,11 +237,28 @@ def _sample(key: jax.Array, state: TrainState, batch_size: int) -> Transition:
     )
 
 
-def _learn(state: TrainState, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
+def _update_count(state: TrainState, steps: jax.Array) -> tuple[Any, int, jax.Array]:
+    """(updates due after this episode, their static maximum, new steps_since_update).
+
+    The count is a Python int for 'per_episode', a traced int32 for 'every_steps'.
+    """
     cfg = state.train_cfg
-    n = cfg.updates_per_episode
+    if cfg.update_schedule == "per_episode":
+        return cfg.updates_per_episode, cfg.updates_per_episode, state.steps_since_update
+    k = cfg.update_every_steps
+    since = state.steps_since_update + steps
+    return since // k, (k - 1 + state.env_params.max_steps) // k, since % k
+
+
+def _learn(
+    state: TrainState, key: jax.Array, count: Any, n_max: int
+) -> tuple[TrainState, dict[str, jax.Array]]:
+    """`count` learner updates (an int, or a traced int32 of at most `n_max`)."""
+    cfg = state.train_cfg
+    n = n_max
     batch_size = state.learner.cfg.batch_size
     metric_names = ("critic_loss", "actor_loss", "q_mean", "demo_fraction")
+    nan_metrics = {m: jnp.float32(jnp.nan) for m in metric_names}
 
     def one_update(learner, k):
         key_sample, key_update = jax.random.split(k)
@@ -225,12 +266,21 @@ def _learn(state: TrainState, key: jax.Array) -> tuple[TrainState, dict[str, jax
         learner, metrics = update(learner, batch, key_update)
         return learner, {m: metrics[m] for m in metric_names}
 
+    def masked_update(learner, x):
+        i, k = x
+        return jax.lax.cond(i < count, one_update, lambda lr, _: (lr, nan_metrics), learner, k)
+
     def do_updates(learner):
-        learner, metrics = jax.lax.scan(one_update, learner, jax.random.split(key, n))
-        return learner, {m: jnp.nanmean(v) for m, v in metrics.items()}, jnp.int32(n)
+        keys = jax.random.split(key, n)
+        if isinstance(count, int):
+            learner, metrics = jax.lax.scan(one_update, learner, keys)
+        else:
+            learner, metrics = jax.lax.scan(masked_update, learner, (jnp.arange(n), keys))
+        done = jnp.asarray(count, jnp.int32)
+        return learner, {m: jnp.nanmean(v) for m, v in metrics.items()}, done
 
     def skip(learner):
-        return learner, {m: jnp.float32(jnp.nan) for m in metric_names}, jnp.int32(0)
+        return learner, dict(nan_metrics), jnp.int32(0)
 
     if n == 0:
         learner, metrics, done = skip(state.learner)
@@ -257,8 +307,10 @@ def _episode(state: TrainState, _: Any, collect: bool):
     )
     steps = jnp.sum(active, dtype=jnp.int32)
     buffer = buffer_add(state.buffer, trs, active) if cfg.mode == "online" else state.buffer
-    state = state.replace(buffer=buffer, key=key_next, env_steps=state.env_steps + steps)
-    state, metrics = _learn(state, key_learn)
+    count, n_max, since = _update_count(state, steps)
+    state = state.replace(buffer=buffer, key=key_next, env_steps=state.env_steps + steps,
+                          steps_since_update=since)
+    state, metrics = _learn(state, key_learn, count, n_max)
     state = state.replace(episode=state.episode + 1)
     log = EpisodeLog(
         episode_return=jnp.sum(jnp.where(active, trs.reward, 0.0)),
