@@ -331,7 +331,7 @@ def interpolated_episodes_to_threshold(curves: np.ndarray, episodes: np.ndarray,
             continue
         i = hit[0] + 1
         x0, x1, y0, y1 = xs[i - 1], xs[i], ys[i - 1], ys[i]
-        out.append(float(x0 + (threshold - y0) / (y1 - y0) * (x1 - x0)))
+        out.append(float(x1 if y1 <= y0 else x0 + (threshold - y0) / (y1 - y0) * (x1 - x0)))
     return np.asarray(out)
 
 

@@ -6,7 +6,9 @@ folder through these names; this module imports none of them.
 Layout (everything is JSON, CSV, safetensors or flax msgpack, all written
 atomically through `mixreplay.fileio`, nothing pickled):
 
-    study.json                 the StudyConfig (to_dict), package version
+    study.json                 the StudyConfig (to_dict), package version, provenance (source
+                               digest and files, library versions, machine: study.provenance)
+                               and the provenance of earlier sessions it differed from
     timing.json                per `mixreplay study` session: total, set-up (stages) and
                                cells wall-clock seconds, cells run
     stages/exploration.json    dataset id, data_dir, digest, settings of the stage

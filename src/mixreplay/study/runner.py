@@ -34,7 +34,6 @@ from mixreplay.study.run_folder import (
     StudyError,
     cell_finished,
     mixed_path,
-    package_version,
     read_result,
 )
 from mixreplay.study.stages import (
@@ -98,17 +97,48 @@ def shared_data(cfg: StudyConfig, out: Path, jobs: list[CellJob], demos: SourceD
     return data
 
 
+def check_provenance(out: Path, console: Any, reuse_changed: bool) -> dict[str, Any]:
+    """The study.json record for this session: refuse (or, with `reuse_changed`, warn)
+    if the folder was made by other code, libraries or CPU (`study.provenance`)."""
+    from mixreplay.study import provenance
+
+    now = provenance.current()
+    record = {"config": None, "package_version": now["package_version"],
+              "provenance": now, "provenance_history": []}
+    path = out / STUDY_FILE
+    if not path.exists():
+        return record
+    old = read_json(path, "study config", error=StudyError)
+    diffs = provenance.changes(old.get("provenance"), now)
+    if not diffs:
+        return {**record, "provenance_history": old.get("provenance_history", [])}
+    what = "; ".join(diffs)
+    if not reuse_changed:
+        raise StudyError(
+            f"{out} was made by other code or on another set-up ({what}). Its results would "
+            "be reused as they are: pass --reuse-changed to do so, or use another --out "
+            "folder to recompute everything.")
+    console.print(f"[bold yellow]warning[/]: {out} was made by other code or on another "
+                  f"set-up ({what}); reusing its results as asked (--reuse-changed)")
+    history = [*old.get("provenance_history", []),
+               *([old["provenance"]] if old.get("provenance") else [])]
+    return {**record, "provenance_history": history}
+
+
 def run_study(cfg: StudyConfig, out: str | Path, *, console: Any = None,
-              make_report: bool = True, show_progress: bool = True) -> Path:
-    """Every stage of the study into `out`, reusing the stages already there."""
+              make_report: bool = True, show_progress: bool = True,
+              reuse_changed: bool = False) -> Path:
+    """Every stage of the study into `out`, reusing the stages already there (if it was
+    made by other code, libraries or CPU: only with `reuse_changed`)."""
     from rich.console import Console
 
     console = console or Console(stderr=True)
     out = Path(out)
     check_run_folder(cfg, out)
+    study_record = check_provenance(out, console, reuse_changed)
     backend = make_backend(cfg.backend, address=cfg.address, workers=cfg.workers)
     out.mkdir(parents=True, exist_ok=True)
-    write_json(out / STUDY_FILE, {"config": cfg.to_dict(), "package_version": package_version()})
+    write_json(out / STUDY_FILE, {**study_record, "config": cfg.to_dict()})
     started = time.time()
     explorations: dict[int, SourceDataset] = {}
     demo_sets: dict[int, SourceDataset] = {}

@@ -30,6 +30,9 @@ def add_arguments_study(parser: argparse.ArgumentParser) -> None:
                         help="TOML file of settings (keys as below, with underscores; optional "
                              "[learner] table), applied over the preset")
     parser.add_argument("--out", required=True, help="Run folder, e.g. runs/NAME")
+    parser.add_argument("--reuse-changed", action="store_true",
+                        help="Resume a run folder made by other code, library versions or "
+                             "CPU (named in the warning), reusing its results as they are")
     parser.add_argument("--no-report", action="store_true",
                         help="Skip the report at the end (make it later with `mixreplay report`)")
     add_config_arguments(parser.add_argument_group("study settings (StudyConfig)"), StudyConfig)
@@ -45,7 +48,8 @@ def run_study_cmd(args: argparse.Namespace) -> int:
         print(f"mixreplay study: error: {e}", file=sys.stderr)
         return 2
     try:
-        out = run_study(cfg, args.out, make_report=not args.no_report)
+        out = run_study(cfg, args.out, make_report=not args.no_report,
+                        reuse_changed=args.reuse_changed)
     except MixreplayError as e:  # study, dataset, mixing and checkpoint errors name their file
         print(f"mixreplay study: error: {e}", file=sys.stderr)
         return 1
