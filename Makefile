@@ -34,7 +34,7 @@ test: $(STAMP) system-deps
 	$(VENV)/bin/pytest
 
 reproduce: $(STAMP)
-	$(VENV)/bin/mixreplay study --preset default --out runs/default
+	$(VENV)/bin/mixreplay study --preset paper --out runs/paper
 
 # The peers (mpe2, Stable-Baselines3) come with the bench extra; torch first, from
 # the local CPU wheel, so nothing pulls a CUDA build.

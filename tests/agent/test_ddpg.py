@@ -200,3 +200,27 @@ def test_bad_config_names_field():
     with pytest.raises(ValueError, match="LearnerConfig.hidden"):
         LearnerConfig(hidden=(64.5,))
     assert LearnerConfig(hidden=(32.0, 16.0)).hidden == (32, 16)
+
+
+def test_per_variable_clip_clips_each_leaf_on_its_own():
+    from mixreplay.agent.ddpg import clip_by_norm_per_variable
+
+    grads = {"kernel": jnp.full((2, 2), 3.0), "bias": jnp.array([0.1, 0.2])}  # norms 6, 0.22
+    out, _ = clip_by_norm_per_variable(0.5).update(grads, optax.EmptyState())
+    np.testing.assert_allclose(float(jnp.linalg.norm(out["kernel"])), 0.5, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(out["kernel"]), 0.5 / 6.0 * 3.0, rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(out["bias"]), np.asarray(grads["bias"]))
+    # in the learner: every leaf of the first Adam moment within (1 - b1) * clip
+    cfg = LearnerConfig(hidden=(8,), batch_size=3, grad_clip=0.5, grad_clip_mode="per_variable")
+    state = init_learner(jax.random.PRNGKey(0), OBS_DIM, cfg)
+    batch = _batch([-300.0, 100.0, -200.0], [True, True, True], [False, False, False])
+    new, metrics = update(state, batch, jax.random.PRNGKey(1))
+    norms = [float(jnp.linalg.norm(x)) for x in jax.tree.leaves(new.critic_opt_state[1][0].mu)]
+    assert max(norms) <= 0.1 * 0.5 * (1 + 1e-5)
+    assert sum(n > 0.1 * 0.5 * 0.999 for n in norms) >= 2  # several leaves were clipped
+    glob = update(init_learner(jax.random.PRNGKey(0), OBS_DIM, LearnerConfig(
+        hidden=(8,), batch_size=3, grad_clip=0.5)), batch, jax.random.PRNGKey(1))[0]
+    assert float(optax.tree.norm(glob.critic_opt_state[1][0].mu)) < float(
+        optax.tree.norm(new.critic_opt_state[1][0].mu))
+    with pytest.raises(ValueError, match="LearnerConfig.grad_clip_mode"):
+        LearnerConfig(grad_clip_mode="leafwise").validate()

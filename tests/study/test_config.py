@@ -18,6 +18,15 @@ def test_presets():
     quick = load_study_config("quick")
     assert len(quick.ratios) == 2 and quick.seeds == 2 and quick.episodes < 1000
     assert set(PRESETS) == {"paper", "default", "quick"}
+    # the paper's protocol (openai/maddpg): one update per 100 env steps, learning from
+    # batch x episode length in self-exploration, per-variable clip, sampled acting
+    assert (paper.update_schedule, paper.update_every_steps, paper.learning_starts) == (
+        "every_steps", 100, 1024 * 25)
+    assert paper.learner.grad_clip_mode == "per_variable" and paper.eval_policy == "sampled"
+    assert paper.checkpoint_every == paper.evaluation_interval() == 100
+    assert default.update_schedule == "per_episode" and default.learner.grad_clip_mode == "global"
+    per_seed = StudyConfig(seeds=3, first_seed=2, data_seeds="per-seed", data_seed=10)
+    assert per_seed.data_seed_list() == [12, 13, 14] and StudyConfig(seeds=3).data_seed_list() == [0]
 
 
 def test_precedence_and_round_trip(tmp_path):
@@ -47,6 +56,14 @@ def test_precedence_and_round_trip(tmp_path):
         ("[learner]\nlr = -1.0\n", r"s\.toml: learner\.lr: invalid value"),
         ("[learner]\nwidth = 3\n", r"s\.toml: learner\.width: unknown key"),
         ("seeds = [\n", r"s\.toml: not valid TOML"),
+        ("update_every_steps = 0\n", r"s\.toml: update_every_steps: must be at least 1"),
+        ("update_schedule = \"often\"\n", r"update_schedule: 'often' is not one of"),
+        ("learning_starts = 0\n", r"learning_starts: must be at least 1"),
+        ("eval_every = 30\n", r"eval_every: 30 does not divide checkpoint_every=100"),
+        ("eval_every = 0\n", r"eval_every: must be at least 1"),
+        ("data_seeds = \"each\"\n", r"data_seeds: 'each' is not one of"),
+        ("eval_policy = \"greedy\"\n", r"eval_policy: 'greedy' is not one of"),
+        ("[learner]\ngrad_clip_mode = \"leaf\"\n", r"learner\.grad_clip_mode: 'leaf' is not one"),
     ],
 )
 def test_bad_toml_is_refused_naming_the_key(tmp_path, text, message):
@@ -69,6 +86,8 @@ def _parse(argv):
         (["--seeds", "0"], "--seeds: must be at least 1"),
         (["--eval-layouts", "0"], "--eval-layouts: must be at least 1"),
         (["--address", "127.0.0.1:6379"], "--address: only meaningful with backend = 'ray'"),
+        (["--update-every-steps", "0"], "--update-every-steps: must be at least 1"),
+        (["--eval-every", "7"], "--eval-every: 7 does not divide checkpoint_every=100"),
     ],
 )
 def test_bad_command_line_writes_nothing(tmp_path, capsys, argv, message):

@@ -69,3 +69,17 @@ def test_summary_figures():
     assert res.mean_steps() == 5.0
     none = res._replace(success=jnp.zeros(8, bool))
     assert np.isnan(none.mean_steps())
+
+
+def test_sampled_policy_is_seeded_and_differs_from_the_deterministic_one():
+    params = init_learner(jax.random.PRNGKey(0), EP.obs_dim, LC).actor_params
+    seeds = eval_layout_seeds(40)
+    det = evaluate(params, seeds, EP, LC)
+    a = evaluate(params, seeds, EP, LC, policy="sampled")
+    b = evaluate(params, seeds, EP, LC, policy="sampled")
+    for x, y in zip(a, b, strict=True):  # seeded: the same numbers again
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    np.testing.assert_array_equal(a.layout_seed, det.layout_seed)  # the same layouts
+    assert not np.array_equal(np.asarray(a.episode_return), np.asarray(det.episode_return))
+    with pytest.raises(ValueError, match="policy"):
+        evaluate(params, seeds, EP, LC, policy="greedy")

@@ -89,3 +89,35 @@ def test_bootstrap_interval_and_errors(tmp_path):
     assert bootstrap_ci(np.array([5.0, 5.0])) == (5.0, 5.0, 5.0)
     with pytest.raises(ReportError, match="not a study run folder"):
         write_report(tmp_path)
+
+
+def test_convergence_is_interpolated_between_evaluations():
+    from mixreplay.study.report import interpolated_episodes_to_threshold
+
+    episodes = np.array([100.0, 200.0, 300.0])
+    curves = np.array([[10.0, 30.0, 60.0], [50.0, 60.0, 70.0], [0.0, 10.0, 20.0]])
+    got = interpolated_episodes_to_threshold(curves, episodes, 40.0, never=400.0)
+    # 200 + (40-30)/(60-30)*100; from (0, 0) to (100, 50); never reached
+    np.testing.assert_allclose(got, [200 + 100 / 3, 80.0, 400.0])
+
+
+def test_steps_of_a_checkpoint_without_success_count_as_the_episode_limit(tmp_path):
+    rng = np.random.default_rng(3)
+    curves = {p: np.clip(np.linspace(0, 60, 6) + rng.normal(0, 2, (3, 6)), 0, 100)
+              for p in (0.0, 1.0)}
+    for c in curves.values():
+        c[:, 0] = 0.0  # the first checkpoint solves nothing: no mean steps in the results
+    run = _fake_run(tmp_path, curves)
+    write_report(run)
+    table = (run / "report" / "table.md").read_text()
+    assert "n/a" not in table
+    import csv
+
+    with (run / "report" / "table.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    for row in rows:
+        assert np.isfinite(float(row["mean_steps_auc"]))
+    text = (run / "report" / "report.md").read_text()
+    assert "counts as the episode limit (25 steps)" in text
+    # the results hold no sampled metrics: the report says nothing about that policy
+    assert "sampled policy" not in text and not (run / "report" / "claims_sampled.json").exists()

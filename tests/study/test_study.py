@@ -199,3 +199,75 @@ def test_per_batch_and_online_cells(tiny, tmp_path):
     assert 0 < res["mixed_demo_fraction"] < 1
     assert [e["episode"] for e in res["evaluation"]] == [2, 4]
     assert (job.cell_dir / "result.json").exists()
+
+
+PAPER_LIKE = TINY.replace("episodes = 24", "episodes = 4").replace(
+    "updates_per_episode = 2", """update_schedule = "every_steps"
+update_every_steps = 10
+learning_starts = 50
+data_seeds = "per-seed"
+eval_every = 1
+eval_policy = "sampled"
+""").replace("[learner]", "[learner]\ngrad_clip_mode = \"per_variable\"")
+
+
+def test_paper_protocol_per_seed_data_both_policies_and_provenance(tmp_path):
+    """Per-seed data, the step schedule, evaluations between checkpoints, both policies
+    in results and report; a folder made by other code is reused only on request."""
+    toml = tmp_path / "paper.toml"
+    toml.write_text(PAPER_LIKE)
+    cfg = load_study_config("paper", toml)
+    assert (cfg.data_seeds, cfg.eval_every, cfg.ratios) == ("per-seed", 1, (0.0, 1.0))
+    run = run_study(cfg, tmp_path / "run", show_progress=False)
+    stages = {n: json.loads((run / "stages" / f"{n}.json").read_text())
+              for n in ("exploration-d0", "exploration-d1", "demos-d0", "demos-d1")}
+    assert stages["exploration-d0"]["digest"] != stages["exploration-d1"]["digest"]
+    assert stages["demos-d0"]["digest"] != stages["demos-d1"]["digest"]
+    assert stages["exploration-d0"]["settings"]["train"]["update_every_steps"] == 10
+    assert (run / "mixed" / "d1" / "p1.0000.safetensors").exists()
+    r0 = json.loads((run / "cells" / "p0.0000_s0" / "result.json").read_text())
+    r1 = json.loads((run / "cells" / "p0.0000_s1" / "result.json").read_text())
+    assert r0["fingerprint"]["exploration_digest"] == stages["exploration-d0"]["digest"]
+    assert r1["fingerprint"]["exploration_digest"] == stages["exploration-d1"]["digest"]
+    ev = r0["evaluation"]
+    assert [e["episode"] for e in ev] == [1, 2, 3, 4]
+    assert [e["checkpoint"] is None for e in ev] == [True, False, True, False]
+    assert all({"success_rate_sampled", "mean_steps_sampled"} <= set(e) for e in ev)
+    # K = 10 env steps per update: after episode 4, floor(steps / 10) updates in total
+    steps = sum(int(r) for r in _column(run / "cells" / "p0.0000_s0" / "training.csv", "steps"))
+    assert ev[-1]["updates"] == steps // 10
+    report = run / "report"
+    text = (report / "report.md").read_text()
+    assert "## Headline: sampled policy" in text and "## deterministic policy" in text
+    assert "**per-seed**" in text and "n/a" not in (report / "table.md").read_text()
+    assert (report / "claims_sampled.json").exists() and (report / "success_sampled.png").exists()
+    study = json.loads((run / "study.json").read_text())
+    prov = study["provenance"]
+    assert prov["source_files"]["study/train.py"] and prov["versions"]["jax"]
+    assert prov["machine"]["cpu_count"] >= 1 and prov["machine"]["cpu_model"]
+
+    # The folder as if made by other code: refused, naming what changed, nothing touched.
+    prov["source_files"]["study/train.py"] = "0" * 64
+    prov["source_digest"] = "old"
+    prov["versions"]["jax"] = "0.0.1"
+    from mixreplay.fileio import write_json
+
+    write_json(run / "study.json", study)
+    before = {p: p.stat().st_mtime_ns for p in run.rglob("*") if p.is_file()}
+    with pytest.raises(StudyError, match=r"changed study/train\.py.*jax 0\.0\.1 -> .*"
+                                         r"--reuse-changed"):
+        run_study(cfg, run, show_progress=False)
+    assert before == {p: p.stat().st_mtime_ns for p in run.rglob("*") if p.is_file()}
+    results = _results(run)
+    run_study(cfg, run, show_progress=False, make_report=False, reuse_changed=True)
+    assert _results(run) == results  # reused as asked
+    again = json.loads((run / "study.json").read_text())
+    assert again["provenance_history"][-1]["versions"]["jax"] == "0.0.1"
+    assert again["provenance"]["source_digest"] != "old"
+
+
+def _column(path: Path, name: str) -> list[str]:
+    import csv
+
+    with path.open() as f:
+        return [row[name] for row in csv.DictReader(f)]

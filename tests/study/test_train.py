@@ -193,3 +193,44 @@ def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
     with pytest.raises(FileExistsError, match="explore-a-v0"):
         run_explore(dataset_id="test/explore-a-v0", work_dir=tmp_path / "c", **kw)
     assert not (tmp_path / "c").exists()
+
+
+TC_STEPS = dataclasses.replace(TC, update_schedule="every_steps", update_every_steps=30,
+                               learning_starts=200)
+
+
+def test_every_steps_schedule_counts_env_steps_and_resumes_bit_identically(tmp_path):
+    """openai/maddpg's schedule: after the episode ending at env step t, floor(t / K)
+    update slots have passed; slots before learning_starts are skipped, not deferred."""
+    state = init_train(jax.random.PRNGKey(3), TC_STEPS, LC, EP0)
+    s1, log1 = train_episodes(state, CHUNK)
+    s2, log2 = train_episodes(s1, CHUNK)
+    steps = np.concatenate([log1.steps, log2.steps])
+    updates = np.concatenate([log1.updates, log2.updates])
+    t = np.cumsum(steps)
+    slots = np.diff(np.concatenate([[0], t // 30]))
+    np.testing.assert_array_equal(updates, np.where(t >= 200, slots, 0))
+    assert updates.max() >= 1 and (updates == 0).any()  # fractional per episode
+    assert int(s2.steps_since_update) == int(t[-1] % 30)
+    assert int(s2.updates) == int(updates.sum())
+    # the learner's metrics are NaN exactly where no update ran
+    logs = np.concatenate([log1.critic_loss, log2.critic_loss])
+    np.testing.assert_array_equal(np.isnan(logs), updates == 0)
+    # resumed from a saved state: the same run bit for bit
+    path = tmp_path / "state.msgpack"
+    save_train_state(path, s1)
+    resumed = load_train_state(path, init_train(jax.random.PRNGKey(0), TC_STEPS, LC, EP0))
+    r2, rlog2 = train_episodes(resumed, CHUNK)
+    assert _leaves_equal(r2, s2) and _leaves_equal(rlog2, log2)
+
+
+def test_every_steps_in_fixed_mode_and_bad_values_refused():
+    own, demo = _fixed_buffer(source=0), _fixed_buffer(source=SOURCE_DEMO, seed=1)
+    tc = dataclasses.replace(TC_FIXED, update_schedule="every_steps", update_every_steps=40)
+    new, log = train_episodes(init_train(jax.random.PRNGKey(0), tc, LC, EP0, own, demo, 0.5), 6)
+    t = np.cumsum(log.steps)
+    np.testing.assert_array_equal(log.updates, np.diff(np.concatenate([[0], t // 40])))
+    for field, value in (("update_every_steps", 0), ("update_schedule", "per_step")):
+        with pytest.raises(ValueError, match=f"TrainConfig.{field}"):
+            init_train(jax.random.PRNGKey(0), dataclasses.replace(tc, **{field: value}), LC, EP0,
+                       own, demo)
