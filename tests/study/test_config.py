@@ -26,7 +26,8 @@ def test_presets():
     assert paper.checkpoint_every == paper.evaluation_interval() == 100
     assert default.update_schedule == "per_episode" and default.learner.grad_clip_mode == "global"
     per_seed = StudyConfig(seeds=3, first_seed=2, data_seeds="per-seed", data_seed=10)
-    assert per_seed.data_seed_list() == [12, 13, 14] and StudyConfig(seeds=3).data_seed_list() == [0]
+    assert per_seed.data_seed_list() == [12, 13, 14]
+    assert StudyConfig(seeds=3).data_seed_list() == [0]
 
 
 def test_precedence_and_round_trip(tmp_path):
