@@ -504,7 +504,8 @@ def plot_metric(data: dict[str, Any], metric: str, path: Path) -> Path:
         ax.set_ylim(-2, 102)
     ax.grid(alpha=0.3)
     ax.legend(title="demonstration ratio", fontsize=8)
-    ax.set_title(f"{label}: mean over seeds, 95% bootstrap band", fontsize=10)
+    policy = f" ({data['policy']} policy)" if "policy" in data else ""
+    ax.set_title(f"{label}{policy}: mean over seeds, 95% bootstrap band", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp.png")
