@@ -1,7 +1,10 @@
-"""Test-wide settings: one XLA thread, a persistent compile cache, headless SDL."""
+"""Test-wide settings: one XLA thread, a persistent compile cache, headless SDL; the
+`require` fixture (skip on a user's machine, fail in CI: see `_require.py`)."""
 
 import os
 from pathlib import Path
+
+import pytest
 
 os.environ.setdefault(
     "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -16,3 +19,11 @@ os.environ.setdefault(
 )
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture
+def require():
+    """`_require.require` as a fixture: skip on a user's machine, fail in CI (see _require)."""
+    from _require import require as _require
+
+    return _require

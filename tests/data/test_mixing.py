@@ -129,3 +129,74 @@ def test_per_batch_samplers_count_sources(p):
                                   np.asarray(batch.source) == SOURCE_DEMO)
     exact = sample_two_sources(jax.random.PRNGKey(9), own, demo, p, 1000, "exact")
     assert int(np.sum(np.asarray(exact.source) == SOURCE_DEMO)) == round(p * 1000)
+
+
+def _nested(orders: list[np.ndarray]) -> bool:
+    """Each sequence is a prefix of the next."""
+    return all(np.array_equal(a, b[: len(a)]) for a, b in zip(orders[:-1], orders[1:],
+                                                                strict=True))
+
+
+def test_source_indices_nest_across_ratios():
+    """One key: a lower p's demonstrations are a prefix of a higher p's (in slot order), and
+    a higher p's self-exploration transitions a prefix of a lower p's."""
+    ps = [0.1, 0.25, 0.5, 0.75, 0.9]
+    mixed = [mix_buffers(jax.random.PRNGKey(12), DEMOS, SELF, p, 2000) for p in ps]
+    demo = [m.slot_index[m.slot_source == SOURCE_DEMO] for m in mixed]
+    own = [m.slot_index[m.slot_source == SOURCE_SELF] for m in mixed]
+    assert [len(d) for d in demo] == sorted(len(d) for d in demo) and len(demo[0]) > 100
+    assert _nested(demo) and _nested(own[::-1])
+    assert not _nested(own)  # a real ordering, not all equal
+
+
+def test_study_mixing_stage_nests_its_saved_buffers(tmp_path):
+    """The study draws every ratio's buffer with one key: the saved slot maps nest."""
+    from mixreplay.study.config import StudyConfig
+    from mixreplay.study.run_folder import DatasetRef, mixed_path
+    from mixreplay.study.stages import SourceDataset, stage_mixing
+
+    cfg = StudyConfig(ratios=(0.0, 0.25, 0.5, 0.75, 1.0), buffer_size=2000)
+    demos = SourceDataset(DatasetRef("d", None, transitions_digest(DEMOS)), DEMOS)
+    own = SourceDataset(DatasetRef("s", None, transitions_digest(SELF)), SELF)
+    stage_mixing(cfg, tmp_path, demos, own)
+    maps = [load_mixed(mixed_path(tmp_path, p), DEMOS, SELF) for p in cfg.ratios]
+    assert maps[0].demo_fraction == 0.0 and maps[-1].demo_fraction == 1.0
+    slots = [m.slot_source == SOURCE_DEMO for m in maps]
+    for lo, hi in zip(slots[:-1], slots[1:], strict=True):
+        assert np.all(hi[lo])
+    assert _nested([m.slot_index[m.slot_source == SOURCE_DEMO] for m in maps])
+    assert _nested([m.slot_index[m.slot_source == SOURCE_SELF] for m in maps][::-1])
+
+
+@pytest.mark.parametrize("p", [0.1, 0.3, 0.5, 0.7])
+def test_mixed_buffer_demo_fraction_within_binomial_bounds(p):
+    """The realised buffer, not just the draw: slot flags, transition flags and contents."""
+    n = 3000
+    fractions = []
+    for k in range(3):
+        mixed = mix_buffers(jax.random.PRNGKey(20 + k), DEMOS, SELF, p, n)
+        count = int(np.sum(mixed.slot_source == SOURCE_DEMO))
+        assert mixed.demo_fraction == count / n
+        assert _binomial_ok(count, n, p, z=4.0), (p, count)
+        np.testing.assert_array_equal(mixed.transitions.source, mixed.slot_source)
+        np.testing.assert_array_equal(mixed.transitions.obs[:, 0] >= 1e6,
+                                      mixed.slot_source == SOURCE_DEMO)
+        fractions.append(mixed.demo_fraction)
+    assert len(set(fractions)) > 1  # different keys, different draws
+
+
+@pytest.mark.parametrize(("p", "batch", "want"), [
+    (0.3, 16, 5), (0.3, 11, 3), (1 / 3, 16, 5), (0.55, 7, 4), (0.05, 9, 0), (0.95, 9, 9),
+    (0.01, 1024, 10), (0.999, 1024, 1023),
+])
+def test_exact_batch_mixing_rounds_p_times_batch(p, batch, want):
+    """'exact' takes round(p x batch) demonstrations: nearest, neither floor nor ceil."""
+    from mixreplay.data.replay import buffer_from_transitions, sample_two_sources
+
+    assert want == int(np.floor(p * batch + 0.5))
+    own, demo = buffer_from_transitions(SELF), buffer_from_transitions(DEMOS)
+    for key in range(2):
+        b = sample_two_sources(jax.random.PRNGKey(key), own, demo, p, batch, "exact")
+        is_demo = np.asarray(b.source) == SOURCE_DEMO
+        assert int(is_demo.sum()) == want
+        np.testing.assert_array_equal(np.asarray(b.obs)[:, 0] >= 1e6, is_demo)

@@ -2,7 +2,8 @@
 
 One session holds LEFT and is killed with SIGKILL mid-episode: every finished episode
 must load. A second session holds UP, appends, continues the layout sequence and quits
-with Esc, printing where the data went. `make test` installs xvfb and xdotool.
+with Esc, printing where the data went. `make test` installs xvfb and xdotool; without
+them the test skips on a user's machine and fails in CI (`_require`).
 """
 
 from __future__ import annotations
@@ -18,12 +19,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _require import require
 
 from mixreplay.data.datasets import dataset_path, load_transitions
 
-pytestmark = pytest.mark.skipif(
-    shutil.which("Xvfb") is None or shutil.which("xdotool") is None,
-    reason="needs the Xvfb and xdotool binaries (`make system-deps` installs them)",
+require(
+    shutil.which("Xvfb") is not None and shutil.which("xdotool") is not None,
+    "needs the Xvfb and xdotool binaries (`make system-deps` installs them)",
 )
 ID = "mixreplay/human-xena-v0"
 

@@ -20,8 +20,9 @@ import time
 from pathlib import Path
 
 import pytest
+from _require import require_import
 
-ray = pytest.importorskip("ray")
+ray = require_import("ray", "needs Ray: pip install -e '.[ray]' (make does it)")
 
 from mixreplay.study import runner  # noqa: E402
 from mixreplay.study.config import load_study_config  # noqa: E402

@@ -199,3 +199,84 @@ def test_per_batch_and_online_cells(tiny, tmp_path):
     assert 0 < res["mixed_demo_fraction"] < 1
     assert [e["episode"] for e in res["evaluation"]] == [2, 4]
     assert (job.cell_dir / "result.json").exists()
+
+
+def test_metrics_recomputed_from_saved_per_layout_outcomes(tiny):
+    """result.json's metrics from the chunks' per-layout outcomes and the stored layouts,
+    and the last checkpoint's outcomes replayed in the Gymnasium env, step by step."""
+    import jax
+    import numpy as np
+
+    from mixreplay.agent.checkpoint import load_checkpoint
+    from mixreplay.agent.ddpg import actor_logits, init_learner
+    from mixreplay.env.gym_env import ObstacleNavEnv
+
+    run, cfg = tiny.run, tiny.cfg
+    layouts = json.loads((run / "stages" / "eval_layouts.json").read_text())
+    seeds = layouts["seeds"]
+    env = ObstacleNavEnv()
+    for i, s in enumerate(seeds):  # the stored oracle verdicts are the oracle's
+        _, info = env.reset(options={"layout_seed": s})
+        assert info["solvable"] == layouts["solvable"][i]
+        assert info["min_steps"] == layouts["min_steps"][i]
+    solvable = [i for i, ok in enumerate(layouts["solvable"]) if ok]
+    learner = init_learner(jax.random.PRNGKey(0), env.params.obs_dim, cfg.learner_config())
+    template = {"actor": learner.actor_params, "critic": learner.critic_params}
+    for cell in sorted((run / "cells").iterdir()):
+        result = json.loads((cell / "result.json").read_text())
+        for e in result["evaluation"]:
+            chunk = json.loads((cell / "chunks" / f"ep{e['episode']:06d}.json").read_text())
+            ok, steps = chunk["eval_layouts"]["success"], chunk["eval_layouts"]["steps"]
+            assert len(ok) == len(steps) == len(seeds)
+            won = [i for i in range(len(seeds)) if ok[i]]
+            assert e["success_rate"] == pytest.approx(100 * len(won) / len(seeds))
+            assert e["successes"] == len(won) and e["solvable_layouts"] == len(solvable)
+            if solvable:
+                assert e["success_rate_solvable"] == pytest.approx(
+                    100 * sum(ok[i] for i in solvable) / len(solvable))
+            ratio = [steps[i] / layouts["min_steps"][i] for i in won
+                     if layouts["min_steps"][i] > 0]
+            if won:
+                assert e["mean_steps"] == pytest.approx(sum(steps[i] for i in won) / len(won))
+                assert e["steps_over_min"] == pytest.approx(sum(ratio) / len(ratio))
+            else:
+                assert e["mean_steps"] is None and e["steps_over_min"] is None
+            for i in range(len(seeds)):
+                assert steps[i] == env.params.max_steps or ok[i]  # an unsolved one runs out
+        # the last checkpoint, replayed one layout at a time in the Gymnasium env
+        last = result["evaluation"][-1]
+        params, _ = load_checkpoint(cell / last["checkpoint"], template)
+        logits = jax.jit(lambda o, params=params: actor_logits(cfg.learner_config(),
+                                                               params["actor"], o))
+        chunk = json.loads((cell / "chunks" / f"ep{last['episode']:06d}.json").read_text())
+        for i, s in enumerate(seeds):
+            obs, _ = env.reset(options={"layout_seed": s})
+            n, solved, truncated = 0, False, False
+            while not (solved or truncated):
+                z = np.asarray(logits(obs), np.float64)
+                action = np.exp(z - z.max()) / np.exp(z - z.max()).sum()
+                obs, _, solved, truncated, _ = env.step(action)
+                n += 1
+            assert (solved, n) == (chunk["eval_layouts"]["success"][i],
+                                   chunk["eval_layouts"]["steps"][i]), (cell.name, s)
+
+
+def test_demonstration_layouts_are_never_evaluation_layouts(tiny):
+    import numpy as np
+
+    from mixreplay.data.datasets import load_transitions
+    from mixreplay.demos.common import layout_seeds
+    from mixreplay.env.core import MAX_LAYOUT_SEED
+    from mixreplay.study.evaluate import eval_layout_seeds
+
+    run = tiny.run
+    demos = json.loads((run / "stages" / "demos.json").read_text())
+    evals = set(json.loads((run / "stages" / "eval_layouts.json").read_text())["seeds"])
+    _, meta = load_transitions(demos["dataset_id"], data_dir=demos["data_dir"])
+    used = {ep["layout_seed"] for ep in meta["episodes"]}
+    assert len(used) == len(meta["episodes"]) > 1 and not used & evals
+    # and by construction: every demonstration sequence lies in [0, MAX_LAYOUT_SEED), every
+    # evaluation seed below 0
+    many = np.concatenate([layout_seeds(s, 0, 20_000) for s in (0, 1, 2**40, -5)])
+    assert many.min() >= 0 and many.max() < MAX_LAYOUT_SEED
+    assert eval_layout_seeds(10_000).max() < 0

@@ -1,0 +1,279 @@
+"""The report's statistics as numbers: every p-value, interval and summary against scipy or
+a hand calculation on small fixed arrays, and every verdict path of the claims.
+
+The claim functions take the in-memory form `collect` returns ({config, episodes,
+by_p}), so each case here is a few numbers written out, not a run folder.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from mixreplay.study import report
+from mixreplay.study.report import (
+    ALPHA,
+    FINAL_WINDOW,
+    N_RESAMPLES,
+    SIMILAR_MARGIN,
+    bootstrap_ci,
+    claim_faster_convergence,
+    claim_fewer_steps,
+    claim_half_most_volatile,
+    claim_similar_success,
+    summary_table,
+)
+
+# Some cases give one group identical values on purpose (scipy then warns about precision).
+pytestmark = pytest.mark.filterwarnings("ignore:Precision loss occurred:RuntimeWarning")
+
+EPISODES = np.array([100.0, 200.0, 300.0, 400.0, 500.0, 600.0])
+CFG = {"checkpoint_every": 100, "success_fraction": 0.8}
+
+
+def _data(success: dict[float, list[list[float]]], steps: dict[float, list[list[float]]]
+          | None = None, episodes: np.ndarray = EPISODES) -> dict:
+    """`collect`'s form from success curves (and optionally mean-steps curves) per p."""
+    by_p = {}
+    for p, s in sorted(success.items()):
+        s = np.asarray(s, float)
+        st = np.asarray(steps[p], float) if steps else np.full_like(s, 20.0)
+        by_p[p] = {"seeds": list(range(len(s))), "success_rate": s, "mean_steps": st,
+                   "success_rate_solvable": s, "steps_over_min": st / 10}
+    return {"config": CFG, "episodes": np.asarray(episodes, float), "by_p": by_p}
+
+
+def _flat(final: list[float], n: int = len(EPISODES)) -> list[list[float]]:
+    """Constant curves, one per seed, whose final value is each entry of `final`."""
+    return [[v] * n for v in final]
+
+
+# --------------------------------------------------------------------- summaries by hand
+
+
+def test_final_auc_volatility_by_hand():
+    a = np.array([[0.0, 50.0, 0.0, 50.0, 10.0, 14.0],
+                  [10.0, 20.0, 30.0, 40.0, np.nan, 60.0]])
+    # final: mean of the last FINAL_WINDOW = 3 checkpoints, NaN ignored
+    assert FINAL_WINDOW == 3
+    np.testing.assert_allclose(report._final(a), [(50 + 10 + 14) / 3, (40 + 60) / 2])
+    # AUC: trapezoid over checkpoints / episode span (the curve's mean height)
+    row = a[:1]
+    trapezoid = 100 * ((0 + 50) + (50 + 0) + (0 + 50) + (50 + 10) + (10 + 14)) / 2
+    np.testing.assert_allclose(report._auc(row, EPISODES), [trapezoid / 500])
+    assert np.isnan(report._auc(a, EPISODES)[1])  # a gap leaves the AUC undefined
+    np.testing.assert_allclose(report._auc(a[:, :1], EPISODES[:1]), [0.0, 10.0])
+    # volatility: mean |change| over the second half (checkpoints 3..5): |10-50|, |14-10|
+    np.testing.assert_allclose(report._volatility(a[:1]), [(40 + 4) / 2])
+    # odd length 5: the second half starts at index 2 -> 0, 50, 10: |50|, |40|
+    np.testing.assert_allclose(report._volatility(a[:1, :5]), [(50 + 40) / 2])
+    assert np.isnan(report._volatility(a[:, :2])).all()  # one checkpoint in the half
+    # a NaN step is left out of the mean, not the whole seed
+    np.testing.assert_allclose(report._volatility(a[1:]), [np.nan], equal_nan=True)
+    b = np.array([[0.0, 0.0, 0.0, 5.0, np.nan, 6.0, 10.0, 10.0]])
+    np.testing.assert_allclose(report._volatility(b), [(0 + 4) / 2])  # |6-10|, |10-10|
+
+
+def test_episodes_to_threshold_by_hand():
+    curves = np.array([[0.0, 10.0, 39.9, 40.0, 10.0, 60.0],
+                       [50.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+                       [0.0, 0.0, 0.0, 0.0, 0.0, 39.0]])
+    got = report._episodes_to_threshold(curves, EPISODES, 40.0, never=700.0)
+    np.testing.assert_array_equal(got, [400.0, 100.0, 700.0])  # first hit, >=, never
+
+
+def test_bootstrap_interval_equals_scipy():
+    x = np.array([3.0, 7.0, 1.0, 12.0, 5.0, np.nan])
+    got = bootstrap_ci(x, seed=4)
+    want = stats.bootstrap((x[:5],), np.mean, confidence_level=0.95, n_resamples=N_RESAMPLES,
+                           method="percentile", rng=np.random.default_rng(4))
+    assert got == (pytest.approx(28 / 5), want.confidence_interval.low,
+                   want.confidence_interval.high)
+    assert got[1] < 28 / 5 < got[2]
+    # one value: no interval; none: nothing
+    assert bootstrap_ci(np.array([2.0, np.nan]))[0] == 2.0
+    assert np.isnan(bootstrap_ci(np.array([2.0]))[1:]).all()
+    assert np.isnan(bootstrap_ci(np.array([np.nan]))).all()
+
+
+def test_summary_table_rows_are_the_hand_values():
+    s = [[0.0, 10.0, 20.0, 30.0, 40.0, 50.0], [0.0, 20.0, 40.0, 60.0, 80.0, 100.0]]
+    row = summary_table(_data({0.0: s}))[0]
+    assert row["seeds"] == 2
+    assert row["success_rate_final"] == pytest.approx(((30 + 40 + 50) / 3 + 80) / 2)
+    assert row["success_rate_auc"] == pytest.approx((25 + 50) / 2)
+    assert row["volatility"] == pytest.approx((10 + 20) / 2)
+    assert row["mean_steps_final"] == pytest.approx(20.0)
+    finals = np.array([40.0, 80.0])
+    want = stats.bootstrap((finals,), np.mean, n_resamples=N_RESAMPLES, method="percentile",
+                           rng=np.random.default_rng(0)).confidence_interval
+    assert (row["success_rate_final_lo"], row["success_rate_final_hi"]) == (want.low, want.high)
+
+
+# --------------------------------------------------------------------- the tests' p-values
+
+
+A = np.array([51.0, 55.0, 60.0, 49.0, 58.0])
+B = np.array([62.0, 40.0, 75.0, 57.0, 66.0, 80.0, 52.0])  # another size and spread
+
+
+@pytest.mark.parametrize("alternative", ["less", "greater", "two-sided"])
+def test_welch_equals_scipy_and_is_not_student(alternative):
+    got = report._welch(A, B, alternative)
+    assert got == stats.ttest_ind(A, B, equal_var=False, alternative=alternative).pvalue
+    student = stats.ttest_ind(A, B, equal_var=True, alternative=alternative).pvalue
+    assert abs(got - student) > 1e-3
+    # and by hand: Welch's t and Welch-Satterthwaite degrees of freedom
+    va, vb = A.var(ddof=1) / A.size, B.var(ddof=1) / B.size
+    t = (A.mean() - B.mean()) / math.sqrt(va + vb)
+    df = (va + vb) ** 2 / (va**2 / (A.size - 1) + vb**2 / (B.size - 1))
+    cdf = stats.t.cdf(t, df)
+    hand = {"less": cdf, "greater": 1 - cdf, "two-sided": 2 * min(cdf, 1 - cdf)}[alternative]
+    assert got == pytest.approx(hand, rel=1e-9)
+
+
+def test_welch_degenerate_cases():
+    assert math.isnan(report._welch(np.array([1.0]), B, "less"))  # one finite value
+    assert math.isnan(report._welch(np.array([1.0, np.nan]), B, "less"))
+    assert report._welch(np.array([3.0, 3.0]), np.array([3.0, 3.0]), "less") == 1.0
+
+
+def test_claim1_tost_equals_two_scipy_one_sided_tests_and_takes_the_larger():
+    a = [50.0, 52.0, 48.0, 51.0, 49.0]  # p = 0
+    b = [57.0, 62.0, 55.0, 60.0, 56.0]  # p = 1: 8 points higher, close to the margin
+    rec = claim_similar_success(_data({0.0: _flat(a), 1.0: _flat(b)}))
+    a, b = np.array(a), np.array(b)
+    lower = stats.ttest_ind(b + SIMILAR_MARGIN, a, equal_var=False, alternative="greater").pvalue
+    upper = stats.ttest_ind(b - SIMILAR_MARGIN, a, equal_var=False, alternative="less").pvalue
+    # the lower bound is rejected, the upper one is not: TOST p is the larger, not shown similar
+    assert lower < ALPHA < upper
+    assert rec.numbers["p_value"] == upper
+    assert rec.numbers["difference"] == pytest.approx(8.0)
+    assert rec.numbers["welch_difference_p_value"] == stats.ttest_ind(
+        a, b, equal_var=False).pvalue
+    assert not rec.holds and rec.verdict.startswith("direction agrees, not significant")
+    # the mirror image: only the upper bound rejected
+    mirror = claim_similar_success(_data({0.0: _flat(list(b)), 1.0: _flat(list(a))}))
+    assert mirror.numbers["p_value"] == pytest.approx(upper)
+    assert not mirror.holds
+
+
+def test_claim1_holds_when_both_sides_reject_and_not_beyond_the_margin():
+    a = [50.0, 51.0, 49.0, 50.5, 49.5]
+    near = claim_similar_success(_data({0.0: _flat(a), 1.0: _flat([v + 1 for v in a])}))
+    assert near.holds and near.verdict == "holds" and near.numbers["p_value"] < ALPHA
+    far = claim_similar_success(_data({0.0: _flat(a), 1.0: _flat([v + 12 for v in a])}))
+    assert not far.holds and far.verdict == "does not hold"
+
+
+def test_claim3_significant_not_significant_wrong_direction_few_seeds():
+    s = _flat([50.0] * 4)
+    steps0 = [[30.0] * 6, [32.0] * 6, [29.0] * 6, [31.0] * 6]
+
+    def claim3(steps1, steps0=steps0, seeds=4):
+        return claim_fewer_steps(_data({0.0: s[:seeds], 1.0: s[:seeds]},
+                                       {0.0: steps0[:seeds], 1.0: steps1[:seeds]}))
+
+    clear = claim3([[20.0] * 6, [21.0] * 6, [19.0] * 6, [22.0] * 6])
+    want = stats.ttest_ind([20.0, 21, 19, 22], [30.0, 32, 29, 31], equal_var=False,
+                           alternative="less").pvalue
+    assert clear.holds and clear.numbers["p_value"] == want
+    # fewer steps on average, but within the noise: the direction alone does not count
+    noisy = claim3([[35.0] * 6, [15.0] * 6, [40.0] * 6, [18.0] * 6])
+    assert noisy.numbers["final_steps_p1"] < noisy.numbers["final_steps_p0"]
+    assert ALPHA < noisy.numbers["p_value"] < 1
+    assert not noisy.holds
+    assert noisy.verdict == (f"direction agrees, not significant "
+                             f"(p = {noisy.numbers['p_value']:.3f} >= {ALPHA})")
+    wrong = claim3([[40.0] * 6] * 4)
+    assert not wrong.holds and wrong.verdict == "does not hold"
+    one_seed = claim3([[20.0] * 6], seeds=1)
+    assert math.isnan(one_seed.numbers["p_value"]) and not one_seed.holds
+    assert one_seed.verdict == "direction agrees, not testable (too few seeds)"
+    none_solved = claim3([[np.nan] * 6] * 4)
+    assert not none_solved.holds and none_solved.verdict == "not testable"
+
+
+def test_claim2_mann_whitney_equals_scipy():
+    # p=1 reaches 80% of the lower final success (40 -> 32) earlier on most seeds
+    p0 = [[0, 10, 20, 33, 40, 40], [0, 0, 35, 40, 40, 40], [0, 0, 0, 20, 40, 40],
+          [0, 0, 0, 0, 40, 40]]
+    p1 = [[35, 40, 40, 40, 40, 40], [0, 33, 40, 40, 40, 40], [0, 0, 40, 40, 40, 40],
+          [0, 0, 0, 0, 0, 0]]
+    rec = claim_faster_convergence(_data({0.0: p0, 1.0: p1}))
+    e0, e1 = [400.0, 300.0, 500.0, 500.0], [100.0, 200.0, 300.0, 700.0]
+    level = min(np.mean([40, 40, 40, 40]), np.mean([40, 40, 40, 0]))
+    assert rec.numbers["threshold"] == pytest.approx(0.8 * level)
+    assert rec.numbers["episodes_p0"] == e0 and rec.numbers["episodes_p1"] == e1
+    want = stats.mannwhitneyu(e1, e0, alternative="less").pvalue
+    assert rec.numbers["p_value"] == want
+    assert want > ALPHA and not rec.holds  # faster on average, not significant with 4 seeds
+    assert rec.verdict.startswith("direction agrees, not significant")
+    assert rec.numbers["success_auc_p1"] == pytest.approx(np.mean(report._auc(
+        np.asarray(p1, float), EPISODES)))
+    # 8 seeds, all faster: significant
+    fast = claim_faster_convergence(_data({0.0: [[0, 0, 0, 0, 40, 40]] * 8,
+                                           1.0: [[0, 40, 40, 40, 40, 40]] * 8}))
+    assert fast.holds and fast.numbers["p_value"] == 1.0 * stats.mannwhitneyu(
+        [200.0] * 8, [500.0] * 8, alternative="less").pvalue
+    slower = claim_faster_convergence(_data({0.0: [[0, 40, 40, 40, 40, 40]] * 3,
+                                             1.0: [[0, 0, 0, 40, 40, 40]] * 3}))
+    assert not slower.holds and slower.verdict == "does not hold"
+    no_learning = claim_faster_convergence(_data({0.0: _flat([0.0] * 3),
+                                                  1.0: _flat([30.0] * 3)}))
+    assert not no_learning.holds and no_learning.verdict.startswith("not testable")
+    one = claim_faster_convergence(_data({0.0: [[0, 0, 0, 0, 40, 40]],
+                                          1.0: [[0, 40, 40, 40, 40, 40]]}))
+    assert one.verdict == "direction agrees, not testable (too few seeds)"
+
+
+def _volatile_case(half_noise: float, seeds: int = 5, spread: float = 0.2):
+    """p=0.5 jumps by half_noise x (1 + spread x seed) in the second half; p=0, p=1 are calm."""
+    rise = [0.0, 20.0, 40.0]
+    jump = [20.0 + half_noise * (1 + spread * k) for k in range(seeds)]
+    curves = {
+        0.0: [rise + [60.0, 61.0 + 0.5 * k, 60.0] for k in range(seeds)],
+        1.0: [rise + [62.0, 63.0 + 0.5 * k, 62.0] for k in range(seeds)],
+        0.5: [[0.0, 10.0, 20.0, j, 20.0, j] for j in jump],
+    }
+    steps = {0.0: [[25.0] * 6] * seeds, 0.5: [[30.0] * 6] * seeds, 1.0: [[20.0] * 6] * seeds}
+    return _data(curves, steps)
+
+
+def test_claim4_p_values_equal_scipy_and_the_largest_decides():
+    data = _volatile_case(30.0)
+    rec = claim_half_most_volatile(data)
+    vol = {p: report._volatility(d["success_rate"]) for p, d in data["by_p"].items()}
+    auc = {p: report._auc(d["success_rate"], EPISODES) for p, d in data["by_p"].items()}
+    np.testing.assert_allclose(vol[0.0], 1 + 0.5 * np.arange(5))  # |61-60|, |60-61|, ...
+    welch = lambda a, b: stats.ttest_ind(a, b, equal_var=False, alternative="less").pvalue  # noqa: E731
+    want = {"volatility_vs_p0": welch(vol[0.0], vol[0.5]),
+            "volatility_vs_p1": welch(vol[1.0], vol[0.5]),
+            "success_auc_vs_p0": welch(auc[0.5], auc[0.0]),
+            "success_auc_vs_p1": welch(auc[0.5], auc[1.0])}
+    assert rec.numbers["p_values"] == pytest.approx(want, rel=1e-12)
+    assert rec.holds and rec.verdict == "holds"
+    assert rec.numbers["volatility"]["0.5"] == pytest.approx(np.mean(vol[0.5]))
+    # volatile and worst in direction, AUC significant, volatility not: the largest decides
+    few = claim_half_most_volatile(_volatile_case(5.0, seeds=3, spread=5.0))
+    largest = max(few.numbers["p_values"].values())
+    assert min(few.numbers["p_values"].values()) < ALPHA < largest
+    assert not few.holds and few.verdict.startswith("direction agrees, not significant")
+    calm = claim_half_most_volatile(_volatile_case(0.0))
+    assert not calm.holds and calm.verdict == "does not hold"  # not the most volatile
+    one = claim_half_most_volatile(_volatile_case(30.0, seeds=1))
+    assert one.verdict == "direction agrees, not testable (too few seeds)"
+
+
+def test_claim4_volatility_is_read_from_the_second_half():
+    # p=0.5 swings wildly while learning (first half), then is calm; p=0 the reverse
+    calm_late = [[0.0, 90.0, 0.0, 20.0, 20.0, 20.0]] * 3
+    late_swing = [[0.0, 0.0, 0.0, 60.0, 20.0, 60.0]] * 3
+    data = _data({0.0: late_swing, 0.5: calm_late, 1.0: _flat([70.0] * 3)},
+                 {0.0: [[25.0] * 6] * 3, 0.5: [[30.0] * 6] * 3, 1.0: [[20.0] * 6] * 3})
+    rec = claim_half_most_volatile(data)
+    assert rec.numbers["volatility"] == {"0.0": 40.0, "0.5": 0.0, "1.0": 0.0}
+    assert not rec.holds and "most volatile p=0.0" in rec.detail
