@@ -9,7 +9,7 @@ export OPENBLAS_NUM_THREADS ?= 1
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0.5
 
-.PHONY: test reproduce bench lint system-deps
+.PHONY: test reproduce bench lint system-deps mutation
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -45,3 +45,19 @@ bench: $(STAMP)
 	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/study_wallclock.py
 	$(PY) benchmarks/demos_throughput.py
+
+# Mutation testing (slow; not part of `make test`): mutmut 3, configured in pyproject
+# [tool.mutmut]. MUTANTS narrows the run (mutmut name globs); the default covers the
+# verdict-deciding code: the report's statistics and claims, the mixing, the metrics,
+# and ddpg's targets and losses. Scores per module: see the README.
+MUTANTS ?= mixreplay.study.metrics.* mixreplay.data.mixing.x_mix_indices_* \
+  mixreplay.data.mixing.x_mix_buffers_* mixreplay.data.mixing.x__gather_* \
+  mixreplay.agent.ddpg.x_td_target_* mixreplay.agent.ddpg.x_polyak_* \
+  mixreplay.agent.ddpg.x_update_* \
+  $(foreach f,bootstrap_ci _final _auc _volatility _welch _verdict _episodes_to_threshold \
+    _nanmean _finite_mean summary_table claim_similar_success claim_faster_convergence \
+    claim_fewer_steps claim_half_most_volatile check_claims collect,mixreplay.study.report.x_$(f)_*)
+mutation: $(STAMP)
+	$(PY) -m pip install -q -e ".[mutation]"
+	$(VENV)/bin/mutmut run --max-children 2 $(foreach m,$(MUTANTS),"$(m)")
+	$(PY) tools/mutation_scores.py

@@ -29,23 +29,25 @@ from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
 from mixreplay.env.core import EnvParams
 
 P = EnvParams()
-RNG = np.random.default_rng(0)
 
 
 def fake_transitions(n_eps: int = 6, steps: int = 7, *, tail: int = 3, source=SOURCE_SELF,
-                     obs_dim: int = P.obs_dim) -> Transition:
-    """Contiguous episodes (next_obs[i] == obs[i+1] inside one) plus an unfinished tail."""
+                     obs_dim: int = P.obs_dim, seed: int = 0) -> Transition:
+    """Contiguous episodes (next_obs[i] == obs[i+1] inside one) plus an unfinished tail.
+
+    The data depend on the arguments only (not on which test ran first)."""
+    rng = np.random.default_rng(seed)
     parts = []
     for e in range(n_eps + 1):
         t = steps if e < n_eps else tail
-        o = RNG.normal(size=(t + 1, obs_dim)).astype(np.float32)
+        o = rng.normal(size=(t + 1, obs_dim)).astype(np.float32)
         term = np.zeros(t, bool)
         trunc = np.zeros(t, bool)
         if e < n_eps:
             (term if e % 2 else trunc)[-1] = True
         parts.append(Transition(
-            obs=o[:-1], action=RNG.uniform(size=(t, 5)).astype(np.float32),
-            reward=-RNG.uniform(size=t).astype(np.float32), next_obs=o[1:],
+            obs=o[:-1], action=rng.uniform(size=(t, 5)).astype(np.float32),
+            reward=-rng.uniform(size=t).astype(np.float32), next_obs=o[1:],
             terminated=term, truncated=trunc, source=np.full(t, source, np.int8),
         ))
     return Transition.concatenate(parts)
@@ -101,7 +103,8 @@ def test_demo_sources_get_the_demo_flag_and_bad_source_is_refused(tmp_path):
 
 
 def test_mixed_keeps_per_step_source_even_when_shuffled(tmp_path):
-    tr = Transition.concatenate([fake_transitions(3, source=SOURCE_DEMO), fake_transitions(3)])
+    tr = Transition.concatenate([fake_transitions(3, source=SOURCE_DEMO),
+                                 fake_transitions(3, seed=1)])
     shuffled = tr.take(np.random.default_rng(1).permutation(tr.size))
     write_transitions("mixreplay/mixed-v0", shuffled, source="mixed", data_dir=tmp_path)
     back, _ = load_transitions("mixreplay/mixed-v0", data_dir=tmp_path)

@@ -25,10 +25,14 @@ def episodes():
 
 def test_quality_on_500_fixed_layouts(episodes):
     q = quality(episodes, P.max_steps)
-    assert q["layouts"] == 500 and q["fitting"] > 350
-    assert q["success_rate"] >= 0.95, q
-    assert q["step_ratio"] <= 1.3, q  # mean steps over mean oracle bound, on successes
-    assert q["mean_episode_ratio"] <= 1.3, q
+    # Pinned to what the deterministic demonstrator does on these layouts (seed 0), so a
+    # regression shows; the ratios allow a step or two of float drift across XLA versions.
+    assert q["layouts"] == 500 and q["fitting"] == 412, q
+    assert q["success_rate"] == 1.0, q  # every layout whose bound fits is solved
+    assert q["success_all"] == pytest.approx(476 / 500), q
+    # mean steps over mean oracle bound, on successes
+    assert q["step_ratio"] == pytest.approx(1.2890, abs=2e-3), q
+    assert q["mean_episode_ratio"] == pytest.approx(1.2544, abs=2e-3), q
     for e in episodes:  # never faster than the physical bound
         if e.info["success"]:
             assert e.info["steps"] >= e.info["min_steps"]

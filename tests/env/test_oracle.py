@@ -222,7 +222,9 @@ def test_random_layouts_give_valid_paths():
             if plan.length > 0:
                 assert_valid_path(plan, s, g, ob)
             assert plan.min_steps == oracle.min_steps_for_length(plan.length, P)
-    assert 0.5 < n_solvable / 300 < 1.0  # some layouts have no path, most do
+    # Pinned to what the deterministic layouts and oracle give (a change of either shows):
+    # most layouts have a path, some do not.
+    assert n_solvable == 259
 
 
 def test_plan_seed_is_cached_and_matches_layout_and_state():

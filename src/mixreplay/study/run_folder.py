@@ -20,7 +20,10 @@ atomically through `mixreplay.fileio`, nothing pickled):
         cell.json              the cell's fingerprint (settings deciding its result)
         checkpoints/ep000100.msgpack   actor and critic parameters (agent.checkpoint)
         chunks/ep000100.json   per chunk of checkpoint_every episodes: the training log
-                               of its episodes and the evaluation of its checkpoint
+                               of its episodes ("train_log"), the evaluation metrics of
+                               its checkpoint ("eval") and the per-layout outcomes they
+                               are computed from ("eval_layouts": "success" and "steps",
+                               one entry per seed of stages/eval_layouts.json, in order)
         train_state.msgpack    the TrainState after the last finished chunk (resume);
                                removed once the cell is finished
         training.csv           one row per training episode
