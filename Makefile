@@ -22,7 +22,7 @@ system-deps:
 	@if ! command -v Xvfb >/dev/null || ! command -v xdotool >/dev/null; then \
 	  if [ "$$(id -u)" = 0 ]; then \
 	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq xvfb xdotool >/dev/null) \
-	      || echo "warning: could not install xvfb/xdotool; the Xvfb recorder test will be skipped"; \
+	      || echo "warning: could not install xvfb/xdotool; the Xvfb recorder test will be skipped (and fail where CI is set)"; \
 	  else echo "note: install xvfb and xdotool to run the real-window recorder test"; fi; \
 	fi
 
@@ -60,4 +60,4 @@ MUTANTS ?= mixreplay.study.metrics.* mixreplay.data.mixing.x_mix_indices_* \
 mutation: $(STAMP)
 	$(PY) -m pip install -q -e ".[mutation]"
 	$(VENV)/bin/mutmut run --max-children 2 $(foreach m,$(MUTANTS),"$(m)")
-	$(PY) tools/mutation_scores.py
+	$(PY) tools/mutation_scores.py $(MUTANTS)

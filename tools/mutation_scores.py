@@ -7,6 +7,7 @@ timeout or a crash of the mutated code counts as killed; the survivors are liste
 
 from __future__ import annotations
 
+import fnmatch
 import subprocess
 import sys
 from collections import Counter, defaultdict
@@ -15,7 +16,8 @@ from pathlib import Path
 KILLED = {"killed", "timeout", "segfault", "suspicious"}
 
 
-def main() -> int:
+def main(patterns: list[str]) -> int:
+    """Print the scores of the mutants matching `patterns` (mutmut name globs; all if none)."""
     mutmut = Path(sys.executable).with_name("mutmut")
     out = subprocess.run([str(mutmut), "results", "--all", "true"], capture_output=True,
                          text=True, check=True).stdout
@@ -24,6 +26,8 @@ def main() -> int:
     for line in out.splitlines():
         name, sep, status = line.strip().rpartition(": ")
         if not sep or "__mutmut_" not in name or status == "not checked":
+            continue
+        if patterns and not any(fnmatch.fnmatch(name, p) for p in patterns):
             continue
         module = name.split(".x_")[0].split(".xǁ")[0]
         state = "killed" if status in KILLED else status
@@ -41,4 +45,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))

@@ -71,10 +71,22 @@ def test_final_auc_volatility_by_hand():
     # odd length 5: the second half starts at index 2 -> 0, 50, 10: |50|, |40|
     np.testing.assert_allclose(report._volatility(a[:1, :5]), [(50 + 40) / 2])
     assert np.isnan(report._volatility(a[:, :2])).all()  # one checkpoint in the half
+    assert report._volatility(a[:, :1]).shape == (2,)  # one NaN per seed
+    np.testing.assert_allclose(report._volatility(np.array([[0.0, 10.0, 20.0, 50.0]])), [30.0])
     # a NaN step is left out of the mean, not the whole seed
     np.testing.assert_allclose(report._volatility(a[1:]), [np.nan], equal_nan=True)
     b = np.array([[0.0, 0.0, 0.0, 5.0, np.nan, 6.0, 10.0, 10.0]])
     np.testing.assert_allclose(report._volatility(b), [(0 + 4) / 2])  # |6-10|, |10-10|
+
+
+def test_no_finite_value_is_nan_without_a_warning():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert math.isnan(report._finite_mean(np.array([np.nan, np.nan])))
+        assert math.isnan(report._nanmean(np.array([np.nan])))
+        assert report._finite_mean(np.array([np.nan, 4.0, 2.0])) == 3.0
 
 
 def test_episodes_to_threshold_by_hand():
@@ -86,13 +98,27 @@ def test_episodes_to_threshold_by_hand():
 
 
 def test_bootstrap_interval_equals_scipy():
-    x = np.array([3.0, 7.0, 1.0, 12.0, 5.0, np.nan])
-    got = bootstrap_ci(x, seed=4)
-    want = stats.bootstrap((x[:5],), np.mean, confidence_level=0.95, n_resamples=N_RESAMPLES,
-                           method="percentile", rng=np.random.default_rng(4))
-    assert got == (pytest.approx(28 / 5), want.confidence_interval.low,
-                   want.confidence_interval.high)
-    assert got[1] < 28 / 5 < got[2]
+    # ten irregular values: the resampled means are nearly continuous, so the interval
+    # depends on the generator's seed (with few values it is quantised and would not)
+    x = np.array([3.1, 7.4, 1.25, 12.9, 5.3, 0.7, 9.85, 4.4, 6.05, 2.2, np.nan])
+    finite = x[:10]
+
+    def scipy_ci(seed):
+        return stats.bootstrap((finite,), np.mean, confidence_level=0.95,
+                               n_resamples=N_RESAMPLES, method="percentile",
+                               rng=np.random.default_rng(seed)).confidence_interval
+
+    for seed in (0, 4):
+        want = scipy_ci(seed)
+        assert bootstrap_ci(x, seed=seed) == (pytest.approx(finite.mean()), want.low, want.high)
+    assert scipy_ci(0) != scipy_ci(4)  # the seed matters for these values
+    assert bootstrap_ci(x) == bootstrap_ci(x, seed=0)  # the default generator is seed 0
+    low, high = bootstrap_ci(x)[1:]
+    assert low < finite.mean() < high
+    # JSON nulls (None) and ints are read as numbers
+    assert bootstrap_ci([3, None, 7, 1])[0] == pytest.approx(11 / 3)
+    two = bootstrap_ci(np.array([1.0, 2.0]))  # a spread of exactly 1 is still a spread
+    assert two[1] == 1.0 and two[2] == 2.0
     # one value: no interval; none: nothing
     assert bootstrap_ci(np.array([2.0, np.nan]))[0] == 2.0
     assert np.isnan(bootstrap_ci(np.array([2.0]))[1:]).all()
@@ -111,6 +137,10 @@ def test_summary_table_rows_are_the_hand_values():
     want = stats.bootstrap((finals,), np.mean, n_resamples=N_RESAMPLES, method="percentile",
                            rng=np.random.default_rng(0)).confidence_interval
     assert (row["success_rate_final_lo"], row["success_rate_final_hi"]) == (want.low, want.high)
+    vol = stats.bootstrap((np.array([10.0, 20.0]),), np.mean, n_resamples=N_RESAMPLES,
+                          method="percentile", rng=np.random.default_rng(0)).confidence_interval
+    assert (row["volatility_lo"], row["volatility_hi"]) == (vol.low, vol.high)
+    assert row["volatility_lo"] < row["volatility"] < row["volatility_hi"]
 
 
 # --------------------------------------------------------------------- the tests' p-values
