@@ -86,6 +86,10 @@ def test_no_finite_value_is_nan_without_a_warning():
         warnings.simplefilter("error")
         assert math.isnan(report._finite_mean(np.array([np.nan, np.nan])))
         assert math.isnan(report._nanmean(np.array([np.nan])))
+        assert report._nanmean([1.0, None, 3.0]) == 2.0  # JSON null is no value
+        np.testing.assert_array_equal(report._final(np.array([[1.0, np.nan, np.nan, np.nan],
+                                                              [1.0, 2.0, 3.0, 4.0]])),
+                                      [np.nan, 3.0])
         assert report._finite_mean(np.array([np.nan, 4.0, 2.0])) == 3.0
 
 
@@ -166,6 +170,11 @@ def test_welch_equals_scipy_and_is_not_student(alternative):
 
 
 def test_welch_degenerate_cases():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # too few values: NaN without asking scipy
+        assert math.isnan(report._welch(B, np.array([1.0]), "less"))
     assert math.isnan(report._welch(np.array([1.0]), B, "less"))  # one finite value
     assert math.isnan(report._welch(np.array([1.0, np.nan]), B, "less"))
     assert report._welch(np.array([3.0, 3.0]), np.array([3.0, 3.0]), "less") == 1.0
@@ -197,6 +206,15 @@ def test_claim1_holds_when_both_sides_reject_and_not_beyond_the_margin():
     assert near.holds and near.verdict == "holds" and near.numbers["p_value"] < ALPHA
     far = claim_similar_success(_data({0.0: _flat(a), 1.0: _flat([v + 12 for v in a])}))
     assert not far.holds and far.verdict == "does not hold"
+
+
+def test_verdict_paths_and_the_alpha_boundary():
+    assert report._verdict(True, ALPHA / 2) == (True, "holds")
+    assert report._verdict(True, ALPHA)[0] is False  # significant means p < ALPHA
+    assert report._verdict(False, 0.0) == (False, "does not hold")
+    assert report._verdict(None, 0.0) == (False, "not testable")
+    assert report._verdict(True, math.nan) == (
+        False, "direction agrees, not testable (too few seeds)")
 
 
 def test_claim3_significant_not_significant_wrong_direction_few_seeds():
