@@ -44,3 +44,34 @@ def test_twin_critic_target_takes_the_minimum():
         target = td_target(cfg, state.target_actor_params, twins, batch, jax.random.PRNGKey(1))
         np.testing.assert_allclose(np.asarray(target),
                                    [-0.5, -1.0 + 0.95 * -1.5, -2.0 + 0.95 * -1.5], rtol=1e-6)
+
+
+def test_target_by_hand_with_a_real_critic_and_temperature():
+    """r + gamma (1 - terminated) Q'(s', a'), a' = softmax((logits + Gumbel(key)) / T), per row
+    (a critic whose value differs from row to row, a temperature other than 1)."""
+    from mixreplay.agent.ddpg import actor_logits
+
+    cfg = LearnerConfig(hidden=(8,), batch_size=4, temperature=0.5, gamma=0.9)
+    state = init_learner(jax.random.PRNGKey(3), OBS_DIM, cfg)
+    rng = np.random.default_rng(1)
+    batch = Transition(
+        obs=jnp.asarray(rng.normal(size=(4, OBS_DIM)), jnp.float32),
+        action=jnp.asarray(rng.dirichlet(np.ones(5), size=4), jnp.float32),
+        reward=jnp.asarray([-0.1, -0.2, -0.3, -0.4], jnp.float32),
+        next_obs=jnp.asarray(rng.normal(size=(4, OBS_DIM)), jnp.float32),
+        terminated=jnp.asarray([False, True, False, False]),
+        truncated=jnp.asarray([False, False, True, False]),
+        source=jnp.full((4,), SOURCE_SELF, jnp.int8),
+    )
+    key = jax.random.PRNGKey(7)
+    logits = np.asarray(actor_logits(cfg, state.target_actor_params, batch.next_obs), np.float64)
+    g = np.asarray(jax.random.gumbel(key, logits.shape, jnp.float32), np.float64)
+    z = (logits + g) / 0.5
+    a_next = np.exp(z - z.max(-1, keepdims=True))
+    a_next /= a_next.sum(-1, keepdims=True)
+    q_next = np.asarray(q_values(cfg, state.target_critic_params, batch.next_obs,
+                                 jnp.asarray(a_next, jnp.float32)))[0]
+    assert np.ptp(q_next) > 1e-3  # the rows differ
+    want = np.asarray(batch.reward) + 0.9 * np.array([1, 0, 1, 1]) * q_next
+    got = td_target(cfg, state.target_actor_params, state.target_critic_params, batch, key)
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-6)

@@ -62,12 +62,13 @@ def test_integer_flags_are_masks_not_indices(no_warnings):
     assert m.success_rate == 75.0 and m.mean_steps == 20.0
     assert m.success_rate_solvable == pytest.approx(200 / 3)
     assert m.solvable_layouts == 3 and m.successes == 3
+    assert m.steps_over_min == pytest.approx((10 / 5 + 20 / 10) / 2)
 
 
 def test_a_one_step_bound_counts_in_the_ratio(no_warnings):
-    m = eval_metrics(np.array([True, True]), np.array([3, 12]), np.array([True, True]),
+    m = eval_metrics(np.array([True, True]), np.array([3, 10]), np.array([True, True]),
                      np.array([1, 4]))
-    assert m.steps_over_min == pytest.approx((3 / 1 + 12 / 4) / 2)
+    assert m.steps_over_min == pytest.approx((3 / 1 + 10 / 4) / 2)
 
 
 def test_no_layout_and_no_success_are_nan_without_a_warning(no_warnings):
