@@ -200,3 +200,30 @@ def test_exact_batch_mixing_rounds_p_times_batch(p, batch, want):
         is_demo = np.asarray(b.source) == SOURCE_DEMO
         assert int(is_demo.sum()) == want
         np.testing.assert_array_equal(np.asarray(b.obs)[:, 0] >= 1e6, is_demo)
+
+
+def test_empty_and_one_transition_sources():
+    with pytest.raises(MixingError, match="^both sources are empty$"):
+        mix_indices(jax.random.PRNGKey(0), 0.5, 10, 0, 0)
+    # one source may be empty if the ratio never draws it; one transition is a source
+    for n_demo, n_self, p, flag in ((0, 5, 0.0, False), (1, 0, 1.0, True), (0, 1, 0.0, False)):
+        is_demo, index = mix_indices(jax.random.PRNGKey(1), p, 10, n_demo, n_self)
+        assert np.all(np.asarray(is_demo) == flag)
+        assert sorted(set(np.asarray(index).tolist())) == list(range(max(n_demo, n_self)))
+    one_demo, one_self = _fake(1, SOURCE_DEMO, 1e6), _fake(1, SOURCE_SELF, 0.0)
+    for demos, own, p in ((one_demo, SELF, 1.0), (DEMOS, one_self, 0.0)):
+        mixed = mix_buffers(jax.random.PRNGKey(2), demos, own, p, 10, exhausted="cycle")
+        np.testing.assert_array_equal(mixed.slot_index, np.zeros(10, np.int64))
+
+
+def test_each_source_is_read_in_its_own_seeded_permutation():
+    """The documented order: the k-th demonstration slot holds the k-th entry of
+    permutation(key_demo) (key_slots, key_demo, key_self = split(key, 3)), likewise for
+    self-exploration; a saved slot map can be rebuilt from the seed alone."""
+    key = jax.random.PRNGKey(13)
+    _, key_demo, key_self = jax.random.split(key, 3)
+    is_demo, index = (np.asarray(a) for a in mix_indices(key, 0.4, 500, 3000, 2000))
+    demo_order = np.asarray(jax.random.permutation(key_demo, 3000))
+    self_order = np.asarray(jax.random.permutation(key_self, 2000))
+    np.testing.assert_array_equal(index[is_demo], demo_order[: is_demo.sum()])
+    np.testing.assert_array_equal(index[~is_demo], self_order[: (~is_demo).sum()])
