@@ -1,5 +1,7 @@
 """The buffer-level mixture: exact extremes, binomial counts, no replacement, disk round trip."""
 
+import itertools
+
 import jax
 import numpy as np
 import pytest
@@ -206,10 +208,12 @@ def test_empty_and_one_transition_sources():
     with pytest.raises(MixingError, match="^both sources are empty$"):
         mix_indices(jax.random.PRNGKey(0), 0.5, 10, 0, 0)
     # one source may be empty if the ratio never draws it; one transition is a source
-    for n_demo, n_self, p, flag in ((0, 5, 0.0, False), (1, 0, 1.0, True), (0, 1, 0.0, False)):
-        is_demo, index = mix_indices(jax.random.PRNGKey(1), p, 10, n_demo, n_self)
+    cases = ((0, 5, 0.0, False), (1, 0, 1.0, True), (0, 1, 0.0, False), (1, 1, 1.0, True))
+    for (n_demo, n_self, p, flag), seed in itertools.product(cases, range(6)):
+        is_demo, index = mix_indices(jax.random.PRNGKey(seed), p, 10, n_demo, n_self)
         assert np.all(np.asarray(is_demo) == flag)
-        assert sorted(set(np.asarray(index).tolist())) == list(range(max(n_demo, n_self)))
+        n = n_demo if flag else n_self
+        assert sorted(set(np.asarray(index).tolist())) == list(range(n))
     one_demo, one_self = _fake(1, SOURCE_DEMO, 1e6), _fake(1, SOURCE_SELF, 0.0)
     for demos, own, p in ((one_demo, SELF, 1.0), (DEMOS, one_self, 0.0)):
         mixed = mix_buffers(jax.random.PRNGKey(2), demos, own, p, 10, exhausted="cycle")
