@@ -60,4 +60,4 @@ MUTANTS ?= mixreplay.study.metrics.* mixreplay.data.mixing.x_mix_indices_* \
 mutation: $(STAMP)
 	$(PY) -m pip install -q -e ".[mutation]"
 	$(VENV)/bin/mutmut run --max-children 2 $(foreach m,$(MUTANTS),"$(m)")
-	$(PY) tools/mutation_scores.py $(MUTANTS)
+	$(PY) tools/mutation_scores.py $(foreach m,$(MUTANTS),"$(m)")
