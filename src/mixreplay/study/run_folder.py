@@ -27,9 +27,12 @@ atomically through `mixreplay.fileio`, nothing pickled):
         cell.json              the cell's fingerprint (settings deciding its result)
         checkpoints/ep000100.msgpack   actor and critic parameters (agent.checkpoint)
         chunks/ep000100.json   per chunk of eval_every episodes: the training log of its
-                               episodes and the evaluation of its state by both policies
-                               (eval: deterministic, eval_sampled: Gumbel-softmax sample);
-                               "checkpoint" is null between checkpoints
+                               episodes ("train_log"), the evaluation metrics of its
+                               state by both policies ("eval": deterministic,
+                               "eval_sampled": Gumbel-softmax sample) and the per-layout
+                               outcomes they are computed from ("eval_layouts": "success"
+                               and "steps", one entry per seed of stages/eval_layouts.json,
+                               in order); "checkpoint" is null between checkpoints
         train_state.msgpack    the TrainState after the last finished chunk (resume);
                                removed once the cell is finished
         training.csv           one row per training episode
