@@ -43,6 +43,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+INTERRUPTED = 130
+"""Exit status after Ctrl-C (128 + SIGINT)."""
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `mixreplay` command."""
     from mixreplay.study.parallel import set_numerics_env
@@ -60,12 +64,20 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         print("interrupted; finished work is saved", file=sys.stderr)
+        return INTERRUPTED
+
+
+def entry() -> None:
+    """The `mixreplay` command: `main`, then exit with its status."""
+    status = main()
+    if status == INTERRUPTED:
         # Exit now, with the conventional status: a normal interpreter shutdown with
         # XLA's threads still running can crash (SIGSEGV) after the work was saved.
         sys.stdout.flush()
         sys.stderr.flush()
-        os._exit(130)
+        os._exit(INTERRUPTED)
+    sys.exit(status)
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()

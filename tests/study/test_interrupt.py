@@ -3,6 +3,7 @@ and the rerun resumes (issue 15, item 7: it used to segfault in 3 of 5 tries).""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -24,14 +25,22 @@ def test_sigint_during_explore_exits_130_every_time(tmp_path):
         deadline = time.time() + 300
         # Interrupt once this run has committed a chunk of its own (mid-training).
         while time.time() < deadline and proc.poll() is None:
-            if progress.exists() and f'"chunks": {chunks + 1}' in progress.read_text():
+            if _chunks(progress) > chunks:  # chunks are quick: poll for "more", not "one more"
                 break
-            time.sleep(0.1)
+            time.sleep(0.05)
         assert proc.poll() is None, proc.communicate()[1][-2000:]
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
         assert proc.returncode == 130, (attempt, proc.returncode, err[-2000:])
         assert "interrupted; finished work is saved" in err
         assert "Traceback" not in err, err[-2000:]
-        chunks = int(progress.read_text().split('"chunks": ')[1].split(",")[0])
+        chunks = _chunks(progress)
     assert chunks >= 3  # every rerun resumed and went on
+
+
+def _chunks(progress) -> int:
+    """Chunks committed so far according to explore's progress.json (0 before the first)."""
+    try:
+        return int(json.loads(progress.read_text())["chunks"])
+    except (FileNotFoundError, ValueError, KeyError):  # not there yet, or being replaced
+        return 0

@@ -24,6 +24,23 @@ def test_metrics_of_a_known_evaluation():
     assert (m.successes, m.solvable_layouts) == (3, 3)
 
 
+def test_physics_metrics_use_the_planners_verdicts_and_steps():
+    success = np.array([True, False, True, True, False])
+    steps = np.array([10, 25, 12, 9, 25])
+    solvable = np.array([True, True, False, False, False])  # hard-disk oracle
+    physics = np.array([True, True, True, False, True])  # planner: 4 of 5
+    best = np.array([5, 7, 6, 0, 8])  # 0 where the planner found nothing
+    m = eval_metrics(success, steps, solvable, np.array([5, 7, 0, 0, 0]), physics, best)
+    assert m.success_rate_physics == pytest.approx(50.0)  # layouts 0 and 2 of 0, 1, 2, 4
+    assert m.steps_over_best == pytest.approx((10 / 5 + 12 / 6) / 2)  # layout 3: no plan
+    assert m.physics_solvable_layouts == 4
+    assert m.success_rate_solvable == pytest.approx(50.0)  # the hard-disk figure stays
+    # without the planner's verdicts: NaN, and -1 layouts
+    m0 = eval_metrics(success, steps, solvable, np.array([5, 7, 0, 0, 0]))
+    assert math.isnan(m0.success_rate_physics) and math.isnan(m0.steps_over_best)
+    assert m0.physics_solvable_layouts == -1
+
+
 def test_no_success_is_nan_in_memory_and_null_in_json(tmp_path):
     m = eval_metrics(np.zeros(3, bool), np.full(3, 25), np.zeros(3, bool), np.zeros(3, int))
     assert m.success_rate == 0.0 and m.successes == 0

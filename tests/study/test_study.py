@@ -333,6 +333,33 @@ def test_metrics_recomputed_from_saved_per_layout_outcomes(tiny):
                                    chunk["eval_layouts"]["steps"][i]), (cell.name, s)
 
 
+def test_evaluation_layouts_carry_the_physics_planners_certified_verdicts(tiny):
+    """Issue 11 item 5: every physics-solvable evaluation layout has a plan whose keys
+    replay to success in core.step within its steps; the report states the ceiling."""
+    import numpy as np
+
+    from mixreplay.env.core import EnvParams
+    from mixreplay.env.planner import layout_states, plan_physics, replay
+
+    run = tiny.run
+    layouts = json.loads((run / "stages" / "eval_layouts.json").read_text())
+    seeds = np.asarray(layouts["seeds"], np.int64)
+    plan = plan_physics(seeds, EnvParams())
+    np.testing.assert_array_equal(plan.solved, layouts["physics_solved"])
+    ok, steps = replay(layout_states(seeds), plan.actions, EnvParams())
+    solved = np.asarray(layouts["physics_solved"])
+    assert ok[solved].all() and (np.asarray(steps)[solved]
+                                 == np.asarray(layouts["physics_steps"])[solved]).all()
+    assert (np.asarray(layouts["physics_lower_bound"])[solved]
+            <= np.asarray(layouts["physics_steps"])[solved]).all()
+    # at least what the hard-disk oracle solves is solvable under the physics
+    assert solved.sum() >= sum(layouts["solvable"])
+    result = json.loads(next((run / "cells").glob("*/result.json")).read_text())
+    assert all(e["physics_solvable_layouts"] == int(solved.sum()) for e in result["evaluation"])
+    text = (run / "report" / "report.md").read_text()
+    assert f"{int(solved.sum())} (" in text and "solvable under the env's own physics" in text
+
+
 def test_demonstration_layouts_are_never_evaluation_layouts(tiny):
     import numpy as np
 

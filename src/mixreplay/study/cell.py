@@ -225,16 +225,21 @@ def _train_chunks(cell: _Cell, state: Any) -> Any:
 
 @dataclass(frozen=True)
 class _EvalLayouts:
-    """The fixed evaluation layouts and the oracle's verdicts, as arrays."""
+    """The fixed evaluation layouts, the oracle's and the physics planner's verdicts."""
 
     seeds: np.ndarray
     solvable: np.ndarray
     min_steps: np.ndarray
+    physics_solved: np.ndarray | None
+    best_steps: np.ndarray | None
 
     @classmethod
     def of(cls, job: CellJob) -> _EvalLayouts:
+        planned = job.eval_physics_solved is not None
         return cls(np.asarray(job.eval_seeds, np.int32), np.asarray(job.eval_solvable, bool),
-                   np.asarray(job.eval_min_steps, np.int64))
+                   np.asarray(job.eval_min_steps, np.int64),
+                   np.asarray(job.eval_physics_solved, bool) if planned else None,
+                   np.asarray(job.eval_best_steps, np.int64) if planned else None)
 
 
 def _write_chunk(cell: _Cell, state: Any, log: Any, layouts: _EvalLayouts) -> dict[str, Any]:
@@ -261,7 +266,8 @@ def _write_chunk(cell: _Cell, state: Any, log: Any, layouts: _EvalLayouts) -> di
         success = np.asarray(evaluation.success, bool)
         steps = np.asarray(evaluation.steps, np.int64)
         record[f"eval{suffix}"] = eval_metrics(success, steps, layouts.solvable,
-                                               layouts.min_steps).to_dict()
+                                               layouts.min_steps, layouts.physics_solved,
+                                               layouts.best_steps).to_dict()
         record[f"eval_layouts{suffix}"] = {"success": success.tolist(), "steps": steps.tolist()}
     record["train_log"] = {k: np.asarray(v).tolist() for k, v in log._asdict().items()}
     write_json(chunk_path(cell.dir, episode), record)

@@ -42,6 +42,14 @@ class EvalMetrics:
     """Layouts solved."""
     solvable_layouts: int
     """Layouts the oracle solves."""
+    success_rate_physics: float = math.nan
+    """Percentage of the layouts the physics planner solves that were solved (NaN if none
+    is, or if the planner's verdicts were not given)."""
+    steps_over_best: float = math.nan
+    """Mean over the solved layouts the planner also solves of steps / the planner's
+    steps (the best known; NaN if none)."""
+    physics_solvable_layouts: int = -1
+    """Layouts the physics planner solves (-1: its verdicts were not given)."""
 
     def to_dict(self) -> dict[str, float | int]:
         """The metrics by name (NaN stays NaN; the JSON writer makes it null)."""
@@ -49,13 +57,27 @@ class EvalMetrics:
 
 
 def eval_metrics(success: np.ndarray, steps: np.ndarray, solvable: np.ndarray,
-                 min_steps: np.ndarray) -> EvalMetrics:
-    """The metrics of an evaluation, per layout: solved?, steps taken, oracle verdicts."""
+                 min_steps: np.ndarray, physics_solved: np.ndarray | None = None,
+                 best_steps: np.ndarray | None = None) -> EvalMetrics:
+    """The metrics of an evaluation, per layout: solved?, steps taken, the hard-disk
+    oracle's verdicts (`solvable`, `min_steps`) and, if given, the physics planner's
+    (`physics_solved`, `best_steps`: its steps where solved)."""
     ok = np.asarray(success, bool)
     steps = np.asarray(steps)
     solvable = np.asarray(solvable, bool)
     min_steps = np.asarray(min_steps)
     ratio_ok = ok & (min_steps > 0)
+    physics: dict[str, float | int] = {}
+    if physics_solved is not None:
+        phys = np.asarray(physics_solved, bool)
+        best = np.asarray(best_steps)
+        best_ok = ok & phys & (best > 0)
+        physics = {
+            "success_rate_physics": success_rate(ok[phys]),
+            "steps_over_best": (float((steps[best_ok] / best[best_ok]).mean())
+                                if best_ok.any() else math.nan),
+            "physics_solvable_layouts": int(phys.sum()),
+        }
     return EvalMetrics(
         success_rate=success_rate(ok),
         mean_steps=mean_steps(ok, steps),
@@ -64,4 +86,5 @@ def eval_metrics(success: np.ndarray, steps: np.ndarray, solvable: np.ndarray,
                         if ratio_ok.any() else math.nan),
         successes=int(ok.sum()),
         solvable_layouts=int(solvable.sum()),
+        **physics,
     )

@@ -73,8 +73,14 @@ N_RESAMPLES = 2000
 METRICS = {
     "success_rate": ("Success rate (%)", "success.png"),
     "mean_steps": ("Mean steps to the goal (successful episodes)", "steps.png"),
-    "success_rate_solvable": ("Success rate over solvable layouts (%)", "success_solvable.png"),
-    "steps_over_min": ("Steps / oracle lower bound (successful episodes)", "steps_over_min.png"),
+    "success_rate_solvable": ("Success rate over layouts the hard-disk oracle solves (%)",
+                              "success_solvable.png"),
+    "steps_over_min": ("Steps / hard-disk oracle lower bound (successful episodes)",
+                       "steps_over_min.png"),
+    "success_rate_physics": ("Success rate over layouts solvable under the physics (%)",
+                             "success_physics.png"),
+    "steps_over_best": ("Steps / best known (physics planner; successful episodes)",
+                        "steps_over_best.png"),
 }
 
 
@@ -527,13 +533,17 @@ def _ci(row: dict[str, Any], key: str, nd: int = 1) -> str:
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """The summary table as Markdown (means with 95% intervals)."""
-    head = ("| p | seeds | final success % | final success % (solvable) | final mean steps | "
-            "final steps / bound | success AUC % | steps AUC | volatility (pp) |")
-    lines = [head, "|" + "---|" * 9]
+    head = ("| p | seeds | final success % | final success % (physics-solvable) | "
+            "final success % (hard-disk solvable) | final mean steps | final steps / best "
+            "known | final steps / hard-disk bound | success AUC % | steps AUC | "
+            "volatility (pp) |")
+    lines = [head, "|" + "---|" * 11]
     for r in rows:
         lines.append(
             f"| {r['p']:g} | {r['seeds']} | {_ci(r, 'success_rate_final')} | "
+            f"{_ci(r, 'success_rate_physics_final')} | "
             f"{_ci(r, 'success_rate_solvable_final')} | {_ci(r, 'mean_steps_final')} | "
+            f"{_ci(r, 'steps_over_best_final', 2)} | "
             f"{_ci(r, 'steps_over_min_final', 2)} | {_ci(r, 'success_rate_auc')} | "
             f"{_ci(r, 'mean_steps_auc')} | {_ci(r, 'volatility')} |"
         )
@@ -569,6 +579,22 @@ def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
                      f"{note} | {c.detail} | {c.test} |")
     lines.append("")
     return lines, claims
+
+
+def _layout_lines(layouts: dict[str, Any], headline: str) -> list[str]:
+    """What the evaluation layouts allow: solvable under the physics (the planner's
+    certificates) and by the hard-disk oracle, i.e. a trained agent's ceiling."""
+    sol = layouts["solvable"]
+    n = len(sol)
+    line = (f"- evaluation: {n} fixed layouts, both policies (headline: {headline}); "
+            f"{sum(sol)} ({100 * sum(sol) / n:.0f}%) solvable by the hard-disk oracle")
+    phys = layouts.get("physics_solved")
+    if phys is None:
+        return [line + " (no physics planner verdicts in this run folder)"]
+    return [line + f", {sum(phys)} ({100 * sum(phys) / n:.0f}%) solvable under the env's "
+            "own physics (the planner's key sequences replay to success in `core.step`): "
+            f"a trained agent's success ceiling is therefore {100 * sum(phys) / n:.0f}%, "
+            "against the paper's ~60% and its 'sometimes there was no path to the goal'"]
 
 
 def _provenance_lines(run_dir: Path) -> list[str]:
@@ -635,10 +661,7 @@ def write_report(run_dir: str | Path) -> Path:
             lines.append(f"  - **warning**: this dataset's source is {mismatch[name]!r}, not "
                          f"what --{name} should hold; used because of --allow-source-mismatch")
     if "eval_layouts" in stages:
-        sol = stages["eval_layouts"]["solvable"]
-        lines.append(f"- evaluation: {len(sol)} fixed layouts, {sum(sol)} "
-                     f"({100 * sum(sol) / len(sol):.0f}%) solvable according to the oracle, "
-                     f"both policies (headline: {headline})")
+        lines += _layout_lines(stages["eval_layouts"], headline)
     lines += _provenance_lines(run_dir)
     lines += ["", "How to read the tables: mean over seeds with 95% bootstrap intervals. "
               f"*Final*: mean of each seed's last {data['final_window']} evaluations (the "

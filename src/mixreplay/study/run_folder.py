@@ -16,8 +16,10 @@ atomically through `mixreplay.fileio`, nothing pickled):
                                cells wall-clock seconds, cells run
     stages/exploration.json    dataset id, data_dir, digest, settings of the stage
     stages/demos.json          same for the demonstrations
-    stages/eval_layouts.json   evaluation layout seeds and the oracle's verdict per seed:
-                               solvable, shortest path length, min_steps
+    stages/eval_layouts.json   evaluation layout seeds, the hard-disk oracle's verdict per
+                               seed (solvable, shortest path length, min_steps) and the
+                               physics planner's (physics_solved, physics_steps: 0 where
+                               none was found, physics_lower_bound: proven steps bound)
     datasets/                  Minari datasets the study made (scripted demos, exploration)
     work/exploration/          resumable state of the self-exploration stage
     mixed/p0.2500.safetensors  slot -> (source, index) map of the mixed buffer (see
@@ -143,6 +145,10 @@ class CellJob:
     mixed_seed: int | None = None
     """Per-seed data: the data seed whose sources and mixed buffer the cell uses (None:
     the shared ones)."""
+    eval_physics_solved: tuple[bool, ...] | None = None
+    """The physics planner's verdict per evaluation layout (None: not planned)."""
+    eval_best_steps: tuple[int, ...] | None = None
+    """The planner's steps per evaluation layout (0 where it found none)."""
 
     @property
     def name(self) -> str:

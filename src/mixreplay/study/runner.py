@@ -65,7 +65,8 @@ def cell_jobs(cfg: StudyConfig, out: Path, demos: DatasetRef | dict[int, Dataset
             str(out), p, seed, conf, demos[ds] if isinstance(demos, dict) else demos,
             exploration[ds] if isinstance(exploration, dict) else exploration,
             tuple(layouts["seeds"]), tuple(layouts["solvable"]), tuple(layouts["min_steps"]),
-            mixed_seed(cfg, ds)))
+            mixed_seed(cfg, ds), tuple(layouts["physics_solved"]),
+            tuple(layouts["physics_steps"])))
     return jobs
 
 

@@ -198,25 +198,38 @@ def _scripted_demos(dataset_id: str, data_dir: str, count: int, seed: int,
                 "settings": scripted.settings_dict(settings)}
 
 
-_LAYOUT_KEYS = ("seeds", "solvable", "length", "min_steps")
+_LAYOUT_KEYS = ("seeds", "solvable", "length", "min_steps", "physics_solved", "physics_steps",
+                "physics_lower_bound")
 
 
 def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict[str, Any]:
-    """The fixed evaluation layouts and the oracle's answer for each (once)."""
+    """The fixed evaluation layouts, the hard-disk oracle's and the physics planner's
+    answer for each (once)."""
     record = _stage_record(out, "eval_layouts", _LAYOUT_KEYS, console)
     if record and all(isinstance(record[k], list) and len(record[k]) == cfg.eval_layouts
                       for k in _LAYOUT_KEYS):
         return record
+    import numpy as np
+
     from mixreplay.env.core import EnvParams
     from mixreplay.env.oracle import plan_seeds
+    from mixreplay.env.planner import plan_physics
     from mixreplay.study.evaluate import eval_layout_seeds
 
     seeds = [int(s) for s in eval_layout_seeds(cfg.eval_layouts)]
     plans = plan_seeds(seeds, EnvParams())
+    if console is not None:
+        console.print(f"[bold]evaluation layouts[/]: planning {len(seeds)} layouts on the "
+                      "env's physics")
+    physics = plan_physics(np.asarray(seeds, np.int64), EnvParams())  # certificates: env.planner
     write_json(stage_path(out, "eval_layouts"), {
         "seeds": seeds, "solvable": [bool(p.solvable) for p in plans],
         "length": [float(p.length) for p in plans],
-        "min_steps": [int(p.min_steps) for p in plans]})
+        "min_steps": [int(p.min_steps) for p in plans],
+        "physics_solved": [bool(x) for x in physics.solved],
+        "physics_steps": [int(n) if ok else 0 for ok, n in zip(physics.solved, physics.steps,
+                                                              strict=True)],
+        "physics_lower_bound": [int(b) for b in physics.lower_bound]})
     return read_stage(out, "eval_layouts")
 
 
