@@ -7,15 +7,15 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
+from _cli import interruptible_cli
 
 from mixreplay import cli
 
-TINY = ["--transitions", "300", "--seed", "3", "--eval-layouts", "4", "--checkpoint-every", "2",
+TINY = ["--transitions", "3000", "--seed", "3", "--eval-layouts", "4", "--checkpoint-every", "2",
         "--updates-per-episode", "2", "--learning-starts", "64", "--batch-size", "32",
         "--hidden", "16,16"]
 
@@ -30,7 +30,7 @@ def test_explore_cli_ctrl_c_then_resume_then_refusals(tmp_path, capsys):
 
     work = tmp_path / "work"
     env = {**os.environ, "MIXREPLAY_PROGRESS": "0"}
-    proc = subprocess.Popen([sys.executable, "-m", "mixreplay.cli", *_argv(tmp_path)], env=env,
+    proc = subprocess.Popen(interruptible_cli(*_argv(tmp_path)), env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     progress = work / "progress.json"
     deadline = time.time() + 300
@@ -44,7 +44,7 @@ def test_explore_cli_ctrl_c_then_resume_then_refusals(tmp_path, capsys):
     assert proc.returncode == 130, err[-2000:]
     assert "interrupted; finished work is saved" in err
     saved = json.loads(progress.read_text())
-    assert saved["chunks"] >= 1 and saved["collected"] < 300
+    assert saved["chunks"] >= 1 and saved["collected"] < 3000
     assert not (tmp_path / "data" / "test" / "explore-cli-v0").exists()
 
     # the same command resumes from the saved chunks and finishes
@@ -53,7 +53,7 @@ def test_explore_cli_ctrl_c_then_resume_then_refusals(tmp_path, capsys):
     after = json.loads(progress.read_text())
     assert after["history"][: saved["chunks"]] == saved["history"]  # kept, not redone
     data, meta = load_transitions("test/explore-cli-v0", data_dir=tmp_path / "data")
-    assert data.size == 300 and meta["source"] == "self-exploration"
+    assert data.size == 3000 and meta["source"] == "self-exploration"
     lines = dict(line.split(": ", 1) for line in printed.splitlines() if ": " in line)
     assert lines["dataset"].endswith("explore-cli-v0")
     assert meta["agent_sha256"] in lines["agent checkpoint"]

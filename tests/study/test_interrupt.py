@@ -7,15 +7,16 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
+
+from _cli import interruptible_cli
 
 
 def test_sigint_during_explore_exits_130_every_time(tmp_path):
     work, data = tmp_path / "work", tmp_path / "data"
-    cmd = [sys.executable, "-m", "mixreplay.cli", "explore", "--transitions", "1000000",
-           "--out", str(work), "--data-dir", str(data), "--eval-layouts", "3",
-           "--hidden", "16,16", "--batch-size", "16", "--checkpoint-every", "2"]
+    cmd = interruptible_cli("explore", "--transitions", "1000000", "--out", str(work),
+                            "--data-dir", str(data), "--eval-layouts", "3", "--hidden", "16,16",
+                            "--batch-size", "16", "--checkpoint-every", "2")
     env = {**os.environ, "MIXREPLAY_PROGRESS": "1"}  # the live progress display on, too
     chunks = 0
     for attempt in range(3):

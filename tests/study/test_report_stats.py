@@ -64,7 +64,9 @@ def test_final_auc_volatility_by_hand():
     row = a[:1]
     trapezoid = 100 * ((0 + 50) + (50 + 0) + (0 + 50) + (50 + 10) + (10 + 14)) / 2
     np.testing.assert_allclose(report._auc(row, EPISODES), [trapezoid / 500])
-    assert np.isnan(report._auc(a, EPISODES)[1])  # a gap leaves the AUC undefined
+    # a gap: the AUC over the evaluations that have a value (episodes 100-400 and 600)
+    gap = (100 * (10 + 20) + 100 * (20 + 30) + 100 * (30 + 40) + 200 * (40 + 60)) / 2
+    np.testing.assert_allclose(report._auc(a, EPISODES)[1], gap / 500)
     np.testing.assert_allclose(report._auc(a[:, :1], EPISODES[:1]), [0.0, 10.0])
     # volatility: mean |change| over the second half (checkpoints 3..5): |10-50|, |14-10|
     np.testing.assert_allclose(report._volatility(a[:1]), [(40 + 4) / 2])
@@ -252,10 +254,15 @@ def test_claim2_mann_whitney_equals_scipy():
     p1 = [[35, 40, 40, 40, 40, 40], [0, 33, 40, 40, 40, 40], [0, 0, 40, 40, 40, 40],
           [0, 0, 0, 0, 0, 0]]
     rec = claim_faster_convergence(_data({0.0: p0, 1.0: p1}))
-    e0, e1 = [400.0, 300.0, 500.0, 500.0], [100.0, 200.0, 300.0, 700.0]
     level = min(np.mean([40, 40, 40, 40]), np.mean([40, 40, 40, 0]))
-    assert rec.numbers["threshold"] == pytest.approx(0.8 * level)
-    assert rec.numbers["episodes_p0"] == e0 and rec.numbers["episodes_p1"] == e1
+    t = 0.8 * level  # 24
+    assert rec.numbers["threshold"] == pytest.approx(t)
+    # linear between evaluations, from (0, 0); never reached: the last episode + 100
+    e0 = [300 + (t - 20) / 13 * 100, 200 + t / 35 * 100, 400 + (t - 20) / 20 * 100,
+          400 + t / 40 * 100]
+    e1 = [t / 35 * 100, 100 + t / 33 * 100, 200 + t / 40 * 100, 700.0]
+    np.testing.assert_allclose(rec.numbers["episodes_p0"], e0)
+    np.testing.assert_allclose(rec.numbers["episodes_p1"], e1)
     want = stats.mannwhitneyu(e1, e0, alternative="less").pvalue
     assert rec.numbers["p_value"] == want
     assert want > ALPHA and not rec.holds  # faster on average, not significant with 4 seeds
@@ -266,7 +273,7 @@ def test_claim2_mann_whitney_equals_scipy():
     fast = claim_faster_convergence(_data({0.0: [[0, 0, 0, 0, 40, 40]] * 8,
                                            1.0: [[0, 40, 40, 40, 40, 40]] * 8}))
     assert fast.holds and fast.numbers["p_value"] == 1.0 * stats.mannwhitneyu(
-        [200.0] * 8, [500.0] * 8, alternative="less").pvalue
+        [100 + 32 / 40 * 100] * 8, [400 + 32 / 40 * 100] * 8, alternative="less").pvalue
     slower = claim_faster_convergence(_data({0.0: [[0, 40, 40, 40, 40, 40]] * 3,
                                              1.0: [[0, 0, 0, 40, 40, 40]] * 3}))
     assert not slower.holds and slower.verdict == "does not hold"

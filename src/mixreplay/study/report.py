@@ -215,7 +215,7 @@ def summary_table(data: dict[str, Any]) -> list[dict[str, Any]]:
     rows = []
     for p, d in data["by_p"].items():
         row: dict[str, Any] = {"p": p, "seeds": len(d["seeds"])}
-        for m in METRICS:
+        for m in (m for m in METRICS if m in d):  # older results lack the physics metrics
             final = _final(d[m], data.get("final_window", FINAL_WINDOW))
             for label, values in (("final", final), ("auc", _auc(d[m], data["episodes"]))):
                 mean, lo, hi = bootstrap_ci(values)
@@ -533,20 +533,23 @@ def _ci(row: dict[str, Any], key: str, nd: int = 1) -> str:
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """The summary table as Markdown (means with 95% intervals)."""
-    head = ("| p | seeds | final success % | final success % (physics-solvable) | "
-            "final success % (hard-disk solvable) | final mean steps | final steps / best "
-            "known | final steps / hard-disk bound | success AUC % | steps AUC | "
-            "volatility (pp) |")
-    lines = [head, "|" + "---|" * 11]
+    # The physics columns only where the run has the planner's verdicts (older runs do not).
+    physics = any(math.isfinite(r.get("success_rate_physics_final", math.nan)) for r in rows)
+    cols = [("final success %", "success_rate_final", 1)]
+    if physics:
+        cols.append(("final success % (physics-solvable)", "success_rate_physics_final", 1))
+    cols += [("final success % (hard-disk solvable)", "success_rate_solvable_final", 1),
+             ("final mean steps", "mean_steps_final", 1)]
+    if physics:
+        cols.append(("final steps / best known", "steps_over_best_final", 2))
+    cols += [("final steps / hard-disk bound", "steps_over_min_final", 2),
+             ("success AUC %", "success_rate_auc", 1), ("steps AUC", "mean_steps_auc", 1),
+             ("volatility (pp)", "volatility", 1)]
+    lines = ["| p | seeds | " + " | ".join(c[0] for c in cols) + " |",
+             "|" + "---|" * (len(cols) + 2)]
     for r in rows:
-        lines.append(
-            f"| {r['p']:g} | {r['seeds']} | {_ci(r, 'success_rate_final')} | "
-            f"{_ci(r, 'success_rate_physics_final')} | "
-            f"{_ci(r, 'success_rate_solvable_final')} | {_ci(r, 'mean_steps_final')} | "
-            f"{_ci(r, 'steps_over_best_final', 2)} | "
-            f"{_ci(r, 'steps_over_min_final', 2)} | {_ci(r, 'success_rate_auc')} | "
-            f"{_ci(r, 'mean_steps_auc')} | {_ci(r, 'volatility')} |"
-        )
+        lines.append(f"| {r['p']:g} | {r['seeds']} | "
+                     + " | ".join(_ci(r, key, nd) for _, key, nd in cols) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -556,7 +559,9 @@ def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
     view = policy_view(data, policy)
     suffix = POLICIES[policy]
     figures = {m: plot_metric(view, m, out / fname.replace(".png", f"{suffix}.png"))
-               for m, (_, fname) in METRICS.items()}
+               for m, (_, fname) in METRICS.items()
+               if m in view["by_p"][next(iter(view["by_p"]))]
+               and any(np.isfinite(d[m]).any() for d in view["by_p"].values())}
     rows = summary_table(view)
     write_csv(out / f"table{suffix}.csv", rows)
     table_md = markdown_table(rows)

@@ -120,7 +120,10 @@ def test_a_player_plays_restarts_discards_and_the_data_is_what_was_played(browse
     assert set(played[done[0].id]) == {2}  # right
     # W then A held after the restart (key events may straddle a step), released after
     assert set(played[done[1].id]) <= {8, 9} and played[done[1].id][-1] == 9
-    assert set(played[done[2].id]) <= {4, 5} and played[done[2].id][-1] == 5  # down + left
+    # S then A: the W+A of the last episode may still be down for its first step (9), and
+    # events may straddle a step; the episode ends on down + left
+    assert set(played[done[2].id]) <= {0, 4, 5, 8, 9} and played[done[2].id][-1] == 5
+    assert played[done[2].id].count(5) >= len(played[done[2].id]) // 2
     data_dir = tmp_path / "data"
     res = subprocess.run([sys.executable, "-m", "mixreplay.cli", "export-demos", "--db",
                           str(db_file), "--dataset", "mixreplay/web-ada-v0", "--data-dir",
