@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mixreplay.demos.common import layout_seeds_at
-from mixreplay.demos.scripted import DemoSettings, Episode
+from mixreplay.demos.scripted import DemoSettings, Episode, save_until
 from mixreplay.env import core, planner
 from mixreplay.env.core import EnvParams
 
@@ -277,18 +277,7 @@ def generate(
             seeds, states, plan = job.result() if pool is not None else plan_layouts(*job)
             episodes = play_planned(seed, indices, seeds, states, plan, settings, params,
                                     psettings)
-            take = []
-            total = writer.num_steps
-            for ep in episodes:
-                if total >= count:
-                    break
-                take.append(ep)
-                total += len(ep.rewards)
-            writer.add_episodes(
-                [(e.obs, e.actions, e.rewards, e.terminations, e.truncations, e.info)
-                 for e in take]
-            )
-            n = sum(len(e.rewards) for e in take)
+            n = save_until(writer, episodes, count)
             added += n
             if progress is not None:
                 progress(n)

@@ -316,6 +316,21 @@ def quality(episodes: list[Episode], max_steps: int) -> dict[str, float]:
     }
 
 
+
+def save_until(writer: Any, episodes: list, count: int) -> int:
+    """Append the played episodes, in order, until the dataset holds `count` transitions
+    (whole episodes); returns the transitions added."""
+    take = []
+    total = writer.num_steps
+    for ep in episodes:
+        if total >= count:
+            break
+        take.append(ep)
+        total += len(ep.rewards)
+    writer.add_episodes([(e.obs, e.actions, e.rewards, e.terminations, e.truncations, e.info)
+                         for e in take])
+    return sum(len(e.rewards) for e in take)
+
 def generate(
     writer: Any,
     count: int,
@@ -365,18 +380,7 @@ def generate(
             planned = planned.result() if pool is not None else plan_batch(*planned)
             episodes = _play(seed, indices, seeds, states, planned, settings, params, batch,
                              rollout)
-            take = []
-            total = writer.num_steps
-            for ep in episodes:
-                if total >= count:
-                    break
-                take.append(ep)
-                total += len(ep.rewards)
-            writer.add_episodes(
-                [(e.obs, e.actions, e.rewards, e.terminations, e.truncations, e.info)
-                 for e in take]
-            )
-            n = sum(len(e.rewards) for e in take)
+            n = save_until(writer, episodes, count)
             added += n
             if progress is not None:
                 progress(n)
