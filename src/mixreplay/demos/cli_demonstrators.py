@@ -29,6 +29,7 @@ from mixreplay.demos import demonstrators
 from mixreplay.demos.humanlike import HumanLikeSettings, RandomKeySettings
 from mixreplay.demos.scripted import DemoSettings
 from mixreplay.env.core import EnvParams
+from mixreplay.fileio import os_error_line
 
 PREFIX = {"human-like": "human_", "random-keys": "random_"}
 """Option prefix of each demonstrator's own settings (--human-delay-min, ...)."""
@@ -161,6 +162,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
 
+    return write_with_progress(
+        writer, args, path, name,
+        lambda progress: demonstrators.generate(name, writer, args.count, args.seed, settings,
+                                                params, batch=args.batch,
+                                                workers=args.workers, progress=progress))
+
+
+def write_with_progress(writer: Any, args: argparse.Namespace, path: Any, name: str,
+                        play: Any) -> int:
+    """Run `play(progress)` into `writer` under a progress bar up to --count, close the
+    writer, print the summary; the exit status (1 on an OS error: saved episodes stay)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     start_steps = writer.num_steps
@@ -170,9 +182,10 @@ def run(args: argparse.Namespace) -> int:
                       MofNCompleteColumn(), TimeRemainingColumn(), transient=False) as bar:
             task = bar.add_task(f"{name} demos", total=args.count,
                                 completed=min(start_steps, args.count))
-            demonstrators.generate(name, writer, args.count, args.seed, settings, params,
-                                   batch=args.batch, workers=args.workers,
-                                   progress=lambda n: bar.advance(task, n))
+            play(lambda n: bar.advance(task, n))
+    except OSError as e:  # a full disk or a file-size limit: saved episodes stay
+        print(f"error: {os_error_line(e)}", file=sys.stderr)
+        return 1
     finally:
         writer.close()
     summary = {"dataset": args.dataset, "path": str(path), "episodes": writer.num_episodes,

@@ -18,11 +18,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import json
 import os
 import shutil
 import sys
-import time
 
 from mixreplay.config import ConfigError, cli_overrides
 from mixreplay.config import add_arguments as add_config_arguments
@@ -130,35 +128,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: --data-dir: {os_error_line(e)}", file=sys.stderr)
         return 2
 
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-
-    start_steps = writer.num_steps
-    t0 = time.perf_counter()
-    try:
-        with Progress("[progress.description]{task.description}", BarColumn(),
-                      MofNCompleteColumn(), TimeRemainingColumn(), transient=False) as bar:
-            task = bar.add_task(f"{kind} demos", total=args.count, completed=min(start_steps,
-                                                                                 args.count))
-            play = expert.generate if kind == "expert" else generate
-            play(writer, args.count, args.seed, settings, params, batch=args.batch,
-                 workers=args.workers, progress=lambda n: bar.advance(task, n))
-    except OSError as e:  # a full disk or a file-size limit: saved episodes stay
-        print(f"error: {os_error_line(e)}", file=sys.stderr)
-        return 1
-    finally:
-        writer.close()
-    elapsed = time.perf_counter() - t0
-    summary = {
-        "dataset": args.dataset,
-        "path": str(path),
-        "episodes": writer.num_episodes,
-        "transitions": writer.num_steps,
-        "added": writer.num_steps - start_steps,
-        "seconds": round(elapsed, 2),
-        "source": "scripted",
-        "demonstrator": kind,
-    }
-    print(f"saved {summary['transitions']} transitions ({summary['episodes']} episodes) "
-          f"to {path}")
-    print(json.dumps(summary))
-    return 0
+    play = expert.generate if kind == "expert" else generate
+    return cli_demonstrators.write_with_progress(
+        writer, args, path, kind,
+        lambda progress: play(writer, args.count, args.seed, settings, params, batch=args.batch,
+                              workers=args.workers, progress=progress))
