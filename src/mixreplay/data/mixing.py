@@ -103,15 +103,22 @@ def mix_buffers(
     size: int,
     *,
     exhausted: Exhausted = "error",
+    exhausted_demos: Exhausted | None = None,
 ) -> MixedBuffer:
-    """Draw a mixed buffer of `size` slots, each a demonstration with probability `p`."""
+    """Draw a mixed buffer of `size` slots, each a demonstration with probability `p`.
+
+    `exhausted_demos` overrides `exhausted` for the demonstrations (a study's
+    demonstration budget is reused after a full pass whatever `exhausted` says)."""
     p = float(p)
     if not 0.0 <= p <= 1.0:
         raise MixingError(f"p={p}: the demonstration probability must be in [0, 1]")
     if size < 1:
         raise MixingError(f"size={size}: a mixed buffer needs at least 1 slot")
-    if exhausted not in ("error", "cycle"):
-        raise MixingError(f"exhausted={exhausted!r}: allowed values are 'error', 'cycle'")
+    for name, value in (("exhausted", exhausted), ("exhausted_demos", exhausted_demos)):
+        if value not in ("error", "cycle") and not (name == "exhausted_demos" and value is None):
+            raise MixingError(f"{name}={value!r}: allowed values are 'error', 'cycle'")
+    rule = {"demonstrations": exhausted if exhausted_demos is None else exhausted_demos,
+            "self-exploration": exhausted}
     n_demo, n_self = demos.size, exploration.size
     is_demo, index = jax.device_get(mix_indices(key, p, size, n_demo, n_self))
     is_demo = np.asarray(is_demo, bool)
@@ -119,7 +126,7 @@ def mix_buffers(
     wanted = {"demonstrations": (int(is_demo.sum()), n_demo),
               "self-exploration": (int((~is_demo).sum()), n_self)}
     for name, (need, have) in wanted.items():
-        if need > have and (exhausted == "error" or have == 0):
+        if need > have and (rule[name] == "error" or have == 0):
             raise MixingError(
                 f"the mixture (p={p}, size={size}) draws {need} {name} transitions but the "
                 f"{name} dataset holds {have}; use a smaller size, a larger dataset, or "
@@ -128,6 +135,16 @@ def mix_buffers(
     slot_source = np.where(is_demo, SOURCE_DEMO, SOURCE_SELF).astype(np.int8)
     transitions = _gather(demos, exploration, slot_source, slot_index)
     return MixedBuffer(transitions, slot_source, slot_index, p)
+
+
+def budgeted(demos: Transition, budget: int | None) -> Transition:
+    """The first `budget` transitions of `demos` (all with None): a demonstration budget."""
+    if budget is None:
+        return demos
+    if not 1 <= budget <= demos.size:
+        raise MixingError(f"demo_budget={budget}: the demonstrations hold {demos.size} "
+                          "transitions; the budget must be between 1 and that")
+    return demos.take(np.arange(budget))
 
 
 def _gather(

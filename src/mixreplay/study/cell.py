@@ -33,7 +33,6 @@ from mixreplay.study.run_folder import (
     cell_finished,
     checkpoint_name,
     chunk_path,
-    mixed_path,
     read_result,
 )
 
@@ -119,20 +118,24 @@ def _prepare_folder(cell: _Cell) -> None:
 
 def _buffers(cell: _Cell, data: CellData | None) -> tuple[Any, Any, float | None]:
     """(replay buffer, demonstration buffer or None, realised demo fraction or None)."""
-    from mixreplay.data.mixing import load_mixed
+    from mixreplay.data.alignment import align
+    from mixreplay.data.mixing import budgeted, load_mixed
     from mixreplay.data.replay import buffer_from_transitions
 
     job, cfg = cell.job, cell.cfg
     demos = data.demos if data is not None else load_source(job.demos)
     exploration = data.exploration if data is not None else load_source(job.exploration)
+    demos = budgeted(demos, cfg.demo_budget)  # the study's axes (study.variants)
     if cfg.batch_mixing != "none":
-        return buffer_from_transitions(exploration), buffer_from_transitions(demos), None
+        return (buffer_from_transitions(align(exploration, cfg.alignment)),
+                buffer_from_transitions(align(demos, cfg.alignment)), None)
     mixed = (data.mixed.get(job.p) if data is not None else None) or load_mixed(
-        mixed_path(job.run_dir, job.p, job.mixed_seed), demos, exploration
+        job.mixed_file, demos, exploration
     )
+    transitions = align(mixed.transitions, cfg.alignment)
     # Online cells append what they collect to the mixed buffer: room for all of it.
     room = cfg.episodes * cell.env_params.max_steps if cfg.mode == "online" else 0
-    buffer = buffer_from_transitions(mixed.transitions, mixed.transitions.size + room)
+    buffer = buffer_from_transitions(transitions, transitions.size + room)
     return buffer, None, mixed.demo_fraction
 
 

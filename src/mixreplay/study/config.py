@@ -4,13 +4,15 @@ Precedence: the preset, then the `--config` TOML file, then command-line options
 Every value is checked before anything runs; a bad one raises `ConfigError` naming
 the key (and the file), and nothing is written.
 
-A TOML file holds top-level keys of `StudyConfig` and optionally a `[learner]` table
+A TOML file holds top-level keys of `StudyConfig`, optionally a `[learner]` table
 of `LearnerConfig` fields (SPEC §5 options such as `twin_critics`, `bc_weight`):
 
     ratios = [0.0, 0.5, 1.0]
     seeds = 3
     [learner]
     lr = 0.001
+
+and `[[variant]]` tables (the study's axes besides p: `study.variants`).
 """
 
 from __future__ import annotations
@@ -96,6 +98,13 @@ EXECUTION_FIELDS = ("workers", "backend", "address")
 """Fields that change how the study runs, never its results (not part of fingerprints)."""
 SWEEP_FIELDS = ("ratios", "seeds", "first_seed")
 """Fields naming which cells exist; a run folder may be resumed with more of them."""
+DEMONSTRATORS = ("path", "expert", "noisy", "human-like", "random-keys")
+"""The demonstrators the study's demonstration stage can record with (`demonstrator`)."""
+AXIS_DEFAULTS: dict[str, Any] = {"demonstrator": "path", "demo_budget": None,
+                                 "alignment": "as-recorded"}
+"""The fields of the study axes besides p and their defaults (today's study). At their
+defaults they are left out of fingerprints, so the results of a study without variants
+are those of the code before the axes existed, byte for byte."""
 
 
 @dataclass(frozen=True)
@@ -119,7 +128,19 @@ class StudyConfig:
     demo_transitions: int = 100_000
     """Transitions of the scripted demonstrations the study records (unless given)."""
     demos: str | None = None
-    """Demonstrations dataset id to use (e.g. one from `mixreplay record`); default: scripted."""
+    """Demonstrations dataset id to use (e.g. one from `mixreplay record`); default: recorded
+    by the study with --demonstrator."""
+    demonstrator: Literal["path", "expert", "noisy", "human-like", "random-keys"] = "path"
+    """Who records the study's demonstrations (unless --demos): path = the hard-disk path
+    follower, expert = the physics planner's keys, noisy = the path follower slipping 30%
+    of steps, human-like = steers by sight with reaction delay, random-keys."""
+    demo_budget: int | None = None
+    """Demonstration transitions the mixture may draw from: the first N of the dataset,
+    reused after a full pass whatever --exhausted says (default: all of them)."""
+    alignment: Literal["as-recorded", "nearest-key", "canonical"] = "as-recorded"
+    """Actions the learner sees: as recorded; nearest-key = self-exploration actions mapped
+    to the nearest keyboard action; canonical = every action replaced by one 5-vector per
+    force (data.alignment)."""
     exploration: str | None = None
     """Self-exploration dataset id to use; default: collected by the study."""
     data_dir: str | None = None
@@ -222,6 +243,15 @@ class StudyConfig:
             raise ConfigError(f"success_fraction: {self.success_fraction} is outside (0, 1]")
         if self.address is not None and self.backend != "ray":
             raise ConfigError("address: only meaningful with backend = 'ray'")
+        if self.demo_budget is not None and self.demo_budget < 1:
+            raise ConfigError(f"demo_budget: must be at least 1, got {self.demo_budget}")
+        if (self.demo_budget is not None and self.demos is None
+                and self.demo_budget > self.demo_transitions):
+            raise ConfigError(f"demo_budget: {self.demo_budget} is more than the "
+                              f"demo_transitions={self.demo_transitions} the study records")
+        if self.demos is not None and self.demonstrator != AXIS_DEFAULTS["demonstrator"]:
+            raise ConfigError(f"demonstrator: {self.demonstrator!r} is not used when demos "
+                              f"names a dataset ({self.demos!r}); give one or the other")
         if self.batch_mixing != "none" and self.mode == "online":
             raise ConfigError("batch_mixing: per-batch mixing needs mode = 'fixed'")
         try:
@@ -273,6 +303,9 @@ class StudyConfig:
         for k in (*EXECUTION_FIELDS, "success_fraction", "allow_source_mismatch", "eval_policy",
                   *exclude):
             d.pop(k, None)
+        for k, default in AXIS_DEFAULTS.items():
+            if d.get(k, default) == default:
+                d.pop(k, None)
         return d
 
     @classmethod
@@ -322,23 +355,29 @@ def load_study_config(
     cfg = _merge(StudyConfig(), dict(PRESETS[preset]), where=f"preset {preset}: ")
     if config_file is not None:
         path = Path(config_file)
-        try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: config file not found") from None
-        except IsADirectoryError:
-            raise ConfigError(f"{path}: --config: is a folder, not a TOML file") from None
-        except UnicodeDecodeError as e:
-            raise ConfigError(f"{path}: --config: not UTF-8 text ({e.reason} at byte "
-                              f"{e.start})") from None
-        except OSError as e:
-            raise ConfigError(f"{path}: --config: cannot read ({e.strerror or e})") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: not valid TOML ({e})") from None
+        data = read_toml(path)
+        data.pop("variant", None)  # the [[variant]] tables: study.variants
         cfg = _merge(cfg, data, where=f"{path}: ")
     if overrides:
         cfg = _merge(cfg, overrides, where="--")
     return cfg
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """The TOML file given as --config (ConfigError naming it if it cannot be read)."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: --config: is a folder, not a TOML file") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: --config: not UTF-8 text ({e.reason} at byte "
+                          f"{e.start})") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: --config: cannot read ({e.strerror or e})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML ({e})") from None
 
 
 def _merge(base: StudyConfig, data: dict[str, Any], *, where: str) -> StudyConfig:

@@ -11,7 +11,7 @@ class SweepProgress:
     """A rich progress display fed with the cells' messages (`on_message`)."""
 
     def __init__(self, jobs: list[CellJob], cells_done: int, episodes: int, *,
-                 console: Any, enabled: bool = True):
+                 console: Any, enabled: bool = True, labels: list[str] | None = None):
         from rich.progress import (
             BarColumn,
             MofNCompleteColumn,
@@ -31,6 +31,8 @@ class SweepProgress:
         self.overall = self.progress.add_task(
             "sweep (episodes)", total=len(jobs) * episodes, completed=cells_done * episodes,
             info=self._cells_info())
+        self.labels = labels
+        """The name shown for the job of each message index (None: the cell's name)."""
         self.cell_bars: dict[str, Any] = {}
         self.episodes_seen: dict[str, int] = {}
 
@@ -47,6 +49,8 @@ class SweepProgress:
     def on_message(self, index: int, msg: dict[str, Any]) -> None:
         """A cell's message: {cell, episode, episodes, phase[, success_rate]}."""
         name, episode = msg["cell"], int(msg["episode"])
+        if self.labels is not None and 0 <= index < len(self.labels):
+            name = self.labels[index]
         if msg["phase"] == "note":
             from rich.markup import escape
 

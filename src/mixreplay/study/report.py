@@ -484,6 +484,25 @@ def check_claims(data: dict[str, Any]) -> list[ClaimRecord]:
     return [claim(data) for claim in CLAIMS]
 
 
+def _cross_variant_claims_here(run_dir: Path | None) -> list[ClaimRecord]:
+    """The two cross-variant claims in a one-grid report: not testable here (they need
+    variants), or where a study with variants tests them."""
+    study = read_json(run_dir / STUDY_FILE, "study config", error=ReportError) if run_dir else {}
+    if isinstance(study, dict) and study.get("variant"):
+        why = ("tested across the study's variants, in the report of the run folder two "
+               "levels up (../../report/report.md)")
+        verdict = "tested across variants"
+    else:
+        why = None
+        verdict = "not testable"
+    out = []
+    for title, axis in ((QUALITY_CLAIM, "quality"), (ALIGNMENT_CLAIM, "alignment")):
+        detail = why or (f"needs variants along the {axis} axis (e.g. `mixreplay study "
+                         f"--variants {axis}`); this run has one grid")
+        out.append(ClaimRecord(title, False, verdict, "", {}, detail))
+    return out
+
+
 def plot_metric(data: dict[str, Any], metric: str, path: Path) -> Path:
     """One PNG: the metric against episodes, a line per p and its 95% band over seeds."""
     import matplotlib
@@ -566,8 +585,7 @@ def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
     write_csv(out / f"table{suffix}.csv", rows)
     table_md = markdown_table(rows)
     atomic_write_bytes(out / f"table{suffix}.md", table_md.encode())
-    claims = check_claims(view)
-    write_json(out / f"claims{suffix}.json", [c.to_dict() for c in claims])
+    claims = check_claims(view) + _cross_variant_claims_here(out.parent)
     what = ("softmax(logits), no noise" if policy == "deterministic" else
             "the Gumbel-softmax sample, seeded per layout: openai/maddpg's acting function, "
             "so the policy the paper's figures show")
@@ -583,6 +601,7 @@ def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
         lines.append(f"| {c.claim} | **{'HOLDS' if c.holds else 'does not hold'}**"
                      f"{note} | {c.detail} | {c.test} |")
     lines.append("")
+    write_json(out / f"claims{suffix}.json", [c.to_dict() for c in claims])
     return lines, claims
 
 
@@ -614,10 +633,41 @@ def _provenance_lines(run_dir: Path) -> list[str]:
             f"{machine.get('cpu_model')}, {machine.get('cpu_count')} cores"]
 
 
+def axis_lines(cfg: dict[str, Any], run_dir: Path | None = None) -> list[str]:
+    """What the study's axes besides p are set to, where not at today's defaults (and
+    the variant's name, in a variant's folder)."""
+    lines = []
+    study = read_json(run_dir / STUDY_FILE, "study config", error=ReportError) if run_dir else {}
+    variant = study.get("variant") if isinstance(study, dict) else None
+    if variant:
+        over = ", ".join(f"{k} = {v!r}" for k, v in variant.get("overrides", {}).items())
+        lines.append(f"- variant **{variant['name']}** of the study in `{run_dir.parent.parent}`"
+                     f" ({over}); the cross-variant report and claims are in its report/")
+    if cfg.get("demos") is None and cfg.get("demonstrator", "path") != "path":
+        lines.append(f"- demonstrations recorded by the **{cfg['demonstrator']}** "
+                     "demonstrator")
+    budget = cfg.get("demo_budget")
+    if budget is not None:
+        lines.append(f"- demonstration budget: the mixture draws from the first **{budget}** "
+                     "demonstration transitions only, reused after a full pass (a buffer of "
+                     f"{cfg['buffer_size']} slots at p=1 uses each about "
+                     f"{cfg['buffer_size'] / budget:.3g} times)")
+    if cfg.get("alignment", "as-recorded") != "as-recorded":
+        what = {"nearest-key": "the self-exploration actions replaced by the nearest keyboard "
+                               "action before training",
+                "canonical": "every action, from both sources, replaced by its force's "
+                             "canonical 5-vector"}[cfg["alignment"]]
+        lines.append(f"- action alignment **{cfg['alignment']}**: {what} (data.alignment)")
+    return lines
+
+
 def write_report(run_dir: str | Path) -> Path:
     """Write run_dir/report/ (figures, tables, claims per policy, report.md); returns
-    report.md."""
+    report.md. A study with variants gets the cross-variant report
+    (`write_variants_report`)."""
     run_dir = Path(run_dir)
+    if _study_variants(run_dir):
+        return write_variants_report(run_dir)
     data = collect(run_dir)
     out = run_dir / "report"
     out.mkdir(parents=True, exist_ok=True)
@@ -667,6 +717,7 @@ def write_report(run_dir: str | Path) -> Path:
                          f"what --{name} should hold; used because of --allow-source-mismatch")
     if "eval_layouts" in stages:
         lines += _layout_lines(stages["eval_layouts"], headline)
+    lines += axis_lines(cfg, run_dir)
     lines += _provenance_lines(run_dir)
     lines += ["", "How to read the tables: mean over seeds with 95% bootstrap intervals. "
               f"*Final*: mean of each seed's last {data['final_window']} evaluations (the "
@@ -707,3 +758,342 @@ def run(args: Any) -> int:
         return 1
     print(f"report: {path}")
     return 0
+
+
+# ----------------------------------------------------------------------------- variants
+#
+# A study with variants (study.variants) runs the (p, seed) grid once per variant. Two
+# more claims are tested across them, with the same statistics as the four above:
+#
+# 5. "demonstration quality drives the speed-up of p=1": among variants that differ only
+#    in their demonstrations (demonstrator, or --demos dataset, or demo_transitions), the
+#    speed-up of p=1 per seed is the success AUC over the first half of training at p=1
+#    minus that at p=0 (same seed: the same initial networks). A demonstration set's
+#    quality is its own episodes' success rate (ties: fewer mean steps is better). Holds
+#    if the best demonstrations give a larger speed-up than the worst (one-sided Welch
+#    t-test, p < ALPHA) and, with 3 or more quality levels, the mean speed-ups rise with
+#    quality (Spearman rank correlation > 0; its one-sided p is shown).
+# 6. "action mismatch explains the mixed-ratio dip": among variants that differ only in
+#    `alignment`, the dip of p=0.5 per seed is the mean success AUC of p=0 and p=1 minus
+#    that of p=0.5 (> 0: p=0.5 below the pure ratios). Holds if the dip is present as
+#    recorded (one-sided one-sample t-test, dip > 0) and smaller under every other
+#    alignment mode in the run (one-sided Welch t-tests), all at p < ALPHA. The same is
+#    shown for the volatility excess of p=0.5 (its volatility minus the mean of p=0's and
+#    p=1's), which does not decide the verdict.
+
+QUALITY_CLAIM = "demonstration quality drives the speed-up of p=1"
+ALIGNMENT_CLAIM = "action mismatch explains the mixed-ratio dip"
+_DEMO_FIELDS = ("demonstrator", "demos", "demo_transitions")
+"""The fields in which quality variants differ (their demonstration sets)."""
+
+
+def _study_variants(run_dir: Path) -> list[dict[str, Any]]:
+    """The variants a run folder's study.json lists ([] for a one-grid study)."""
+    path = Path(run_dir) / STUDY_FILE
+    if not path.exists():
+        return []
+    study = read_json(path, "study config", error=ReportError)
+    found = study.get("variants") if isinstance(study, dict) else None
+    return [v for v in found if isinstance(v, dict) and "name" in v] if found else []
+
+
+def _seed_values(d: dict[str, Any], values: np.ndarray) -> dict[int, float]:
+    return {int(s): float(v) for s, v in zip(d["seeds"], values, strict=True)}
+
+
+def _paired(a: dict[int, float], b: dict[int, float]) -> tuple[np.ndarray, np.ndarray]:
+    seeds = sorted(set(a) & set(b))
+    return np.asarray([a[s] for s in seeds]), np.asarray([b[s] for s in seeds])
+
+
+def _one_sample(x: np.ndarray, alternative: str) -> float:
+    """One-sample t-test of mean 0 (NaN with fewer than 2 finite values)."""
+    from scipy.stats import ttest_1samp
+
+    x = x[np.isfinite(x)]
+    if x.size < 2:
+        return math.nan
+    if np.ptp(x) == 0:
+        return 1.0 if not (x[0] > 0 if alternative == "greater" else x[0] < 0) else 0.0
+    return float(ttest_1samp(x, 0.0, alternative=alternative).pvalue)
+
+
+def _groups(variants: list[dict[str, Any]], axis_fields: tuple[str, ...]
+            ) -> list[list[dict[str, Any]]]:
+    """Variants grouped by their settings outside `axis_fields` (and outside what never
+    changes a result), groups of 2+ members differing in them, largest first."""
+    from mixreplay.study.config import StudyConfig
+
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for v in variants:
+        fp = StudyConfig.from_dict(v["config"]).fingerprint(exclude=axis_fields)
+        groups.setdefault(repr(sorted(fp.items())), []).append(v)
+    out = []
+    for members in groups.values():
+        values = {repr([m["config"].get(f) for f in axis_fields]) for m in members}
+        if len(values) >= 2:
+            out.append(members)
+    return sorted(out, key=len, reverse=True)
+
+
+def _quality_key(v: dict[str, Any]) -> tuple[float, float]:
+    q = v.get("quality") or {}
+    steps = q.get("mean_steps")
+    return (float(q.get("success_rate", math.nan)),
+            -float(steps) if steps is not None else -math.inf)
+
+
+def claim_quality_speedup(variants: list[dict[str, Any]]) -> ClaimRecord:
+    """Claim 5 (see above): the p=1 speed-up is larger with better demonstrations.
+
+    `variants`: one dict per variant with name, config (StudyConfig.to_dict()), quality
+    (`stages.demo_quality` of its demonstrations) and data (a `policy_view`)."""
+    title = QUALITY_CLAIM
+    usable = [v for v in variants if {0.0, 1.0} <= set(v["data"]["by_p"])
+              and math.isfinite(_quality_key(v)[0])]
+    groups = _groups(usable, _DEMO_FIELDS)
+    if not groups:
+        return ClaimRecord(title, False, "not testable", "", {},
+                           "needs 2 or more variants that differ only in their "
+                           "demonstrations (e.g. --variants quality), each with p=0 and p=1 "
+                           f"(this run: {', '.join(v['name'] for v in variants) or 'none'})")
+    group = sorted(groups[0], key=_quality_key, reverse=True)
+    speedup = {}
+    for v in group:
+        data = v["data"]
+        by_p, episodes = data["by_p"], data["episodes"]
+        a1 = _seed_values(by_p[1.0], _first_half_auc(by_p[1.0]["success_rate"], episodes))
+        a0 = _seed_values(by_p[0.0], _first_half_auc(by_p[0.0]["success_rate"], episodes))
+        x1, x0 = _paired(a1, a0)
+        speedup[v["name"]] = x1 - x0
+    best, worst = group[0]["name"], group[-1]["name"]
+    means = {n: _nanmean(x) for n, x in speedup.items()}
+    p_value = _welch(speedup[best], speedup[worst], "greater")
+    rho = rho_p = math.nan
+    if len(group) >= 3:
+        from scipy.stats import spearmanr
+
+        q = [_quality_key(v)[0] for v in group]
+        m = [means[v["name"]] for v in group]
+        if np.ptp(q) > 0 and np.ptp(m) > 0:
+            res = spearmanr(q, m, alternative="greater")
+            rho, rho_p = float(res.statistic), float(res.pvalue)
+    direction = bool(means[best] > means[worst]) and (len(group) < 3 or rho > 0)
+    holds, verdict = _verdict(direction, p_value)
+    quality = {v["name"]: (v.get("quality") or {}).get("success_rate") for v in group}
+    order = ", ".join(f"{v['name']} ({_fmt(quality[v['name']])}% success, speed-up "
+                      f"{_fmt(means[v['name']])} pp)" for v in group)
+    return ClaimRecord(
+        title, holds, verdict,
+        test=("speed-up per seed = first-half success AUC at p=1 minus at p=0 (same seed); "
+              "demonstration quality = success rate of the demonstrations' own episodes; "
+              f"one-sided Welch t-test best vs worst demonstrations (p < {ALPHA}), and with 3+ "
+              "levels the mean speed-ups must rise with quality (Spearman rho > 0)"),
+        numbers={"variants": [v["name"] for v in group], "demo_success_rate": quality,
+                 "speedup": {n: x.tolist() for n, x in speedup.items()},
+                 "mean_speedup": means, "best": best, "worst": worst, "p_value": p_value,
+                 "spearman_rho": rho, "spearman_p_value": rho_p},
+        detail=(f"best to worst: {order}; Welch p = {_fmt(p_value, 3)} ({best} vs {worst}); "
+                f"Spearman rho = {_fmt(rho, 2)} (p = {_fmt(rho_p, 3)})"),
+    )
+
+
+def _dip(data: dict[str, Any], metric: str) -> np.ndarray:
+    """Per seed: the mean of p=0's and p=1's value minus p=0.5's (success AUC) or, for
+    'volatility', p=0.5's volatility minus the mean of p=0's and p=1's."""
+    by_p, episodes = data["by_p"], data["episodes"]
+
+    def per_seed(p: float) -> dict[int, float]:
+        a = by_p[p]["success_rate"]
+        values = _auc(a, episodes) if metric == "auc" else _volatility(a)
+        return _seed_values(by_p[p], values)
+
+    v0, vh, v1 = per_seed(0.0), per_seed(0.5), per_seed(1.0)
+    seeds = sorted(set(v0) & set(vh) & set(v1))
+    pure = np.asarray([(v0[s] + v1[s]) / 2 for s in seeds])
+    half = np.asarray([vh[s] for s in seeds])
+    return pure - half if metric == "auc" else half - pure
+
+
+def claim_alignment_dip(variants: list[dict[str, Any]]) -> ClaimRecord:
+    """Claim 6 (see above): the p=0.5 dip appears as recorded and shrinks when the
+    actions are aligned. `variants` as in `claim_quality_speedup`."""
+    title = ALIGNMENT_CLAIM
+    usable = [v for v in variants if {0.0, 0.5, 1.0} <= set(v["data"]["by_p"])]
+    groups = [g for g in _groups(usable, ("alignment",))
+              if any(v["config"].get("alignment", "as-recorded") == "as-recorded" for v in g)]
+    if not groups:
+        return ClaimRecord(title, False, "not testable", "", {},
+                           "needs variants that differ only in their action alignment, one of "
+                           "them as-recorded (e.g. --variants alignment), each with p=0, 0.5 "
+                           f"and 1 (this run: {', '.join(v['name'] for v in variants) or 'none'})")
+    group = groups[0]
+    mode = {v["name"]: v["config"].get("alignment", "as-recorded") for v in group}
+    recorded = next(v["name"] for v in group if mode[v["name"]] == "as-recorded")
+    aligned = [v["name"] for v in group if mode[v["name"]] != "as-recorded"]
+    data = {v["name"]: v["data"] for v in group}
+    out: dict[str, Any] = {}
+    for metric in ("auc", "volatility"):
+        dips = {n: _dip(data[n], metric) for n in data}
+        p_values = {f"{recorded} > 0": _one_sample(dips[recorded], "greater")}
+        for n in aligned:
+            p_values[f"{recorded} > {n}"] = _welch(dips[recorded], dips[n], "greater")
+        direction = _nanmean(dips[recorded]) > 0 and all(
+            _nanmean(dips[n]) < _nanmean(dips[recorded]) for n in aligned)
+        largest = (max(p_values.values()) if all(math.isfinite(x) for x in p_values.values())
+                   else math.nan)
+        out[metric] = {"dips": {n: x.tolist() for n, x in dips.items()},
+                       "mean_dip": {n: _nanmean(x) for n, x in dips.items()},
+                       "aligned_dip_p_values": {n: _one_sample(dips[n], "greater")
+                                                for n in aligned},
+                       "p_values": p_values, "p_value": largest,
+                       "direction": bool(direction), "verdict": _verdict(direction, largest)[1]}
+    holds, verdict = _verdict(out["auc"]["direction"], out["auc"]["p_value"])
+
+    def words(metric: str, unit: str) -> str:
+        m = out[metric]["mean_dip"]
+        return ", ".join(f"{n} ({mode[n]}) {_fmt(m[n])}{unit}" for n in data)
+
+    return ClaimRecord(
+        title, holds, verdict,
+        test=("dip of p=0.5 per seed = mean success AUC of p=0 and p=1 minus that of p=0.5; "
+              "holds if the as-recorded dip is > 0 (one-sided one-sample t-test) and larger "
+              "than under every other alignment mode (one-sided Welch t-tests), all at p < "
+              f"{ALPHA}; the volatility excess of p=0.5 is tested the same way and shown"),
+        numbers={"variants": list(data), "alignment": mode, "as_recorded": recorded,
+                 "p_value": out["auc"]["p_value"], "auc_dip": out["auc"],
+                 "volatility_excess": out["volatility"]},
+        detail=(f"mean dip of p=0.5 in success AUC: {words('auc', ' pp')}; largest p = "
+                f"{_fmt(out['auc']['p_value'], 3)}. Volatility excess of p=0.5: "
+                f"{words('volatility', ' pp')}; {out['volatility']['verdict']} (largest p = "
+                f"{_fmt(out['volatility']['p_value'], 3)})"),
+    )
+
+
+VARIANT_CLAIMS = (claim_quality_speedup, claim_alignment_dip)
+"""The two claims tested across a study's variants."""
+CROSS_COLUMNS = (("final success %", "success_rate_final", 1),
+                 ("success AUC %", "success_rate_auc", 1),
+                 ("final mean steps", "mean_steps_final", 1),
+                 ("volatility (pp)", "volatility", 1))
+"""The cross-variant table's columns (means with 95% bootstrap intervals)."""
+
+
+def variants_table(tables: dict[str, list[dict[str, Any]]]) -> str:
+    """Markdown: one row per variant x p (tables: variant -> summary_table rows)."""
+    lines = ["| variant | p | seeds | " + " | ".join(c[0] for c in CROSS_COLUMNS) + " |",
+             "|" + "---|" * (len(CROSS_COLUMNS) + 3)]
+    for name, rows in tables.items():
+        for r in rows:
+            lines.append(f"| {name} | {r['p']:g} | {r['seeds']} | "
+                         + " | ".join(_ci(r, key, nd) for _, key, nd in CROSS_COLUMNS) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _variant_entries(run_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
+    """Each listed variant with its folder, config, quality and collected results (a
+    same_as variant reads its twin's); and notes on variants without results."""
+    from mixreplay.study.run_folder import variant_path
+
+    entries, notes = [], []
+    for v in _study_variants(run_dir):
+        name = v["name"]
+        source = variant_path(run_dir, v.get("same_as") or name)
+        own = variant_path(run_dir, name)
+        if not (own / STUDY_FILE).exists():
+            notes.append(f"variant {name}: no folder (not run yet)")
+            continue
+        try:
+            data = collect(source)
+        except ReportError as e:
+            notes.append(f"variant {name}: {e}")
+            continue
+        demos = read_stage(own, "demos") if stage_path(own, "demos").exists() else None
+        config = read_json(own / STUDY_FILE, "study config", error=ReportError)["config"]
+        entries.append({"name": name, "dir": own, "source": source, "config": config,
+                        "overrides": v.get("overrides", {}), "same_as": v.get("same_as"),
+                        "quality": (demos or {}).get("quality"), "data": data})
+    return entries, notes
+
+
+def write_variants_report(run_dir: str | Path) -> Path:
+    """The report of a study with variants: each variant's own report (its curves, table
+    and the four claims, in variants/NAME/report/), then run_dir/report/: the
+    cross-variant table, every variant's verdicts and the two cross-variant claims, per
+    evaluation policy (`variants_table*.md/.csv`, `claims_variants*.json`, report.md)."""
+    run_dir = Path(run_dir)
+    entries, notes = _variant_entries(run_dir)
+    if not entries:
+        raise ReportError(f"{run_dir}: no variant has a finished cell yet ("
+                          + "; ".join(notes) + ")")
+    for e in entries:
+        if e["same_as"] is None:
+            write_report(e["dir"])
+    out = run_dir / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = read_json(run_dir / STUDY_FILE, "study config", error=ReportError)["config"]
+    headline = cfg.get("eval_policy", "deterministic")
+    policies = sorted(set.intersection(*(set(e["data"]["policies"]) for e in entries)),
+                      key=lambda pol: pol != headline)
+    lines = ["# Study with variants", "",
+             f"Run folder `{run_dir}`: the (p, seed) grid (ratios "
+             f"{', '.join(f'{p:g}' for p in cfg['ratios'])}; {cfg['seeds']} seeds) once per "
+             "variant, in `variants/NAME/` (each with its own report: learning curves, table, "
+             "the paper's four claims). Shared by every variant: the self-exploration dataset, "
+             "the evaluation layouts and their planner verdicts; demonstrations and mixed "
+             "buffers by the variants that draw the same ones.", "",
+             "| variant | overrides | demonstrations (success of their episodes) | "
+             "cells | report |", "|---|---|---|---|---|"]
+    for e in entries:
+        over = ", ".join(f"{k} = {v!r}" for k, v in e["overrides"].items()) or "none"
+        if e["same_as"]:
+            over += f" (same settings as {e['same_as']}: its cells)"
+        q = e["quality"] or {}
+        demo = f"{_fmt(q.get('success_rate'))}%" if q else "n/a"
+        rel = (e["source"] / "report" / "report.md").relative_to(run_dir)
+        lines.append(f"| {e['name']} | {over} | {demo} | {len(e['data']['results'])} | "
+                     f"[{rel}](../{rel}) |")
+    budgets = [e for e in entries if e["config"].get("demo_budget") is not None]
+    if budgets:
+        lines += ["", "Demonstration budgets: a variant with demo_budget B draws its "
+                  "demonstrations from the first B transitions of the dataset only, reused "
+                  "after a full pass (" + "; ".join(
+                      f"{e['name']}: B = {e['config']['demo_budget']}, at p=1 each used about "
+                      f"{e['config']['buffer_size'] / e['config']['demo_budget']:.3g} times"
+                      for e in budgets) + ")."]
+    lines += [f"- {n}" for n in notes]
+    lines.append("")
+    for policy in policies:
+        suffix = POLICIES[policy]
+        views = [{**e, "data": policy_view(e["data"], policy)} for e in entries]
+        tables = {v["name"]: summary_table(v["data"]) for v in views}
+        write_csv(out / f"variants_table{suffix}.csv",
+                  [{"variant": n, **r} for n, rows in tables.items() for r in rows])
+        table_md = variants_table(tables)
+        atomic_write_bytes(out / f"variants_table{suffix}.md", table_md.encode())
+        per_variant = {v["name"]: check_claims(v["data"]) for v in views}
+        cross = [claim([v for v in views if not v["same_as"]]) for claim in VARIANT_CLAIMS]
+        write_json(out / f"claims_variants{suffix}.json", {
+            "cross_variant": [c.to_dict() for c in cross],
+            "per_variant": {n: [c.to_dict() for c in cs] for n, cs in per_variant.items()}})
+        lines += [f"## {'Headline: ' if policy == headline else ''}{policy} policy", "",
+                  "### Every variant x p", "", table_md,
+                  "Learning curves per variant: "
+                  + ", ".join(f"[{v['name']}](../{(v['source'] / 'report').relative_to(run_dir)}"
+                              f"/success{suffix}.png)" for v in views), "",
+                  "### The two claims across variants", "",
+                  "| claim | verdict | numbers | test |", "|---|---|---|---|"]
+        for c in cross:
+            note = "" if c.verdict in ("holds", "does not hold") else f" ({c.verdict})"
+            lines.append(f"| {c.claim} | **{'HOLDS' if c.holds else 'does not hold'}**"
+                         f"{note} | {c.detail} | {c.test} |")
+        claim_names = [c.claim for c in next(iter(per_variant.values()))]
+        lines += ["", "### The paper's four claims in each variant", "",
+                  "| variant | " + " | ".join(claim_names) + " |",
+                  "|" + "---|" * (len(claim_names) + 1)]
+        for n, cs in per_variant.items():
+            lines.append(f"| {n} | " + " | ".join(
+                ("**holds**" if c.holds else c.verdict) for c in cs) + " |")
+        lines.append("")
+    atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
+    return out / "report.md"

@@ -44,6 +44,24 @@ atomically through `mixreplay.fileio`, nothing pickled):
                                and uninterrupted runs give identical results)
     report/                    report.md, figures and tables (study.report)
 
+A study with variants (`study.variants`) keeps the shared stages at the top (study.json
+then also lists the variants: "variants": [{name, overrides, axes, same_as}]):
+
+    stages/exploration.json    the self-exploration every variant uses
+    stages/eval_layouts.json   the evaluation layouts every variant uses
+    stages/demos.json          the path follower's demonstrations; other demonstrators'
+    stages/demos-expert.json   as demos-NAME (demos-NAME-nN with other demo_transitions,
+                               demos-given-HASH for a --demos dataset)
+    mixed/mHASH/p0.2500.*      one folder per set of mixing inputs (demonstrations,
+                               self-exploration, buffer size, data seed, exhausted,
+                               demo_budget; listed in each manifest), shared by every
+                               variant drawing from the same inputs
+    variants/NAME/             one per variant, a run folder of its own (study.json with
+                               the variant's config and "variant", stages/ copies of the
+                               records it used, cells/, report/); a variant whose settings
+                               equal an earlier one's (same_as) has no cells of its own
+    report/                    the cross-variant report (study.report.write_variants_report)
+
 `result.json`: {"cell", "p", "seed", "fingerprint" (the settings that decide the
 result), "episodes", "mixed_demo_fraction", "train_demo_fraction",
 "train_success_last_100", "evaluation": [one dict per checkpoint: episode,
@@ -73,6 +91,7 @@ TRAIN_STATE_FILE = "train_state.msgpack"
 TRAINING_CSV = "training.csv"
 EVALUATION_CSV = "evaluation.csv"
 STAGE_NAMES = ("exploration", "demos", "eval_layouts")
+VARIANTS_DIR = "variants"
 
 
 class StudyError(MixreplayError, RuntimeError):
@@ -98,7 +117,17 @@ def mixed_path(out: str | Path, p: float, data_seed: int | None = None) -> Path:
     folder = Path(out) / "mixed"
     if data_seed is not None:
         folder = folder / f"d{data_seed}"
-    return folder / f"p{p:.4f}.safetensors"
+    return mixed_file(folder, p)
+
+
+def mixed_file(folder: str | Path, p: float) -> Path:
+    """The slot map of ratio p inside a folder of mixed buffers."""
+    return Path(folder) / f"p{p:.4f}.safetensors"
+
+
+def variant_path(out: str | Path, name: str) -> Path:
+    """The run folder of variant `name` inside a study's run folder."""
+    return Path(out) / VARIANTS_DIR / name
 
 
 def stage_path(out: str | Path, name: str) -> Path:
@@ -149,6 +178,11 @@ class CellJob:
     """The physics planner's verdict per evaluation layout (None: not planned)."""
     eval_best_steps: tuple[int, ...] | None = None
     """The planner's steps per evaluation layout (0 where it found none)."""
+    mixed_dir: str | None = None
+    """The folder of the mixed buffers the cell reads (None: the run folder's own,
+    `mixed_path`); a variant's cells read the shared ones."""
+    label: str | None = None
+    """The name shown in progress displays (None: the cell's name)."""
 
     @property
     def name(self) -> str:
@@ -159,6 +193,13 @@ class CellJob:
     def cell_dir(self) -> Path:
         """The cell's folder."""
         return cell_path(self.run_dir, self.p, self.seed)
+
+    @property
+    def mixed_file(self) -> Path:
+        """The slot map of the mixed buffer this cell trains on."""
+        if self.mixed_dir is not None:
+            return mixed_file(self.mixed_dir, self.p)
+        return mixed_path(self.run_dir, self.p, self.mixed_seed)
 
     def fingerprint(self) -> dict[str, Any]:
         """The settings that decide this cell's result (JSON types)."""

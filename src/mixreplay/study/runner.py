@@ -15,6 +15,7 @@ cell -> run_folder -> data, agent, env.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -31,16 +32,19 @@ from mixreplay.study.run_folder import (
     RESULT_FILE,
     STUDY_FILE,
     TIMING_FILE,
+    VARIANTS_DIR,
     CellData,
     CellJob,
     DatasetRef,
     StudyError,
     cell_finished,
-    mixed_path,
     read_result,
+    stage_path,
+    variant_path,
 )
 from mixreplay.study.stages import (
     SourceDataset,
+    budgeted_source,
     check_run_folder,
     mixed_seed,
     stage_demos,
@@ -48,25 +52,34 @@ from mixreplay.study.stages import (
     stage_exploration,
     stage_mixing,
 )
+from mixreplay.study.variants import Variant
 
 __all__ = ["RESULT_FILE", "StudyError", "cell_jobs", "run_cells", "run_study"]
 
 
 def cell_jobs(cfg: StudyConfig, out: Path, demos: DatasetRef | dict[int, DatasetRef],
               exploration: DatasetRef | dict[int, DatasetRef],
-              layouts: dict[str, Any]) -> list[CellJob]:
+              layouts: dict[str, Any], mixed_dirs: dict[int, Path] | None = None,
+              label: str | None = None) -> list[CellJob]:
     """One job per (p, seed) of the config. With per-seed data, `demos` and
-    `exploration` map each data seed to its dataset."""
+    `exploration` map each data seed to its dataset. `mixed_dirs`: the folder of the
+    mixed buffers of each data seed (default: the run folder's own); `label` prefixes
+    the cells' names in progress displays (a variant's name)."""
     conf = cfg.to_dict()
     jobs = []
     for p, seed in cfg.cells():
         ds = cfg.data_seed_of(seed)
-        jobs.append(CellJob(
+        job = CellJob(
             str(out), p, seed, conf, demos[ds] if isinstance(demos, dict) else demos,
             exploration[ds] if isinstance(exploration, dict) else exploration,
             tuple(layouts["seeds"]), tuple(layouts["solvable"]), tuple(layouts["min_steps"]),
             mixed_seed(cfg, ds), tuple(layouts["physics_solved"]),
-            tuple(layouts["physics_steps"])))
+            tuple(layouts["physics_steps"]))
+        if mixed_dirs is not None or label is not None:
+            job = dataclasses.replace(
+                job, mixed_dir=None if mixed_dirs is None else str(mixed_dirs[ds]),
+                label=None if label is None else f"{label}/{job.name}")
+        jobs.append(job)
     return jobs
 
 
@@ -79,9 +92,10 @@ def run_cells(jobs: list[CellJob], backend: Backend, *, console: Any = None,
     if not jobs:
         return []
     todo = [j for j in jobs if not cell_finished(j)]
-    episodes = StudyConfig.from_dict(jobs[0].config).episodes
+    episodes = StudyConfig.from_dict(jobs[0].config).episodes  # variants share it
     display = SweepProgress(jobs, len(jobs) - len(todo), episodes,
-                            console=console or Console(stderr=True), enabled=show_progress)
+                            console=console or Console(stderr=True), enabled=show_progress,
+                            labels=[j.label or j.name for j in todo])
     with display:
         if todo:
             backend.map(train_cell, todo, display.on_message, data=data)
@@ -96,8 +110,9 @@ def shared_data(cfg: StudyConfig, out: Path, jobs: list[CellJob], demos: SourceD
 
     data = CellData(demos=demos.load(), exploration=exploration.load())
     if cfg.batch_mixing == "none":
-        for p in sorted({j.p for j in jobs}):
-            data.mixed[p] = load_mixed(mixed_path(out, p), data.demos, data.exploration)
+        source = budgeted_source(cfg, demos)
+        for job in sorted({j.p: j for j in jobs}.values(), key=lambda j: j.p):
+            data.mixed[job.p] = load_mixed(job.mixed_file, source, data.exploration)
     return data
 
 
@@ -131,9 +146,11 @@ def check_provenance(out: Path, console: Any, reuse_changed: bool) -> dict[str, 
 
 def run_study(cfg: StudyConfig, out: str | Path, *, console: Any = None,
               make_report: bool = True, show_progress: bool = True,
-              reuse_changed: bool = False) -> Path:
+              reuse_changed: bool = False, variants: list[Variant] | None = None) -> Path:
     """Every stage of the study into `out`, reusing the stages already there (if it was
-    made by other code, libraries or CPU: only with `reuse_changed`)."""
+    made by other code, libraries or CPU: only with `reuse_changed`). With `variants`
+    (`study.variants`), each runs the (p, seed) grid in `variants/NAME/`, sharing the
+    stages it can."""
     from rich.console import Console
 
     console = console or Console(stderr=True)
@@ -142,6 +159,9 @@ def run_study(cfg: StudyConfig, out: str | Path, *, console: Any = None,
     check_output_dir(out, "--out")
     with locked(out / LOCK_FILE, f"--out {out}: the run folder is in use by another "
                 f"`mixreplay study` (wait for it to end, or use another --out)", error=StudyError):
+        if variants:
+            return _run_variants_locked(cfg, variants, out, console, make_report,
+                                        show_progress, reuse_changed)
         return _run_study_locked(cfg, out, console, make_report, show_progress,
                                  reuse_changed)
 
@@ -197,3 +217,134 @@ def _run_study_locked(cfg: StudyConfig, out: Path, console: Any, make_report: bo
 
         console.print(f"report: {write_report(out)}")
     return out
+
+
+def _check_variant_folders(out: Path, variants: list[Variant]) -> None:
+    """Refuse a variant whose folder holds results of other settings (before anything
+    runs); a run folder without variants is not turned into one."""
+    if (out / STUDY_FILE).exists() and not (out / VARIANTS_DIR).exists() and any(
+            (out / "cells").glob("*/result.json")):
+        raise StudyError(f"{out} holds a study without variants; run the variants in another "
+                         "--out folder")
+    for v in variants:
+        try:
+            check_run_folder(v.cfg, variant_path(out, v.name))
+        except StudyError as e:
+            raise StudyError(f"variant {v.name!r}: {e}") from None
+
+
+def _copy_stage(out: Path, vdir: Path, name: str, as_name: str) -> None:
+    """A copy of a shared stage's record in a variant's folder (its report reads it)."""
+    record = read_json(stage_path(out, name), f"stage {name}", error=StudyError)
+    write_json(stage_path(vdir, as_name), {**record, "shared_record": name})
+
+
+def _ensure_quality(out: Path, name: str, source: SourceDataset) -> None:
+    """Add the demonstrations' quality (`stages.demo_quality`) to their stage record."""
+    from mixreplay.study.stages import demo_quality
+
+    path = stage_path(out, name)
+    record = read_json(path, f"stage {name}", error=StudyError)
+    if "quality" not in record:
+        write_json(path, {**record, "quality": demo_quality(source.load())})
+
+
+def _run_variants_locked(cfg: StudyConfig, variants: list[Variant], out: Path, console: Any,
+                         make_report: bool, show_progress: bool, reuse_changed: bool) -> Path:
+    """The study with variants: shared stages at the top of `out`, each variant's cells
+    in variants/NAME/ (layout: study.run_folder)."""
+    from mixreplay.study.stages import demos_stage_base, shared_mixed_dir, stage_name
+
+    check_run_folder(cfg, out)
+    _check_variant_folders(out, variants)
+    mismatched = check_study_inputs(cfg, out)
+    mismatch_of = {v.name: check_study_inputs(v.cfg, out) for v in variants}
+    for found in mismatch_of.values():
+        mismatched.update(found)
+    study_record = check_provenance(out, console, reuse_changed)
+    backend = make_backend(cfg.backend, address=cfg.address, workers=cfg.workers)
+    out.mkdir(parents=True, exist_ok=True)
+    old_variants = []
+    if (out / STUDY_FILE).exists():
+        old_variants = read_json(out / STUDY_FILE, "study config",
+                                 error=StudyError).get("variants") or []
+    listed = {v.name: v.to_dict() for v in variants}
+    kept = [d for d in old_variants if isinstance(d, dict) and d.get("name") not in listed]
+    write_json(out / STUDY_FILE, {**study_record, "config": cfg.to_dict(),
+                                  "variants": [*kept, *listed.values()],
+                                  "source_mismatch": mismatched})
+    started = time.time()
+    explorations = {ds: stage_exploration(cfg, out, console, ds) for ds in cfg.data_seed_list()}
+    layouts = stage_eval_layouts(cfg, out, console)
+    jobs_of: dict[str, list[CellJob]] = {}
+    demos_of: dict[str, SourceDataset] = {}
+    demo_cache: dict[str, SourceDataset] = {}
+    for v in variants:
+        vdir = variant_path(out, v.name)
+        vdir.mkdir(parents=True, exist_ok=True)
+        write_json(vdir / STUDY_FILE, {**study_record, "config": v.cfg.to_dict(),
+                                       "variant": v.to_dict(), "parent": "../..",
+                                       "source_mismatch": mismatch_of[v.name]})
+        demo_refs, mixed_dirs = {}, {}
+        for ds in cfg.data_seed_list():
+            name = stage_name(v.cfg, demos_stage_base(v.cfg, cfg), ds)
+            if name not in demo_cache:
+                demo_cache[name] = stage_demos(v.cfg, out, console, ds, base=cfg)
+                _ensure_quality(out, name, demo_cache[name])
+            demos = demo_cache[name]
+            demo_refs[ds] = demos.ref
+            mixed_dirs[ds] = shared_mixed_dir(out, v.cfg, demos.ref, explorations[ds].ref, ds)
+            if v.same_as is None:
+                stage_mixing(v.cfg, out, demos, explorations[ds], ds, folder=mixed_dirs[ds])
+            suffix = "" if cfg.data_seeds == "shared" else f"-d{ds}"
+            _copy_stage(out, vdir, name, f"demos{suffix}")
+            _copy_stage(out, vdir, stage_name(cfg, "exploration", ds), f"exploration{suffix}")
+            demos_of[v.name] = demos
+        _copy_stage(out, vdir, "eval_layouts", "eval_layouts")
+        if v.same_as is None:
+            jobs_of[v.name] = cell_jobs(v.cfg, vdir, demo_refs,
+                                        {d: s.ref for d, s in explorations.items()}, layouts,
+                                        mixed_dirs, label=v.name)
+        else:
+            console.print(f"variant [bold]{v.name}[/]: the same settings as {v.same_as!r}; "
+                          "its results are that variant's")
+    for s in demo_cache.values():
+        s.transitions = None  # local workers load their own copies
+    jobs = [j for js in jobs_of.values() for j in js]
+    console.print(f"[bold]training[/]: {len(jobs)} cells ({len(jobs_of)} variants x "
+                  f"{len(cfg.ratios)} ratios x {cfg.seeds} seeds) x {cfg.episodes} episodes, "
+                  f"backend {backend.name}")
+    setup_done = time.time()
+    pending = [j for j in jobs if not cell_finished(j)]
+    if backend.shares_data:  # one map per variant: its own data in memory
+        if cfg.data_seeds != "shared":
+            raise StudyError("--backend ray: a study with variants needs data_seeds = "
+                             "'shared'")
+        first = cfg.data_seed_list()[0]
+        for name, vjobs in jobs_of.items():
+            todo = [j for j in vjobs if not cell_finished(j)]
+            v = next(v for v in variants if v.name == name)
+            data = (shared_data(v.cfg, out, todo, demos_of[name], explorations[first])
+                    if todo else None)
+            run_cells(vjobs, backend, console=console, show_progress=show_progress, data=data)
+    else:
+        run_cells(jobs, backend, console=console, show_progress=show_progress)
+    _write_timing(out, started, setup_done, len(pending), console)
+    if make_report:
+        from mixreplay.study.report import write_report
+
+        console.print(f"report: {write_report(out)}")
+    return out
+
+
+def _write_timing(out: Path, started: float, setup_done: float, cells_run: int,
+                  console: Any) -> None:
+    timing_path = out / TIMING_FILE
+    timing = read_json(timing_path, "timing", error=StudyError) if timing_path.exists() else {}
+    now = time.time()
+    timing[time.strftime("%Y-%m-%dT%H:%M:%S")] = {
+        "total_seconds": now - started, "setup_seconds": setup_done - started,
+        "cells_seconds": now - setup_done, "cells_run": cells_run}
+    write_json(timing_path, timing)
+    console.print(f"wall clock: set-up {setup_done - started:.0f} s, {cells_run} cells "
+                  f"{now - setup_done:.0f} s")

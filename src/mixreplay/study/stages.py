@@ -23,6 +23,7 @@ from mixreplay.study.run_folder import (
     STUDY_FILE,
     DatasetRef,
     StudyError,
+    mixed_file,
     mixed_path,
     read_stage,
     read_study_config,
@@ -153,25 +154,111 @@ def stage_exploration(cfg: StudyConfig, out: Path, console: Any,
                    settings=settings, info=info)
 
 
+def demos_stage_base(cfg: StudyConfig, base: StudyConfig | None = None) -> str:
+    """The record name (before any -dS) of the demonstrations `cfg` uses: `demos` for
+    the study's own (the path follower's, or the --demos dataset), `demos-NAME` for
+    another demonstrator's (`-nN` if a variant records another count), `demos-given-HASH`
+    for a variant's own --demos dataset."""
+    base = base or cfg
+    if cfg.demos is not None:
+        if (cfg.demos, cfg.data_dir) == (base.demos, base.data_dir):
+            return "demos"
+        import hashlib
+
+        return "demos-given-" + hashlib.sha256(cfg.demos.encode()).hexdigest()[:10]
+    name = "demos" if cfg.demonstrator == "path" else f"demos-{cfg.demonstrator}"
+    if cfg.demo_transitions != base.demo_transitions:
+        name += f"-n{cfg.demo_transitions}"
+    return name
+
+
 def stage_demos(cfg: StudyConfig, out: Path, console: Any,
-                data_seed: int | None = None) -> SourceDataset:
+                data_seed: int | None = None, base: StudyConfig | None = None
+                ) -> SourceDataset:
     """The demonstrations of `data_seed` (default: cfg.data_seed): the given dataset, or
-    the scripted demonstrator's (once)."""
+    those of cfg.demonstrator (recorded once). `base`: the study's settings when `cfg`
+    is a variant's (names the record, `demos_stage_base`)."""
     seed = cfg.data_seed if data_seed is None else data_seed
-    name = stage_name(cfg, "demos", seed)
+    base_name = demos_stage_base(cfg, base)
+    name = stage_name(cfg, base_name, seed)
     if cfg.demos is not None:
         return _given_dataset(out, name, cfg.demos, cfg.data_dir, console)
-    settings = {"transitions": cfg.demo_transitions, "seed": seed}
+    settings: dict[str, Any] = {"transitions": cfg.demo_transitions, "seed": seed}
+    if cfg.demonstrator != "path":
+        settings["demonstrator"] = cfg.demonstrator
     record = _stage_record(out, name, _DATASET_KEYS, console)
     data_dir = str(out / "datasets")
-    dataset_id = f"mixreplay/study-scripted-s{seed}-v0"
+    kind = "scripted" if cfg.demonstrator == "path" else cfg.demonstrator
+    count = f"-n{cfg.demo_transitions}" if base_name.endswith(f"-n{cfg.demo_transitions}") \
+        else ""
+    dataset_id = f"mixreplay/study-{kind}{count}-s{seed}-v0"
     if record and record.get("settings") == to_json_safe(settings):
         return SourceDataset(DatasetRef(record["dataset_id"], data_dir, record["digest"]))
-    console.print(f"[bold]demonstrations[/] (data seed {seed}): {cfg.demo_transitions} "
-                  "transitions from the scripted demonstrator")
-    info = _scripted_demos(dataset_id, data_dir, cfg.demo_transitions, seed, console)
+    if cfg.demonstrator == "path":
+        console.print(f"[bold]demonstrations[/] (data seed {seed}): {cfg.demo_transitions} "
+                      "transitions from the scripted demonstrator")
+        info = _scripted_demos(dataset_id, data_dir, cfg.demo_transitions, seed, console)
+    else:
+        console.print(f"[bold]demonstrations[/] (data seed {seed}): {cfg.demo_transitions} "
+                      f"transitions from the {cfg.demonstrator} demonstrator")
+        info = _other_demos(cfg.demonstrator, dataset_id, data_dir, cfg.demo_transitions, seed,
+                            console)
     return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=True,
                    settings=settings, info=info)
+
+
+def demo_quality(demos: Any) -> dict[str, Any]:
+    """How good a set of demonstrations is: its episodes' success rate (%) and mean
+    steps of successful episodes (episodes end at terminated or truncated)."""
+    import numpy as np
+
+    term = np.asarray(demos.terminated, bool)
+    ends = term | np.asarray(demos.truncated, bool)
+    if ends.size and not ends[-1]:
+        ends[-1] = True  # a last, cut episode (a budget) counts as ended, unsolved
+    idx = np.flatnonzero(ends)
+    lengths = np.diff(np.r_[-1, idx])
+    won = term[idx]
+    return {"episodes": int(idx.size), "success_rate": float(100 * won.mean()) if idx.size
+            else 0.0, "mean_steps": float(lengths[won].mean()) if won.any() else None}
+
+
+def _other_demos(name: str, dataset_id: str, data_dir: str, count: int, seed: int,
+                 console: Any) -> dict[str, Any]:
+    """Record (or finish recording) demonstrations of the named demonstrator (the
+    expert or one of `demos.demonstrators`); resumable by batch."""
+    import dataclasses
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from mixreplay.data.datasets import EpisodeWriter
+    from mixreplay.demos import demonstrators, expert, scripted
+    from mixreplay.env.core import EnvParams
+    from mixreplay.env.planner import PlannerSettings
+
+    params = EnvParams()
+    if name == "expert":
+        settings: Any = scripted.DemoSettings()
+        meta = {"demonstrator": dataclasses.asdict(settings), "demonstrator_kind": "expert",
+                "planner": dataclasses.asdict(PlannerSettings()), "seed": seed}
+    else:
+        settings = demonstrators.get(name).defaults
+        meta = {"demonstrator": dataclasses.asdict(settings), "demonstrator_name": name,
+                "seed": seed}
+    with EpisodeWriter(dataset_id, source="scripted", metadata=meta, env_params=params,
+                       data_dir=data_dir) as writer, Progress(
+            "{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+            console=console) as bar:
+        task = bar.add_task(f"{name} demonstrations", total=count,
+                            completed=min(writer.num_steps, count))
+        if name == "expert":
+            expert.generate(writer, count, seed, settings, params,
+                            progress=lambda n: bar.advance(task, n))
+        else:
+            demonstrators.generate(name, writer, count, seed, settings, params,
+                                   progress=lambda n: bar.advance(task, n))
+        return {"transitions": writer.num_steps, "episodes": writer.num_episodes,
+                "demonstrator": name, "settings": dataclasses.asdict(settings)}
 
 
 def _scripted_demos(dataset_id: str, data_dir: str, count: int, seed: int,
@@ -233,11 +320,29 @@ def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict
     return read_stage(out, "eval_layouts")
 
 
-def _mixture_on_disk(cfg: StudyConfig, out: Path, p: float, demos: DatasetRef,
+def mixing_inputs(cfg: StudyConfig, demos: DatasetRef, exploration: DatasetRef,
+                  data_seed: int) -> dict[str, Any]:
+    """What decides a study's mixed buffers (besides p): equal inputs, equal buffers."""
+    return {"demos_digest": demos.digest, "exploration_digest": exploration.digest,
+            "buffer_size": cfg.buffer_size, "data_seed": data_seed,
+            "exhausted": cfg.exhausted, "demo_budget": cfg.demo_budget}
+
+
+def shared_mixed_dir(out: Path, cfg: StudyConfig, demos: DatasetRef, exploration: DatasetRef,
+                     data_seed: int) -> Path:
+    """The folder of the mixed buffers drawn from these inputs (a study with variants:
+    shared by every variant with the same inputs)."""
+    import hashlib
+    import json
+
+    key = json.dumps(mixing_inputs(cfg, demos, exploration, data_seed), sort_keys=True)
+    return out / "mixed" / ("m" + hashlib.sha256(key.encode()).hexdigest()[:12])
+
+
+def _mixture_on_disk(path: Path, cfg: StudyConfig, demos: DatasetRef,
                      exploration: DatasetRef, data_seed: int) -> bool:
-    """True if the mixed buffer of ratio p is saved, intact and drawn with these settings
+    """True if the mixed buffer at `path` is saved, intact and drawn with these settings
     (a damaged one is reported and drawn again)."""
-    path = mixed_path(out, p, mixed_seed(cfg, data_seed))
     manifest_path = path.with_suffix(".json")
     if not manifest_path.exists():
         return False
@@ -249,11 +354,15 @@ def _mixture_on_disk(cfg: StudyConfig, out: Path, p: float, demos: DatasetRef,
         manifest = read_json(manifest_path, "mixed buffer manifest", error=StudyError)
         try:
             sources = manifest["sources"]
-            same = (sources["demonstrations"]["digest"] == demos.digest
+            # With a budget the manifest's source is the budgeted part of the dataset.
+            demos_digest = (sources["demonstrations"]["digest"] if cfg.demo_budget is None
+                            else manifest.get("demos_dataset_digest"))
+            same = (demos_digest == demos.digest
                     and sources["self_exploration"]["digest"] == exploration.digest
                     and manifest["size"] == cfg.buffer_size
                     and manifest.get("data_seed") == data_seed
-                    and manifest.get("exhausted") == cfg.exhausted)
+                    and manifest.get("exhausted") == cfg.exhausted
+                    and manifest.get("demo_budget") == cfg.demo_budget)
         except (KeyError, TypeError, AttributeError):
             raise StudyError(f"{manifest_path}: mixed buffer manifest: not the expected "
                              "record") from None
@@ -280,29 +389,49 @@ def mixed_seed(cfg: StudyConfig, data_seed: int) -> int | None:
     return None if cfg.data_seeds == "shared" else data_seed
 
 
+def budgeted_source(cfg: StudyConfig, demos: SourceDataset) -> Any:
+    """The demonstrations the mixture may draw from (cfg.demo_budget of them)."""
+    from mixreplay.data.mixing import MixingError, budgeted
+
+    try:
+        return budgeted(demos.load(), cfg.demo_budget)
+    except MixingError as e:
+        raise StudyError(f"{demos.ref.dataset_id}: {e} (option --demo-budget)") from None
+
+
 def stage_mixing(cfg: StudyConfig, out: Path, demos: SourceDataset,
-                 exploration: SourceDataset, data_seed: int | None = None) -> None:
-    """One mixed buffer (slot map) per ratio, drawn once with the data seed."""
+                 exploration: SourceDataset, data_seed: int | None = None,
+                 folder: Path | None = None) -> None:
+    """One mixed buffer (slot map) per ratio, drawn once with the data seed, in `folder`
+    (default: the run folder's own, `mixed_path`)."""
     if cfg.batch_mixing != "none":
         return
     import jax
 
-    from mixreplay.data.mixing import MixingError, mix_buffers, save_mixed
+    from mixreplay.data.mixing import MixingError, mix_buffers, save_mixed, transitions_digest
 
     seed = cfg.data_seed if data_seed is None else data_seed
     # The same key for every ratio: nested buffers (see data.mixing).
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 2)
     for p in cfg.ratios:
-        if _mixture_on_disk(cfg, out, p, demos.ref, exploration.ref, seed):
+        path = (mixed_file(folder, p) if folder is not None
+                else mixed_path(out, p, mixed_seed(cfg, seed)))
+        if _mixture_on_disk(path, cfg, demos.ref, exploration.ref, seed):
             continue
+        extra: dict[str, Any] = {"data_seed": seed, "exhausted": cfg.exhausted}
+        source = demos.load()
+        if cfg.demo_budget is not None:
+            source = budgeted_source(cfg, demos)
+            extra.update(demo_budget=cfg.demo_budget, demos_dataset_digest=demos.ref.digest)
         try:
-            mixed = mix_buffers(key, demos.load(), exploration.load(), p, cfg.buffer_size,
-                                exhausted=cfg.exhausted)
+            mixed = mix_buffers(key, source, exploration.load(), p, cfg.buffer_size,
+                                exhausted=cfg.exhausted,
+                                exhausted_demos="cycle" if cfg.demo_budget else None)
         except MixingError as e:
             raise StudyError(f"mixing p={p}: {e} (options: --buffer-size, --exhausted cycle)"
                              ) from None
-        save_mixed(mixed_path(out, p, mixed_seed(cfg, seed)), mixed,
-                   demos_id=demos.ref.dataset_id,
-                   demos_digest=demos.ref.digest, exploration_id=exploration.ref.dataset_id,
-                   exploration_digest=exploration.ref.digest,
-                   extra={"data_seed": seed, "exhausted": cfg.exhausted})
+        save_mixed(path, mixed, demos_id=demos.ref.dataset_id,
+                   demos_digest=(demos.ref.digest if cfg.demo_budget is None
+                                 else transitions_digest(source)),
+                   exploration_id=exploration.ref.dataset_id,
+                   exploration_digest=exploration.ref.digest, extra=extra)

@@ -17,7 +17,7 @@ import sys
 from mixreplay.config import ConfigError, cli_overrides
 from mixreplay.config import add_arguments as add_config_arguments
 from mixreplay.errors import MixreplayError
-from mixreplay.study.config import PRESETS, StudyConfig, load_study_config
+from mixreplay.study.config import PRESETS, StudyConfig
 
 
 def add_arguments_study(parser: argparse.ArgumentParser) -> None:
@@ -33,6 +33,14 @@ def add_arguments_study(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reuse-changed", action="store_true",
                         help="Resume a run folder made by other code, library versions or "
                              "CPU (named in the warning), reusing its results as they are")
+    parser.add_argument("--variants", metavar="ITEM,...", default=None,
+                        help="Study axes besides p: run the (p, seed) grid once per variant, "
+                             "each in variants/NAME/. Items: an axis (quality = expert, path, "
+                             "human-like, noisy, random-keys; alignment = as-recorded, "
+                             "nearest-key, canonical; budget = budget-1k, budget-10k, "
+                             "budget-100k), a variant's name (preset, or a [[variant]] of "
+                             "--config), or names joined by '+' (one variant combining them). "
+                             "Default: the --config file's [[variant]] tables, if any")
     parser.add_argument("--no-report", action="store_true",
                         help="Skip the report at the end (make it later with `mixreplay report`)")
     add_config_arguments(parser.add_argument_group("study settings (StudyConfig)"), StudyConfig)
@@ -41,15 +49,17 @@ def add_arguments_study(parser: argparse.ArgumentParser) -> None:
 def run_study_cmd(args: argparse.Namespace) -> int:
     """Build the config (refusing bad values before anything runs), then run the study."""
     from mixreplay.study.runner import run_study
+    from mixreplay.study.variants import load_study
 
     try:
-        cfg = load_study_config(args.preset, args.config, cli_overrides(args, StudyConfig))
+        cfg, variants = load_study(args.preset, args.config, cli_overrides(args, StudyConfig),
+                                   getattr(args, "variants", None))
     except ConfigError as e:
         print(f"mixreplay study: error: {e}", file=sys.stderr)
         return 2
     try:
         out = run_study(cfg, args.out, make_report=not args.no_report,
-                        reuse_changed=args.reuse_changed)
+                        reuse_changed=args.reuse_changed, variants=variants)
     except MixreplayError as e:  # study, dataset, mixing and checkpoint errors name their file
         print(f"mixreplay study: error: {e}", file=sys.stderr)
         return 1
