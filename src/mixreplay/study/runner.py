@@ -308,27 +308,38 @@ def _run_variants_locked(cfg: StudyConfig, variants: list[Variant], out: Path, c
         else:
             console.print(f"variant [bold]{v.name}[/]: the same settings as {v.same_as!r}; "
                           "its results are that variant's")
-    for s in demo_cache.values():
-        s.transitions = None  # local workers load their own copies
     jobs = [j for js in jobs_of.values() for j in js]
+    todo = [j for j in jobs if not cell_finished(j)]
+    twin_of = identical_cells(jobs, {s.ref.digest: s for s in demo_cache.values()},
+                              explorations) if todo else {}
+    twins = {i: jobs[k] for i, k in twin_of.items() if jobs[i] in todo}
+    for s in [*demo_cache.values(), *explorations.values()]:
+        s.transitions = None  # local workers load their own copies
+    if twins:
+        console.print(f"{len(twins)} cells compute exactly what a cell of another variant "
+                      "computes (the same settings and replay buffer content): run once, "
+                      "copied")
     console.print(f"[bold]training[/]: {len(jobs)} cells ({len(jobs_of)} variants x "
                   f"{len(cfg.ratios)} ratios x {cfg.seeds} seeds) x {cfg.episodes} episodes, "
                   f"backend {backend.name}")
     setup_done = time.time()
-    pending = [j for j in jobs if not cell_finished(j)]
+    pending = [j for i, j in enumerate(jobs) if j in todo and i not in twins]
+    copies = [(jobs[i], twin) for i, twin in twins.items()]
+    jobs_of = {n: [j for j in js if j in pending] for n, js in jobs_of.items()}
     if backend.shares_data:  # one map per variant: its own data in memory
         if cfg.data_seeds != "shared":
             raise StudyError("--backend ray: a study with variants needs data_seeds = "
                              "'shared'")
         first = cfg.data_seed_list()[0]
         for name, vjobs in jobs_of.items():
-            todo = [j for j in vjobs if not cell_finished(j)]
             v = next(v for v in variants if v.name == name)
-            data = (shared_data(v.cfg, out, todo, demos_of[name], explorations[first])
-                    if todo else None)
+            data = (shared_data(v.cfg, out, vjobs, demos_of[name], explorations[first])
+                    if vjobs else None)
             run_cells(vjobs, backend, console=console, show_progress=show_progress, data=data)
     else:
-        run_cells(jobs, backend, console=console, show_progress=show_progress)
+        run_cells(pending, backend, console=console, show_progress=show_progress)
+    for job, twin in copies:
+        copy_identical_cell(job, twin)
     _write_timing(out, started, setup_done, len(pending), console)
     if make_report:
         from mixreplay.study.report import write_report
@@ -348,3 +359,65 @@ def _write_timing(out: Path, started: float, setup_done: float, cells_run: int,
     write_json(timing_path, timing)
     console.print(f"wall clock: set-up {setup_done - started:.0f} s, {cells_run} cells "
                   f"{now - setup_done:.0f} s")
+
+
+SAME_CELL_KEY = "same_cell_as"
+"""result.json key of a variant's cell copied from an identical cell of another variant."""
+
+
+def _content_key(job: CellJob, cfg: StudyConfig, buffer_digest: str) -> str:
+    """What decides a fixed-buffer cell's result: its settings except how the buffer was
+    made (datasets, demonstrator, budget, alignment), plus the buffer's content digest."""
+    import hashlib
+    import json
+
+    fp = dict(job.fingerprint())
+    for k in ("demos_digest", "exploration_digest", "demonstrator", "demo_budget",
+              "alignment", "exhausted", "buffer_size", "data_seed"):
+        fp.pop(k, None)
+    return hashlib.sha256(json.dumps([fp, buffer_digest], sort_keys=True).encode()
+                          ).hexdigest()
+
+
+def identical_cells(jobs: list[CellJob], sources: dict[str, SourceDataset],
+                    explorations: dict[int, SourceDataset]) -> dict[int, int]:
+    """{index of a job: index of an earlier job whose cell computes exactly the same}:
+    the same settings and a replay buffer of the same content (e.g. p=0 under every
+    demonstrator, or p=1 under alignments that leave keyboard demonstrations as they
+    are). Only for mixed-buffer cells (batch_mixing = 'none'). `sources`: the
+    demonstrations by DatasetRef digest."""
+    from mixreplay.data.alignment import align
+    from mixreplay.data.mixing import budgeted, load_mixed, transitions_digest
+
+    by_digest = {s.ref.digest: s for s in explorations.values()}
+    first: dict[str, int] = {}
+    twins: dict[int, int] = {}
+    for i, job in enumerate(jobs):
+        cfg = StudyConfig.from_dict(job.config)
+        if cfg.batch_mixing != "none":
+            continue
+        demos = budgeted(sources[job.demos.digest].load(), cfg.demo_budget)
+        mixed = load_mixed(job.mixed_file, demos, by_digest[job.exploration.digest].load())
+        key = _content_key(job, cfg, transitions_digest(align(mixed.transitions,
+                                                              cfg.alignment)))
+        if key in first:
+            twins[i] = first[key]
+        else:
+            first[key] = i
+    return twins
+
+
+def copy_identical_cell(job: CellJob, twin: CellJob) -> None:
+    """Give `job` the finished cell of `twin` (identical_cells): its files, with its own
+    fingerprint and the twin named under SAME_CELL_KEY."""
+    import os
+    import shutil
+
+    from mixreplay.study.run_folder import CELL_FILE
+
+    shutil.copytree(twin.cell_dir, job.cell_dir, dirs_exist_ok=True)
+    write_json(job.cell_dir / CELL_FILE, {"fingerprint": job.fingerprint()})
+    result = read_result(twin.cell_dir)
+    result.update(fingerprint=job.fingerprint(),
+                  **{SAME_CELL_KEY: os.path.relpath(twin.cell_dir, job.cell_dir)})
+    write_json(job.cell_dir / RESULT_FILE, result)
