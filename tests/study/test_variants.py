@@ -168,3 +168,12 @@ def test_bad_variants_on_the_command_line_write_nothing(tmp_path, capsys, argv, 
         assert study_cli.run(_parse([*argv, "--out", str(out)])) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_help_lists_the_axes():
+    parser = argparse.ArgumentParser()
+    study_cli.add_arguments(parser)
+    text = parser.format_help()  # field docstrings are argparse help: no stray '%'
+    for word in ("--variants", "budget-10k", "--demonstrator", "--demo-budget", "--alignment",
+                 "nearest-key"):
+        assert word in text

@@ -132,7 +132,7 @@ class StudyConfig:
     by the study with --demonstrator."""
     demonstrator: Literal["path", "expert", "noisy", "human-like", "random-keys"] = "path"
     """Who records the study's demonstrations (unless --demos): path = the hard-disk path
-    follower, expert = the physics planner's keys, noisy = the path follower slipping 30%
+    follower, expert = the physics planner's keys, noisy = the path follower slipping on 30 percent
     of steps, human-like = steers by sight with reaction delay, random-keys."""
     demo_budget: int | None = None
     """Demonstration transitions the mixture may draw from: the first N of the dataset,
