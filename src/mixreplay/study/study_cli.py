@@ -7,6 +7,11 @@ episodes, evaluation of every checkpoint, the report. Stages already in the run
 folder are reused; a killed study, run again with the same command, resumes where it
 stopped and ends with the same results. Settings come from --preset, then --config
 FILE.toml, then the options below; all are checked before anything runs.
+
+Study axes besides p (`study.variants`): --variants quality,alignment,budget (or
+[[variant]] tables in --config) runs the (p, seed) grid once per variant, each in
+variants/NAME/ of the run folder, sharing every stage it can; the report then has one
+set of curves per variant, a cross-variant table and two more claims.
 """
 
 from __future__ import annotations
