@@ -98,7 +98,7 @@ def test_identical_cells_run_once(runs):
                 b["evaluation"][-1]["checkpoint_sha256"]
 
 
-def test_rerun_reuses_and_report_covers_variants(runs):
+def test_rerun_reuses_and_report_covers_variants(runs, capsys):
     base, argv = runs
     run = base / "run"
     before = {p: p.stat().st_mtime_ns for p in run.rglob("result.json")}
@@ -123,9 +123,16 @@ def test_rerun_reuses_and_report_covers_variants(runs):
     finally:
         toml.write_text(TINY)
     assert before == {p: p.stat().st_mtime_ns for p in run.rglob("result.json")}
+    # ... and so is the folder run without its variants
+    bare = toml.with_name("bare.toml")
+    bare.write_text(TINY.split("[[variant]]")[0])
+    assert main(["study", "--preset", "quick", "--config", str(bare), "--out", str(run),
+                 "--no-report"]) == 1
+    assert "holds a study with variants" in capsys.readouterr().err
+    assert not (run / "cells").exists()
 
 
-def test_without_variants_the_results_are_unchanged(runs):
+def test_without_variants_the_results_are_unchanged(runs, capsys):
     """The `path` variant is the study's own settings: a study without variants gives
     its cells' result.json byte for byte (the plain run folder keeps today's layout)."""
     base, _ = runs
@@ -144,3 +151,8 @@ def test_without_variants_the_results_are_unchanged(runs):
                                                   str(plain)), cell
     fp = json.loads(next(iter(ours.values())))["fingerprint"]
     assert not {"demonstrator", "demo_budget", "alignment"} & set(fp)
+    # a plain run folder is not turned into one with variants
+    assert main(["study", "--preset", "quick", "--config", str(base / "tiny.toml"),
+                 "--out", str(plain), "--no-report"]) == 1
+    assert "holds a study without variants" in capsys.readouterr().err
+    assert not (plain / "variants").exists()

@@ -169,6 +169,9 @@ def run_study(cfg: StudyConfig, out: str | Path, *, console: Any = None,
 def _run_study_locked(cfg: StudyConfig, out: Path, console: Any, make_report: bool,
                       show_progress: bool, reuse_changed: bool) -> Path:
     # Every check first: study.json records only settings that passed them.
+    if (out / VARIANTS_DIR).exists():
+        raise StudyError(f"{out} holds a study with variants ({out / VARIANTS_DIR}); run it "
+                         "with its --variants (or [[variant]] tables), or use another --out")
     check_run_folder(cfg, out)
     mismatched = check_study_inputs(cfg, out)
     study_record = check_provenance(out, console, reuse_changed)
