@@ -216,6 +216,8 @@ def test_cross_variant_report(tmp_path):
     assert "needs variants that differ only in their action alignment" in text
     assert set(claims["per_variant"]) == {"expert", "random-keys"}
     assert (run / "report" / "variants_table.csv").read_text().count("\n") == 1 + 2 * 3
+    assert (run / "report" / "variants_success.png").stat().st_size > 0
+    assert "![success per variant](variants_success.png)" in text
     # a one-grid report says the two claims need variants
     lone = tmp_path / "lone"
     (lone / "variants").mkdir(parents=True)

@@ -990,6 +990,49 @@ def variants_table(tables: dict[str, list[dict[str, Any]]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def plot_variants(views: list[dict[str, Any]], path: Path) -> Path:
+    """One PNG: a panel of success curves per variant (a line per p, 95% bands over
+    seeds), on shared axes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(views)
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), dpi=110,
+                             sharex=True, sharey=True, squeeze=False)
+    cmap = plt.get_cmap("viridis")
+    for ax, v in zip(axes.flat, views, strict=False):
+        data = v["data"]
+        ps = list(data["by_p"])
+        for i, p in enumerate(ps):
+            a = data["by_p"][p]["success_rate"]
+            stats = np.array([bootstrap_ci(a[:, j], seed=j) for j in range(a.shape[1])])
+            color = cmap(0.9 * i / max(len(ps) - 1, 1))
+            ax.plot(data["episodes"], stats[:, 0], color=color, lw=1.2, label=f"p = {p:g}")
+            if np.isfinite(stats[:, 1]).any():
+                ax.fill_between(data["episodes"], stats[:, 1], stats[:, 2], color=color,
+                                alpha=0.2, lw=0)
+        ax.set_title(v["name"], fontsize=9)
+        ax.set_ylim(-2, 102)
+        ax.grid(alpha=0.3)
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.supxlabel("training episodes", fontsize=9)
+    fig.supylabel("success rate (%)", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        with atomic_target(path) as tmp:
+            fig.savefig(tmp, format="png")
+    finally:
+        plt.close(fig)
+    return path
+
+
 def _variant_entries(run_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
     """Each listed variant with its folder, config, quality and collected results (a
     same_as variant reads its twin's); and notes on variants without results."""
@@ -1076,7 +1119,9 @@ def write_variants_report(run_dir: str | Path) -> Path:
         write_json(out / f"claims_variants{suffix}.json", {
             "cross_variant": [c.to_dict() for c in cross],
             "per_variant": {n: [c.to_dict() for c in cs] for n, cs in per_variant.items()}})
+        figure = plot_variants(views, out / f"variants_success{suffix}.png")
         lines += [f"## {'Headline: ' if policy == headline else ''}{policy} policy", "",
+                  f"![success per variant]({figure.name})", "",
                   "### Every variant x p", "", table_md,
                   "Learning curves per variant: "
                   + ", ".join(f"[{v['name']}](../{(v['source'] / 'report').relative_to(run_dir)}"
