@@ -395,14 +395,17 @@ def identical_cells(jobs: list[CellJob], sources: dict[str, SourceDataset],
     by_digest = {s.ref.digest: s for s in explorations.values()}
     first: dict[str, int] = {}
     twins: dict[int, int] = {}
+    buffer_digests: dict[tuple[str, str], str] = {}  # (slot map, alignment) -> content
     for i, job in enumerate(jobs):
         cfg = StudyConfig.from_dict(job.config)
         if cfg.batch_mixing != "none":
             continue
-        demos = budgeted(sources[job.demos.digest].load(), cfg.demo_budget)
-        mixed = load_mixed(job.mixed_file, demos, by_digest[job.exploration.digest].load())
-        key = _content_key(job, cfg, transitions_digest(align(mixed.transitions,
-                                                              cfg.alignment)))
+        which = (str(job.mixed_file), cfg.alignment)
+        if which not in buffer_digests:
+            demos = budgeted(sources[job.demos.digest].load(), cfg.demo_budget)
+            mixed = load_mixed(job.mixed_file, demos, by_digest[job.exploration.digest].load())
+            buffer_digests[which] = transitions_digest(align(mixed.transitions, cfg.alignment))
+        key = _content_key(job, cfg, buffer_digests[which])
         if key in first:
             twins[i] = first[key]
         else:
