@@ -199,9 +199,19 @@ def test_cross_variant_report(tmp_path):
         "random-keys": ({"demonstrator": "random-keys"}, 5.0,
                         _curves({0.0: _rise(4.0), 0.5: half, 1.0: _rise(4.0)}, seed=2)),
     })
+    # a third variant with the same settings as expert (same_as): listed, not tabled twice
+    study = json.loads((run / "study.json").read_text())
+    study["variants"].append({"name": "twin", "overrides": {}, "axes": [], "same_as": "expert"})
+    write_json(run / "study.json", study)
+    for name in ("study.json", "stages/demos.json"):
+        twin = run / "variants" / "twin" / name
+        twin.parent.mkdir(parents=True, exist_ok=True)
+        twin.write_text((run / "variants" / "expert" / name).read_text())
     md = write_report(run)
     text = md.read_text()
     assert md == run / "report" / "report.md" and text.startswith("# Study with variants")
+    assert "| twin | none (same settings as expert: its cells) |" in text
+    assert "| twin | 0 |" not in text and not (run / "variants" / "twin" / "report").exists()
     for name in ("expert", "random-keys"):  # each variant's own report and curves
         assert (run / "variants" / name / "report" / "success.png").stat().st_size > 0
         own = json.loads((run / "variants" / name / "report" / "claims.json").read_text())

@@ -1108,14 +1108,17 @@ def write_variants_report(run_dir: str | Path) -> Path:
     lines.append("")
     for policy in policies:
         suffix = POLICIES[policy]
-        views = [{**e, "data": policy_view(e["data"], policy)} for e in entries]
+        # A variant with the same settings as another (same_as) is that one: listed
+        # above, left out below.
+        views = [{**e, "data": policy_view(e["data"], policy)} for e in entries
+                 if not e["same_as"]]
         tables = {v["name"]: summary_table(v["data"]) for v in views}
         write_csv(out / f"variants_table{suffix}.csv",
                   [{"variant": n, **r} for n, rows in tables.items() for r in rows])
         table_md = variants_table(tables)
         atomic_write_bytes(out / f"variants_table{suffix}.md", table_md.encode())
         per_variant = {v["name"]: check_claims(v["data"]) for v in views}
-        cross = [claim([v for v in views if not v["same_as"]]) for claim in VARIANT_CLAIMS]
+        cross = [claim(views) for claim in VARIANT_CLAIMS]
         write_json(out / f"claims_variants{suffix}.json", {
             "cross_variant": [c.to_dict() for c in cross],
             "per_variant": {n: [c.to_dict() for c in cs] for n, cs in per_variant.items()}})
