@@ -177,3 +177,25 @@ def test_help_lists_the_axes():
     for word in ("--variants", "budget-10k", "--demonstrator", "--demo-budget", "--alignment",
                  "nearest-key"):
         assert word in text
+
+
+def test_a_budget_above_a_given_dataset_is_refused_before_any_stage(tmp_path, capsys):
+    import numpy as np
+
+    from mixreplay.cli import main
+    from mixreplay.data.datasets import write_transitions
+    from mixreplay.data.transition import SOURCE_DEMO, Transition
+    from mixreplay.env.core import EnvParams
+
+    n, rng = 30, np.random.default_rng(0)
+    obs = rng.normal(size=(n, EnvParams().obs_dim)).astype(np.float32)
+    write_transitions("test/demos-v0", Transition(
+        obs, rng.dirichlet(np.ones(5), n).astype(np.float32), np.zeros(n, np.float32), obs,
+        np.zeros(n, bool), np.arange(n) % 10 == 9, np.full(n, SOURCE_DEMO, np.int8)),
+        source="scripted", data_dir=tmp_path / "data")
+    out = tmp_path / "run"
+    assert main(["study", "--preset", "quick", "--demos", "test/demos-v0", "--data-dir",
+                 str(tmp_path / "data"), "--demo-budget", "31", "--out", str(out)]) == 1
+    assert "--demo-budget 31: --demos 'test/demos-v0' holds 30 transitions" in \
+        capsys.readouterr().err
+    assert not (out / "study.json").exists() and not (out / "stages").exists()

@@ -3,7 +3,8 @@
 `check_study_inputs(cfg, out)` refuses, naming the option: an --out that is not a
 writable folder, a --demos / --exploration id that is malformed, escapes its data
 folder, is missing or has unreadable metadata, and a dataset whose recorded `source`
-does not fit its role (unless --allow-source-mismatch). Sizes the config can check
+does not fit its role (unless --allow-source-mismatch), and a --demo-budget larger
+than the --demos dataset. Sizes the config can check
 alone (seed ranges, cell count, learner memory) are `StudyConfig.validate`'s.
 `check_output_dir(path, option)` is the folder check, shared with `mixreplay explore`.
 """
@@ -81,7 +82,13 @@ def check_study_inputs(cfg: StudyConfig, out: str | os.PathLike) -> dict[str, st
     for role, dataset_id in (("demos", cfg.demos), ("exploration", cfg.exploration)):
         if dataset_id is None:
             continue
-        source = dataset_info(role, dataset_id, cfg.data_dir)["source"]
+        info = dataset_info(role, dataset_id, cfg.data_dir)
+        source = info["source"]
         if not check_source(role, dataset_id, source, cfg.allow_source_mismatch):
             mismatched[role] = source
+        have = info.get("total_steps")
+        if (role == "demos" and cfg.demo_budget is not None and isinstance(have, int)
+                and cfg.demo_budget > have):
+            raise StudyError(f"--demo-budget {cfg.demo_budget}: --demos {dataset_id!r} holds "
+                             f"{have} transitions; the budget must be at most that")
     return mismatched
