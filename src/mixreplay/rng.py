@@ -1,5 +1,9 @@
 """Threefry random bits without the CPU slow path: the same bits as `jax.random`, faster.
 
+Importing this module makes jax lower its Threefry hash on CPU as on every other
+platform, unrolled (`unroll_threefry_on_cpu`): every split, fold-in and draw of the
+process then fuses with its neighbours and compiles faster, with the same bits.
+
 On CPU, jax lowers the Threefry-2x32 hash as a rolled `fori_loop` of five iterations
 (to keep compilation small). Inside a training step that loop is a `while` op XLA
 cannot fuse or vectorise, so 1,024 replay indices cost ~50 us and an update's
@@ -22,6 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jax.extend import random as jex_random
+from jax.extend.core.primitives import threefry2x32_p
+from jax.interpreters import mlir
 
 _THREEFRY = jex_random.threefry_prng_impl
 _ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
@@ -74,3 +80,26 @@ FAST_THREEFRY = jex_random.define_prng_impl(
 def fast_key(key: jax.Array) -> jax.Array:
     """`key` (a raw uint32[2] Threefry key) as a typed key drawing the same bits faster."""
     return jax.random.wrap_key_data(jax.random.key_data(key), impl=FAST_THREEFRY)
+
+
+def _threefry2x32_rule(k1, k2, x1, x2):
+    return list(threefry2x32(k1, k2, x1, x2))
+
+
+_UNROLLED_RULE = mlir.lower_fun(_threefry2x32_rule, multiple_results=True)
+
+
+def unroll_threefry_on_cpu() -> None:
+    """Lower jax's Threefry primitive on CPU as the unrolled hash above (idempotent).
+
+    jax's CPU rule is the same hash as a rolled 5-iteration loop, a `while` op in
+    every program that splits, folds in or draws a key: XLA compiles each such loop
+    on its own and cannot fuse across it. The unrolled rule (jax's own rule on
+    GPU-less non-CPU platforms) computes the same 32-bit words (tests/test_rng.py),
+    so `jax.random` draws exactly what it drew before, in every module of the
+    process; programs compile and run faster. Applies to programs traced after it
+    runs (this module runs it on import, before any of the package's programs)."""
+    mlir.register_lowering(threefry2x32_p, _UNROLLED_RULE, platform="cpu")
+
+
+unroll_threefry_on_cpu()

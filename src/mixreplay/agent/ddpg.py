@@ -13,6 +13,7 @@ Polyak targets), then `act`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Literal
 
 import jax
@@ -167,6 +168,13 @@ def init_learner(key: jax.Array, obs_dim: int, cfg: LearnerConfig | None = None)
     """A fresh learner: random networks, targets equal to them, fresh Adam states."""
     cfg = LearnerConfig() if cfg is None else cfg
     cfg.validate()
+    return _init_learner(key, obs_dim, cfg)
+
+
+@functools.partial(jax.jit, static_argnums=(1, 2))
+def _init_learner(key: jax.Array, obs_dim: int, cfg: LearnerConfig) -> LearnerState:
+    # One program instead of a few dozen small ones run one by one (each compiled on
+    # its first use in a process); the same values bit for bit.
     key_actor, key_critic = jax.random.split(key)
     obs = jnp.zeros((1, obs_dim), jnp.float32)
     action = jnp.zeros((1, ACTION_DIM), jnp.float32)

@@ -2,13 +2,16 @@
 
 `train_cell(job, report=None, *, data=None)` is the unit a backend distributes (in
 any process). `data` (a `CellData`) may hand it the source datasets already in
-memory (a Ray object store, say); otherwise it loads them from disk. The cell's
-files are those of `study.run_folder`.
+memory (a Ray object store, say); otherwise it loads them from disk, once per
+process: a worker running many cells keeps the datasets and mixed buffers it
+loaded (checked against the study's digests on loading) for the next cells. The
+cell's files are those of `study.run_folder`.
 """
 
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +59,39 @@ def load_source(ref: DatasetRef) -> Any:
             "study started; start a new run folder (or restore the dataset)"
         )
     return transitions
+
+
+_LOADED: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+"""What this process loaded for its cells: source datasets by (id, folder, digest),
+mixed buffers by (file, its size and time, digests of their sources). Transitions
+are never modified."""
+_LOADED_MAX = 8  # entries kept (per-seed data: the most recent data seeds' sets)
+
+
+def _process_cached(key: tuple[Any, ...], load: Callable[[], Any]) -> Any:
+    if key in _LOADED:
+        _LOADED.move_to_end(key)
+        return _LOADED[key]
+    value = _LOADED[key] = load()
+    while len(_LOADED) > _LOADED_MAX:
+        _LOADED.popitem(last=False)
+    return value
+
+
+def _file_id(path: Path) -> tuple[int, int] | None:
+    """(size, modification time) of a file, None if missing: a file written again is
+    loaded again."""
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_size, st.st_mtime_ns
+
+
+def loaded_source(ref: DatasetRef) -> Any:
+    """`load_source(ref)`, loaded (and digest-checked) once per process."""
+    return _process_cached(("source", ref.dataset_id, ref.data_dir, ref.digest),
+                           lambda: load_source(ref))
 
 
 @dataclass
@@ -123,13 +159,14 @@ def _buffers(cell: _Cell, data: CellData | None) -> tuple[Any, Any, float | None
     from mixreplay.data.replay import buffer_from_transitions
 
     job, cfg = cell.job, cell.cfg
-    demos = data.demos if data is not None else load_source(job.demos)
-    exploration = data.exploration if data is not None else load_source(job.exploration)
+    demos = data.demos if data is not None else loaded_source(job.demos)
+    exploration = data.exploration if data is not None else loaded_source(job.exploration)
     if cfg.batch_mixing != "none":
         return buffer_from_transitions(exploration), buffer_from_transitions(demos), None
-    mixed = (data.mixed.get(job.p) if data is not None else None) or load_mixed(
-        mixed_path(job.run_dir, job.p, job.mixed_seed), demos, exploration
-    )
+    path = mixed_path(job.run_dir, job.p, job.mixed_seed)
+    mixed = (data.mixed.get(job.p) if data is not None else None) or _process_cached(
+        ("mixed", str(path), _file_id(path), job.demos.digest, job.exploration.digest),
+        lambda: load_mixed(path, demos, exploration))
     # Online cells append what they collect to the mixed buffer: room for all of it.
     room = cfg.episodes * cell.env_params.max_steps if cfg.mode == "online" else 0
     buffer = buffer_from_transitions(mixed.transitions, mixed.transitions.size + room)

@@ -60,6 +60,48 @@ def numerics_env(environ: Any = None) -> dict[str, str]:
     return {"XLA_FLAGS": _one_thread_flags(environ.get("XLA_FLAGS", "")), **_FIXED_ENV}
 
 
+COMPILE_CACHE_VAR = "JAX_COMPILATION_CACHE_DIR"
+_CACHE_THRESHOLDS = {"JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+                     "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
+"""Cache every program, however fast it compiled (jax's default skips those under 1 s)."""
+
+
+def default_compile_cache_dir(environ: Any = None) -> str:
+    """$XDG_CACHE_HOME/mixreplay/jax (~/.cache/mixreplay/jax): the persistent compilation
+    cache when JAX_COMPILATION_CACHE_DIR is not set."""
+    environ = os.environ if environ is None else environ
+    base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "mixreplay", "jax")
+
+
+def compile_cache_env(environ: Any = None) -> dict[str, str]:
+    """The persistent compilation cache every process of a study shares (jax's variables):
+    the caller's JAX_COMPILATION_CACHE_DIR (set to an empty value, no cache), else
+    `default_compile_cache_dir()`; every program cached unless the caller set the
+    thresholds. A worker then loads what another process compiled instead of compiling
+    it again (the same executable: results do not change), and so does the next run."""
+    environ = os.environ if environ is None else environ
+    env = {COMPILE_CACHE_VAR: environ.get(COMPILE_CACHE_VAR, default_compile_cache_dir(environ))}
+    env.update({k: environ.get(k, v) for k, v in _CACHE_THRESHOLDS.items()})
+    return env
+
+
+def set_compile_cache_env() -> None:
+    """Set `compile_cache_env()` in this process (and so in the processes it starts); if
+    this process has imported jax already, in its config too."""
+    import sys
+
+    env = compile_cache_env()
+    os.environ.update(env)
+    jax = sys.modules.get("jax")
+    if jax is not None:
+        jax.config.update("jax_compilation_cache_dir", env[COMPILE_CACHE_VAR] or None)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                          float(env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"]))
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes",
+                          int(env["JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES"]))
+
+
 def pin_to_one_core(core: int | None = None) -> None:
     """Pin this process to one core (`core`, or one of its allowed cores chosen by pid).
 
@@ -71,7 +113,8 @@ def pin_to_one_core(core: int | None = None) -> None:
 
 
 def set_numerics_env() -> None:
-    """Set `numerics_env()` in this process (and so in the processes it starts).
+    """Set `numerics_env()` in this process (and so in the processes it starts), and the
+    shared compilation cache (`set_compile_cache_env`).
 
     XLA reads its flags when JAX first starts its backend: call this before any JAX
     computation of the process (the CLI does it first thing; workers before importing
@@ -79,6 +122,7 @@ def set_numerics_env() -> None:
     os.environ.update(numerics_env())
     for k in _UNSET_ENV:
         os.environ.pop(k, None)
+    set_compile_cache_env()
 
 
 def _fn_ref(fn: Callable) -> tuple[str, str]:
@@ -164,7 +208,8 @@ def map_pinned(
     ]
     # Spawned children inherit the environment at start: set the thread limits there too,
     # in case the parent's __main__ (re-imported by spawn) imports jax first.
-    saved = {k: os.environ.get(k) for k in ("XLA_FLAGS", *_FIXED_ENV, *_UNSET_ENV)}
+    saved = {k: os.environ.get(k) for k in ("XLA_FLAGS", *_FIXED_ENV, *_UNSET_ENV,
+                                            COMPILE_CACHE_VAR, *_CACHE_THRESHOLDS)}
     set_numerics_env()
     try:
         for proc in procs:

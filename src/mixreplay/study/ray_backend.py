@@ -26,8 +26,10 @@ from mixreplay.errors import MixreplayError
 from mixreplay.fileio import atomic_write_bytes
 from mixreplay.study.backends import CellFn, OnMessage
 from mixreplay.study.parallel import (
+    COMPILE_CACHE_VAR,
     _fn_ref,
     _resolve,
+    default_compile_cache_dir,
     numerics_env,
     pin_to_one_core,
     set_numerics_env,
@@ -40,8 +42,10 @@ RAY_MISSING = (
 )
 
 # Environment of a cell's worker process: the same one-thread XLA as local workers
-# (results then match the local backend bit for bit), and the compile cache if set.
-_PASSED_ENV = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS")
+# (results then match the local backend bit for bit), and the compile cache settings
+# (a cache folder the caller chose; otherwise each node uses its own default one).
+_PASSED_ENV = ("JAX_COMPILATION_CACHE_DIR", "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
+               "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES")
 
 
 def import_ray():
@@ -57,6 +61,8 @@ def worker_env() -> dict[str, str]:
     """Environment variables every cell task runs with."""
     env = numerics_env()
     env.update({k: os.environ[k] for k in _PASSED_ENV if k in os.environ})
+    if env.get(COMPILE_CACHE_VAR) == default_compile_cache_dir():
+        del env[COMPILE_CACHE_VAR]  # this machine's default, not necessarily a node's
     return env
 
 
