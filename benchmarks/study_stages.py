@@ -29,7 +29,6 @@ import tempfile
 import time
 from pathlib import Path
 
-
 _SITECUSTOMIZE = """
 import atexit, json, os, time
 _dir = os.environ.get("MIXREPLAY_COMPILE_LOG")
@@ -85,6 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", default=None,
                     help="JAX_COMPILATION_CACHE_DIR for the run ('none': no persistent "
                          "cache; default: the environment's, else a new empty folder)")
+    ap.add_argument("--reuse-changed", action="store_true",
+                    help="resume a run folder made by other code (e.g. its set-up)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="StudyConfig override (repeatable), e.g. --set seeds=1")
     args = ap.parse_args(argv)
@@ -135,11 +136,18 @@ def main(argv: list[str] | None = None) -> int:
                  "run_cells"):
         setattr(runner, name, timed(name.removeprefix("stage_"), getattr(runner, name)))
     import mixreplay.study.report as report
+    try:
+        import mixreplay.study.side_stages as side_stages
+    except ImportError:  # code before the side stages
+        pass
+    else:
+        side_stages.SideStages.wait = timed("side-wait", side_stages.SideStages.wait)
 
     report.write_report = timed("report", report.write_report)
     load0 = _load()
     t0, c0 = time.perf_counter(), _cpu()
-    runner.run_study(cfg, out, console=Console(stderr=True), show_progress=False)
+    runner.run_study(cfg, out, console=Console(stderr=True), show_progress=False,
+                     reuse_changed=args.reuse_changed)
     total = {"wall": time.perf_counter() - t0, "cpu": _cpu() - c0}
     import atexit
 

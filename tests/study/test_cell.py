@@ -47,7 +47,7 @@ class CellSetup:
     job: CellJob
 
 
-def _setup(root: Path, data_dir: Path) -> CellSetup:
+def _setup(root: Path, data_dir: Path, cfg: StudyConfig = CFG) -> CellSetup:
     refs = {}
     for name, source, flag, seed in (("demos", "scripted", SOURCE_DEMO, 1),
                                      ("exploration", "self-exploration", SOURCE_SELF, 2)):
@@ -56,9 +56,9 @@ def _setup(root: Path, data_dir: Path) -> CellSetup:
         if not (data_dir / dataset_id).exists():
             write_transitions(dataset_id, tr, source=source, data_dir=data_dir)
         refs[name] = DatasetRef(dataset_id, str(data_dir), transitions_digest(tr))
-    layouts = stage_eval_layouts(CFG, root)
-    stage_mixing(CFG, root, SourceDataset(refs["demos"]), SourceDataset(refs["exploration"]))
-    return CellSetup(root, cell_jobs(CFG, root, refs["demos"], refs["exploration"], layouts)[0])
+    layouts = stage_eval_layouts(cfg, root)
+    stage_mixing(cfg, root, SourceDataset(refs["demos"]), SourceDataset(refs["exploration"]))
+    return CellSetup(root, cell_jobs(cfg, root, refs["demos"], refs["exploration"], layouts)[0])
 
 
 @pytest.fixture(scope="module")
@@ -199,3 +199,73 @@ def test_tampered_mixed_buffer_and_stage_record_are_redone(finished, tmp_path, c
     assert got.ref.digest == finished.job.demos.digest
     assert str(record) in capsys.readouterr().err
     assert read_json(record)["digest"] == finished.job.demos.digest
+
+
+def test_a_process_loads_the_cells_data_once(finished, tmp_path, monkeypatch):
+    """Cells run one after another in one process (a local worker) load and digest the
+    source datasets and the mixed buffer once, and end as cells that loaded them."""
+    from collections import OrderedDict
+
+    import mixreplay.data.mixing as mixing
+    import mixreplay.study.cell as cell_module
+
+    monkeypatch.setattr(cell_module, "_LOADED", OrderedDict())
+    loads = []
+    load_source, load_mixed = cell_module.load_source, mixing.load_mixed
+    monkeypatch.setattr(cell_module, "load_source",
+                        lambda ref: loads.append(ref.dataset_id) or load_source(ref))
+    monkeypatch.setattr(mixing, "load_mixed", lambda *a: loads.append("mixed") or load_mixed(*a))
+    shutil.copytree(finished.run, tmp_path / "run")
+    job = dataclasses.replace(finished.job, run_dir=str(tmp_path / "run"))
+    results = []
+    for _ in range(2):
+        shutil.rmtree(job.cell_dir)
+        results.append(train_cell(job))
+    assert loads == ["test/cell-demos-v0", "test/cell-exploration-v0", "mixed"]
+    assert results[0] == results[1] == read_json(finished.job.cell_dir / "result.json")
+
+
+_COMPILE = """
+import json, logging, sys
+from mixreplay.study.parallel import pin_to_one_core, set_numerics_env
+set_numerics_env()
+pin_to_one_core(0)  # as the study's workers are
+logging.basicConfig(level=logging.WARNING, stream=sys.stdout, format="%(message)s")
+logging.getLogger("jax._src.compiler").setLevel(logging.DEBUG)
+from mixreplay.study import cell
+from mixreplay.study.run_folder import CellJob, DatasetRef
+job = json.loads(sys.argv[2])
+if sys.argv[1] == "compile":
+    print("compiled", cell.compile_cell_programs(job["config"]))
+else:
+    job = CellJob(**{**job, "demos": DatasetRef(**job["demos"]),
+                     "exploration": DatasetRef(**job["exploration"])})
+    cell.train_cell(job)
+"""
+
+
+def test_compiled_cell_programs_are_loaded_by_the_cells_process(finished, tmp_path):
+    """compile_cell_programs (the study's second process runs it during the set-up)
+    leaves a cell's training chunk and both evaluations in the persistent compilation
+    cache: a cell's own process then loads them and compiles neither."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    setup = _setup(tmp_path / "run", finished.job.cell_dir.parents[2] / "data")
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "cache"),
+           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    job = json.dumps(dataclasses.asdict(setup.job))
+    logs = {}
+    for step in ("compile", "cell"):
+        proc = subprocess.run([sys.executable, "-c", _COMPILE, step, job], env=env,
+                              capture_output=True, text=True, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        logs[step] = proc.stdout
+    assert "compiled 3" in logs["compile"]
+    for name in ("jit_train_episodes", "jit__evaluate"):
+        assert f"CACHE MISS for '{name}'" in logs["compile"], name
+        assert f"CACHE MISS for '{name}'" not in logs["cell"], name
+        assert f"cache hit for '{name}'" in logs["cell"], name
+    assert (setup.job.cell_dir / "result.json").exists()

@@ -147,6 +147,43 @@ def train_cell(job: CellJob, report: Report | None = None, *,
     return result
 
 
+def compile_cell_programs(config: dict[str, Any], report: Report | None = None) -> int:
+    """Compile the programs every cell of a study with `config` (StudyConfig.to_dict())
+    runs: its training chunk and its evaluation with both policies, into the persistent
+    compilation cache (nothing runs). A cell's process started afterwards with the
+    same settings (and, like this one, pinned to one core) loads them instead of
+    compiling them. The programs depend on the settings and the array shapes only,
+    not on p, the seed or the data. Returns how many it compiled (0 with per-batch
+    mixing, whose buffer shapes are those of the datasets)."""
+    import jax
+
+    from mixreplay.data.replay import buffer_from_transitions
+    from mixreplay.data.transition import FIELD_DTYPES, Transition
+    from mixreplay.env.core import ACTION_DIM, EnvParams
+    from mixreplay.study.evaluate import _evaluate_jit
+    from mixreplay.study.train import train_episodes
+
+    cfg = StudyConfig.from_dict(config)
+    if cfg.batch_mixing != "none":
+        return 0
+    env_params = EnvParams()
+    n, dim = cfg.buffer_size, env_params.obs_dim
+    shapes = {"obs": (n, dim), "next_obs": (n, dim), "action": (n, ACTION_DIM)}
+    zeros = Transition(*(np.zeros(shapes.get(k, (n,)), FIELD_DTYPES[k])
+                         for k in Transition._fields))
+    room = cfg.episodes * env_params.max_steps if cfg.mode == "online" else 0
+    job = CellJob("", 0.0, 0, config, DatasetRef("", None, ""), DatasetRef("", None, ""),
+                  (), (), ())
+    cell = _Cell(job, cfg, env_params, cfg.learner_config(), report or (lambda msg: None))
+    state = _initial_state(cell, buffer_from_transitions(zeros, n + room), None)
+    train_episodes.lower(state, cfg.evaluation_interval()).compile()
+    seeds = jax.numpy.zeros(cfg.eval_layouts, jax.numpy.int32)  # as `evaluate` passes them
+    for sampled in (False, True):
+        _evaluate_jit.lower(state.learner.actor_params, seeds, env_params, cell.learner_cfg,
+                            sampled).compile()
+    return 3
+
+
 def _prepare_folder(cell: _Cell) -> None:
     (cell.dir / "chunks").mkdir(parents=True, exist_ok=True)
     (cell.dir / "checkpoints").mkdir(parents=True, exist_ok=True)

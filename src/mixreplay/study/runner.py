@@ -39,6 +39,7 @@ from mixreplay.study.run_folder import (
     mixed_path,
     read_result,
 )
+from mixreplay.study.side_stages import start_side_stages
 from mixreplay.study.stages import (
     SourceDataset,
     check_run_folder,
@@ -162,8 +163,17 @@ def _run_study_locked(cfg: StudyConfig, out: Path, console: Any, make_report: bo
     started = time.time()
     explorations: dict[int, SourceDataset] = {}
     demo_sets: dict[int, SourceDataset] = {}
+    # Demonstrations, layouts and the cells' compilation in a second process meanwhile.
+    side = start_side_stages(cfg, out, backend.name)
+    try:
+        for ds in cfg.data_seed_list():
+            explorations[ds] = stage_exploration(cfg, out, console, ds)
+        if side.wait():
+            console.print("[bold]demonstrations[/] and [bold]evaluation layouts[/]: recorded "
+                          "in a second process meanwhile")
+    finally:
+        side.stop()
     for ds in cfg.data_seed_list():
-        explorations[ds] = stage_exploration(cfg, out, console, ds)
         demo_sets[ds] = stage_demos(cfg, out, console, ds)
     layouts = stage_eval_layouts(cfg, out, console)
     for ds in cfg.data_seed_list():
