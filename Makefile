@@ -7,7 +7,7 @@ export XLA_FLAGS ?= --xla_cpu_multi_thread_eigen=false intra_op_parallelism_thre
 export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
-export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0.5
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0
 
 .PHONY: test reproduce bench lint system-deps mutation
 
