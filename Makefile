@@ -51,6 +51,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/update_profile.py
 	$(PY) benchmarks/study_wallclock.py
+	$(PY) benchmarks/study_stages.py --preset quick
 	$(PY) benchmarks/demos_throughput.py
 	$(PY) benchmarks/planner.py
 	$(PY) benchmarks/web_load.py

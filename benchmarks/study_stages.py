@@ -4,14 +4,18 @@ Runs `mixreplay study --preset P` in-process (`study.runner.run_study`) into a n
 run folder and times every stage: self-exploration, the scripted demonstrations,
 the evaluation layouts (hard-disk oracle and physics planner), the mixing, the
 cells (in the backend's worker processes: their CPU time is the children's), the
-report. CPU time is user + system of this process and of its finished children
+report. With two or more cores the demonstrations and layouts run in the study's
+second process during the self-exploration (`study.side_stages`): "side-wait" is
+how long the study then waited for it (wall) and all that process's CPU time.
+CPU time is user + system of this process and of its finished children
 (`resource.getrusage`), so on a machine shared with other jobs it says what the
 study cost where the wall clock says what it got. The load average before and
 after is printed with it.
 
-Also counts, in every process of the study, how long XLA compiled and how many
-compilations hit or missed the persistent compilation cache (jax's monitoring
-events, reported by the cells' workers through `MIXREPLAY_COMPILE_LOG`).
+Also counts, in every process of the study, how long XLA compiled (wall seconds,
+loading from the cache included) and how many compilations hit the persistent
+compilation cache or wrote to it (jax's monitoring events; a `sitecustomize` on
+PYTHONPATH makes the spawned processes report them through `MIXREPLAY_COMPILE_LOG`).
 
     python benchmarks/study_stages.py --preset quick [--out DIR] [--cache DIR|none]
 
@@ -91,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     if args.cache == "none":
-        os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = ""  # empty: no cache (study.parallel)
     elif args.cache:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = args.cache
     elif "JAX_COMPILATION_CACHE_DIR" not in os.environ:
