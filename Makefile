@@ -7,7 +7,7 @@ export XLA_FLAGS ?= --xla_cpu_multi_thread_eigen=false intra_op_parallelism_thre
 export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
-export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0.5
+export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0
 
 .PHONY: test reproduce bench lint system-deps mutation
 
@@ -51,6 +51,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/update_profile.py
 	$(PY) benchmarks/study_wallclock.py
+	$(PY) benchmarks/study_stages.py --preset quick
 	$(PY) benchmarks/demos_throughput.py
 	$(PY) benchmarks/planner.py
 	$(PY) benchmarks/web_load.py

@@ -2,13 +2,16 @@
 
 `train_cell(job, report=None, *, data=None)` is the unit a backend distributes (in
 any process). `data` (a `CellData`) may hand it the source datasets already in
-memory (a Ray object store, say); otherwise it loads them from disk. The cell's
-files are those of `study.run_folder`.
+memory (a Ray object store, say); otherwise it loads them from disk, once per
+process: a worker running many cells keeps the datasets and mixed buffers it
+loaded (checked against the study's digests on loading) for the next cells. The
+cell's files are those of `study.run_folder`.
 """
 
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,6 +58,39 @@ def load_source(ref: DatasetRef) -> Any:
             "study started; start a new run folder (or restore the dataset)"
         )
     return transitions
+
+
+_LOADED: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
+"""What this process loaded for its cells: source datasets by (id, folder, digest),
+mixed buffers by (file, its size and time, digests of their sources). Transitions
+are never modified."""
+_LOADED_MAX = 8  # entries kept (per-seed data: the most recent data seeds' sets)
+
+
+def _process_cached(key: tuple[Any, ...], load: Callable[[], Any]) -> Any:
+    if key in _LOADED:
+        _LOADED.move_to_end(key)
+        return _LOADED[key]
+    value = _LOADED[key] = load()
+    while len(_LOADED) > _LOADED_MAX:
+        _LOADED.popitem(last=False)
+    return value
+
+
+def _file_id(path: Path) -> tuple[int, int] | None:
+    """(size, modification time) of a file, None if missing: a file written again is
+    loaded again."""
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return st.st_size, st.st_mtime_ns
+
+
+def loaded_source(ref: DatasetRef) -> Any:
+    """`load_source(ref)`, loaded (and digest-checked) once per process."""
+    return _process_cached(("source", ref.dataset_id, ref.data_dir, ref.digest),
+                           lambda: load_source(ref))
 
 
 @dataclass
@@ -110,6 +146,43 @@ def train_cell(job: CellJob, report: Report | None = None, *,
     return result
 
 
+def compile_cell_programs(config: dict[str, Any], report: Report | None = None) -> int:
+    """Compile the programs every cell of a study with `config` (StudyConfig.to_dict())
+    runs: its training chunk and its evaluation with both policies, into the persistent
+    compilation cache (nothing runs). A cell's process started afterwards with the
+    same settings (and, like this one, pinned to one core) loads them instead of
+    compiling them. The programs depend on the settings and the array shapes only,
+    not on p, the seed or the data. Returns how many it compiled (0 with per-batch
+    mixing, whose buffer shapes are those of the datasets)."""
+    import jax
+
+    from mixreplay.data.replay import buffer_from_transitions
+    from mixreplay.data.transition import FIELD_DTYPES, Transition
+    from mixreplay.env.core import ACTION_DIM, EnvParams
+    from mixreplay.study.evaluate import _evaluate_jit
+    from mixreplay.study.train import train_episodes
+
+    cfg = StudyConfig.from_dict(config)
+    if cfg.batch_mixing != "none":
+        return 0
+    env_params = EnvParams()
+    n, dim = cfg.buffer_size, env_params.obs_dim
+    shapes = {"obs": (n, dim), "next_obs": (n, dim), "action": (n, ACTION_DIM)}
+    zeros = Transition(*(np.zeros(shapes.get(k, (n,)), FIELD_DTYPES[k])
+                         for k in Transition._fields))
+    room = cfg.episodes * env_params.max_steps if cfg.mode == "online" else 0
+    job = CellJob("", 0.0, 0, config, DatasetRef("", None, ""), DatasetRef("", None, ""),
+                  (), (), ())
+    cell = _Cell(job, cfg, env_params, cfg.learner_config(), report or (lambda msg: None))
+    state = _initial_state(cell, buffer_from_transitions(zeros, n + room), None)
+    train_episodes.lower(state, cfg.evaluation_interval()).compile()
+    seeds = jax.numpy.zeros(cfg.eval_layouts, jax.numpy.int32)  # as `evaluate` passes them
+    for sampled in (False, True):
+        _evaluate_jit.lower(state.learner.actor_params, seeds, env_params, cell.learner_cfg,
+                            sampled).compile()
+    return 3
+
+
 def _prepare_folder(cell: _Cell) -> None:
     (cell.dir / "chunks").mkdir(parents=True, exist_ok=True)
     (cell.dir / "checkpoints").mkdir(parents=True, exist_ok=True)
@@ -123,15 +196,16 @@ def _buffers(cell: _Cell, data: CellData | None) -> tuple[Any, Any, float | None
     from mixreplay.data.replay import buffer_from_transitions
 
     job, cfg = cell.job, cell.cfg
-    demos = data.demos if data is not None else load_source(job.demos)
-    exploration = data.exploration if data is not None else load_source(job.exploration)
+    demos = data.demos if data is not None else loaded_source(job.demos)
+    exploration = data.exploration if data is not None else loaded_source(job.exploration)
     demos = budgeted(demos, cfg.demo_budget)  # the study's axes (study.variants)
     if cfg.batch_mixing != "none":
         return (buffer_from_transitions(align(exploration, cfg.alignment)),
                 buffer_from_transitions(align(demos, cfg.alignment)), None)
-    mixed = (data.mixed.get(job.p) if data is not None else None) or load_mixed(
-        job.mixed_file, demos, exploration
-    )
+    path = job.mixed_file
+    mixed = (data.mixed.get(job.p) if data is not None else None) or _process_cached(
+        ("mixed", str(path), _file_id(path), job.demos.digest, job.exploration.digest),
+        lambda: load_mixed(path, demos, exploration))
     transitions = align(mixed.transitions, cfg.alignment)
     # Online cells append what they collect to the mixed buffer: room for all of it.
     room = cfg.episodes * cell.env_params.max_steps if cfg.mode == "online" else 0
