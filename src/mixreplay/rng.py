@@ -94,11 +94,13 @@ def unroll_threefry_on_cpu() -> None:
 
     jax's CPU rule is the same hash as a rolled 5-iteration loop, a `while` op in
     every program that splits, folds in or draws a key: XLA compiles each such loop
-    on its own and cannot fuse across it. The unrolled rule (jax's own rule on
-    GPU-less non-CPU platforms) computes the same 32-bit words (tests/test_rng.py),
-    so `jax.random` draws exactly what it drew before, in every module of the
-    process; programs compile and run faster. Applies to programs traced after it
-    runs (this module runs it on import, before any of the package's programs)."""
+    on its own and cannot fuse across it. The unrolled rule (what jax itself lowers
+    on platforms other than CPU) computes the same 32-bit words (tests/test_rng.py
+    checks them against the reference hash), so `jax.random` draws exactly what it
+    drew before, in every module of the process. Programs with many key operations
+    compile faster (an evaluation: about half the time), the largest ones a little
+    slower (a training chunk: +10 %). Applies to programs traced after it runs (this
+    module runs it on import, before any of the package's programs)."""
     mlir.register_lowering(threefry2x32_p, _UNROLLED_RULE, platform="cpu")
 
 
