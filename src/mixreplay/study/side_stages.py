@@ -26,6 +26,7 @@ def _side(config: dict[str, Any], out: str, compile_cells: bool) -> None:
 
     from mixreplay.study.config import StudyConfig
     from mixreplay.study.parallel import map_pinned, set_numerics_env
+    from mixreplay.study.run_folder import RESULT_FILE, cell_path
     from mixreplay.study.stages import stage_demos, stage_eval_layouts
 
     set_numerics_env()
@@ -34,7 +35,8 @@ def _side(config: dict[str, Any], out: str, compile_cells: bool) -> None:
     for ds in cfg.data_seed_list():
         stage_demos(cfg, Path(out), quiet, ds)
     stage_eval_layouts(cfg, Path(out), quiet)
-    if compile_cells:
+    pending = [c for c in cfg.cells() if not (cell_path(out, *c) / RESULT_FILE).exists()]
+    if compile_cells and pending:  # a finished study resumed needs no compilation
         from mixreplay.study.cell import compile_cell_programs
 
         map_pinned(compile_cell_programs, [config], workers=1)
