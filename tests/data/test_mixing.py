@@ -231,3 +231,112 @@ def test_each_source_is_read_in_its_own_seeded_permutation():
     self_order = np.asarray(jax.random.permutation(key_self, 2000))
     np.testing.assert_array_equal(index[is_demo], demo_order[: is_demo.sum()])
     np.testing.assert_array_equal(index[~is_demo], self_order[: (~is_demo).sum()])
+
+
+def test_bad_arguments_and_running_out_name_the_value_and_the_way_out():
+    with pytest.raises(MixingError, match=r"^size=0: a mixed buffer needs at least 1 slot$"):
+        mix_buffers(jax.random.PRNGKey(0), DEMOS, SELF, 0.5, 0)
+    one = mix_buffers(jax.random.PRNGKey(0), DEMOS, SELF, 1.0, 1)  # one slot is a buffer
+    assert one.slot_source.tolist() == [SOURCE_DEMO] and one.transitions.size == 1
+    with pytest.raises(MixingError, match=r"^exhausted='wrap': allowed values are 'error', "
+                                          r"'cycle'$"):
+        mix_buffers(jax.random.PRNGKey(0), DEMOS, SELF, 0.5, 10, exhausted="wrap")
+    # self-exploration running out at p = 0: the message names that source and its counts
+    few = _fake(100, SOURCE_SELF, 0.0)
+    with pytest.raises(MixingError) as err:
+        mix_buffers(jax.random.PRNGKey(1), DEMOS, few, 0.0, 300)
+    assert str(err.value) == (
+        "the mixture (p=0.0, size=300) draws 300 self-exploration transitions but the "
+        "self-exploration dataset holds 100; use a smaller size, a larger dataset, or "
+        "exhausted='cycle' to reuse transitions after a full pass")
+    with pytest.raises(MixingError, match="draws 300 demonstrations transitions but the "
+                                          "demonstrations dataset holds 100"):
+        mix_buffers(jax.random.PRNGKey(1), _fake(100, SOURCE_DEMO, 1e6), few, 1.0, 300)
+
+
+def test_slot_map_dtypes_are_the_documented_ones(tmp_path):
+    """slot_source (N,) int8 and slot_index (N,) int64, fresh and read back from disk."""
+    mixed = mix_buffers(jax.random.PRNGKey(3), DEMOS, SELF, 0.5, 200)
+    path = save_mixed(tmp_path / "m.safetensors", mixed, demos_id="d",
+                      demos_digest=transitions_digest(DEMOS), exploration_id="s",
+                      exploration_digest=transitions_digest(SELF))
+    for m in (mixed, load_mixed(path, DEMOS, SELF)):
+        assert m.slot_source.dtype == np.int8 and m.slot_index.dtype == np.int64
+        assert m.transitions.source.dtype == np.int8
+        assert set(np.unique(m.slot_source).tolist()) == {SOURCE_DEMO, SOURCE_SELF}
+
+
+def test_saved_manifest_describes_the_buffer_and_its_sources(tmp_path):
+    """The JSON manifest beside the slot map, and the copy inside the safetensors header."""
+    from safetensors import safe_open
+
+    from mixreplay.fileio import read_json
+
+    small = _fake(500, SOURCE_DEMO, 1e6)  # sources of different sizes
+    mixed = mix_buffers(jax.random.PRNGKey(4), small, SELF, 0.1, 2000)
+    path = save_mixed(tmp_path / "deep" / "er" / "m.safetensors", mixed, demos_id="demo/v0",
+                      demos_digest=transitions_digest(small), exploration_id="own/v0",
+                      exploration_digest=transitions_digest(SELF), extra={"seed": 4})
+    manifest = read_json(path.with_suffix(".json"))
+    demo_slots = int(np.sum(mixed.slot_source == SOURCE_DEMO))
+    assert 100 < demo_slots < 300
+    assert manifest == {
+        "format": "mixreplay-mixed-buffer-v1", "p": 0.1, "size": 2000,
+        "demo_fraction": demo_slots / 2000, "demo_slots": demo_slots,
+        "sources": {"demonstrations": {"dataset_id": "demo/v0",
+                                       "digest": transitions_digest(small)},
+                    "self_exploration": {"dataset_id": "own/v0",
+                                         "digest": transitions_digest(SELF)}},
+        "digest": transitions_digest(mixed.transitions), "seed": 4}
+    with safe_open(str(path), "np") as f:
+        import json
+
+        assert json.loads(f.metadata()["manifest"]) == manifest
+    back = load_mixed(path, small, SELF)  # each source's indices checked against its own size
+    np.testing.assert_array_equal(back.slot_index, mixed.slot_index)
+    assert transitions_digest(back.transitions) == manifest["digest"]
+
+
+def test_a_missing_corrupt_or_tampered_mixture_is_refused_by_name(tmp_path):
+    from safetensors.numpy import save_file
+
+    mixed = mix_buffers(jax.random.PRNGKey(5), DEMOS, SELF, 0.5, 100)
+    path = save_mixed(tmp_path / "m.safetensors", mixed, demos_id="d",
+                      demos_digest=transitions_digest(DEMOS), exploration_id="s",
+                      exploration_digest=transitions_digest(SELF))
+    manifest = path.with_suffix(".json")
+    text = manifest.read_text()
+    manifest.unlink()  # the slot map alone is not a mixture
+    with pytest.raises(MixingError, match=f"^{path}: mixed buffer or its manifest m.json "
+                                          "missing$"):
+        load_mixed(path, DEMOS, SELF)
+    manifest.write_text("{not json")
+    with pytest.raises(MixingError, match="m.json: mixed buffer manifest: not valid JSON"):
+        load_mixed(path, DEMOS, SELF)
+    manifest.write_text(text)
+    with pytest.raises(MixingError, match="the demonstrations dataset 'd' differs from the one "
+                                          "this mixture was drawn from; draw the mixture again"):
+        load_mixed(path, DEMOS._replace(reward=DEMOS.reward - 1), SELF)
+    # a slot map edited on disk: an index just past its source's end, or negative
+    demo_slot = int(np.flatnonzero(mixed.slot_source == SOURCE_DEMO)[0])
+    for bad, flag in ((DEMOS.size, SOURCE_DEMO), (-1, SOURCE_DEMO)):
+        index = mixed.slot_index.copy()
+        index[demo_slot] = bad
+        save_file({"slot_source": mixed.slot_source, "slot_index": index}, str(path))
+        with pytest.raises(MixingError, match=f"slot_index out of range for source {flag}$"):
+            load_mixed(path, DEMOS, SELF)
+
+
+def test_slot_flags_and_field_dtypes_come_from_the_mixture_not_the_sources():
+    """A demonstration set recorded as self-exploration (`--allow-source-mismatch`) still
+    fills demonstration slots, flagged SOURCE_DEMO (the BC loss and the batch's
+    demo_fraction read that flag); every field keeps its Transition dtype."""
+    demos_as_self = DEMOS._replace(source=np.full(DEMOS.size, SOURCE_SELF, np.int8))
+    mixed = mix_buffers(jax.random.PRNGKey(9), demos_as_self, SELF, 0.5, 400)
+    is_demo = mixed.slot_source == SOURCE_DEMO
+    assert 100 < is_demo.sum() < 300
+    np.testing.assert_array_equal(mixed.transitions.source, mixed.slot_source)
+    np.testing.assert_array_equal(mixed.transitions.obs[:, 0] >= 1e6, is_demo)
+    for name, got, want in zip(Transition._fields, mixed.transitions, DEMOS, strict=True):
+        assert got.dtype == want.dtype, name
+        assert got.shape == (400, *want.shape[1:]), name

@@ -98,3 +98,20 @@ def test_no_layout_and_no_success_are_nan_without_a_warning(no_warnings):
     # solved, but only where the oracle gives no bound: no ratio
     m = eval_metrics(np.array([True]), np.array([7]), np.array([False]), np.array([-1]))
     assert math.isnan(m.steps_over_min) and m.mean_steps == 7.0
+
+
+def test_physics_flags_from_json_and_bounds_of_zero_and_one(no_warnings):
+    """The planner's verdicts as read back from JSON (0/1 ints), a best of one step, a
+    physics-solvable layout without a step count (0), and no solved layout at all."""
+    success = np.array([1, 1, 0, 1, 1])
+    steps = np.array([4, 9, 25, 12, 6])
+    physics = np.array([1, 1, 1, 0, 1])  # ints: a mask, not the indices 0 and 1
+    best = np.array([1, 3, 5, 0, 0])  # layout 4: solvable, but no step count known
+    m = eval_metrics(success, steps, np.ones(5, bool), np.full(5, 2), physics, best)
+    assert m.physics_solvable_layouts == 4
+    assert m.success_rate_physics == pytest.approx(75.0)  # layouts 0, 1, 4 of 0, 1, 2, 4
+    assert m.steps_over_best == pytest.approx((4 / 1 + 9 / 3) / 2)  # no ratio for layout 4
+    # the planner solves layouts the agent does not: no ratio, NaN without a warning
+    none = eval_metrics(np.array([False, True]), np.array([25, 7]), np.ones(2, bool),
+                        np.array([3, 3]), np.array([1, 0]), np.array([4, 0]))
+    assert none.success_rate_physics == 0.0 and math.isnan(none.steps_over_best)
