@@ -332,3 +332,111 @@ def test_claim4_volatility_is_read_from_the_second_half():
     rec = claim_half_most_volatile(data)
     assert rec.numbers["volatility"] == {"0.0": 40.0, "0.5": 0.0, "1.0": 0.0}
     assert not rec.holds and "most volatile p=0.0" in rec.detail
+
+
+def test_claims_without_the_ratios_they_need_are_not_testable():
+    data = _data({0.5: _flat([40.0, 50.0])})
+    for claim, need in ((claim_similar_success, [0.0, 1.0]),
+                        (claim_faster_convergence, [0.0, 1.0]),
+                        (claim_fewer_steps, [0.0, 1.0]),
+                        (claim_half_most_volatile, [0.0, 0.5, 1.0])):
+        rec = claim(data)
+        assert rec.holds is False and rec.verdict == "not testable"
+        assert (rec.test, rec.numbers) == ("", {})
+        assert rec.detail == f"needs ratios {need} in the sweep (have [0.5])"
+    assert [c.claim for c in report.check_claims(data)] == [
+        "p=0 and p=1 reach similar success", "p=1 converges faster",
+        "p=1 takes fewer steps", "p=0.5 is the most volatile and the worst"]
+
+
+def test_policy_view_puts_the_policys_metrics_under_the_plain_names():
+    det, sam = np.array([[10.0, 20.0]]), np.array([[30.0, 40.0]])
+    by_p = {0.0: {"seeds": [0], **{m + s: (sam if s else det) + i
+                                   for i, m in enumerate(report.METRICS)
+                                   for s in report.POLICIES.values()}}}
+    data = {"config": CFG, "episodes": np.array([100.0, 200.0]), "by_p": by_p}
+    for policy, want in (("deterministic", det), ("sampled", sam)):
+        view = report.policy_view(data, policy)
+        assert view["policy"] == policy and view["config"] is CFG
+        assert set(view["by_p"][0.0]) == {"seeds", *report.METRICS}
+        for i, m in enumerate(report.METRICS):
+            np.testing.assert_array_equal(view["by_p"][0.0][m], want + i)
+    assert data["by_p"] is by_p and "policy" not in data  # the input is left as it was
+
+
+# --------------------------------------------------------------------- collect: results -> arrays
+
+
+def _run_folder(tmp_path, evaluations, eval_every=None, checkpoint_every=100):
+    """A run folder whose cells (p, seed) hold the given evaluation lists."""
+    from mixreplay.fileio import write_json
+    from mixreplay.study.config import StudyConfig
+    from mixreplay.study.run_folder import cell_name
+
+    ps = sorted({p for p, _ in evaluations})
+    seeds = 1 + max(s for _, s in evaluations)
+    n = len(next(iter(evaluations.values())))
+    cfg = StudyConfig(ratios=tuple(ps), seeds=seeds, episodes=(eval_every or checkpoint_every) * n,
+                      checkpoint_every=checkpoint_every, eval_every=eval_every)
+    write_json(tmp_path / "study.json", {"config": cfg.to_dict()})
+    for (p, s), ev in evaluations.items():
+        write_json(tmp_path / "cells" / cell_name(p, s) / "result.json",
+                   {"cell": cell_name(p, s), "p": p, "seed": s, "evaluation": ev})
+    return tmp_path
+
+
+def _ev(episode, success, steps, sampled=None):
+    e = {"episode": episode, "success_rate": success, "mean_steps": steps,
+         "success_rate_solvable": success, "steps_over_min": None if steps is None else 2.0}
+    if sampled is not None:
+        e.update(success_rate_sampled=sampled, mean_steps_sampled=None,
+                 success_rate_solvable_sampled=sampled, steps_over_min_sampled=None)
+    return e
+
+
+def test_collect_reads_every_cell_into_seed_by_checkpoint_arrays(tmp_path):
+    evaluations = {
+        (1.0, 0): [_ev(50, 0.0, None, 10.0), _ev(100, 40.0, 12.0, 0.0)],
+        (0.0, 0): [_ev(50, 20.0, 18.0, 30.0), _ev(100, 0.0, None, 50.0)],
+        (0.0, 1): [_ev(50, 10.0, 15.0, 0.0), _ev(100, 30.0, 14.0, 20.0)],
+    }
+    data = report.collect(_run_folder(tmp_path, evaluations, eval_every=50))
+    assert list(data["by_p"]) == [0.0, 1.0]  # sorted by p
+    d0 = data["by_p"][0.0]
+    assert d0["seeds"] == [0, 1]
+    np.testing.assert_array_equal(d0["success_rate"], [[20.0, 0.0], [10.0, 30.0]])
+    np.testing.assert_array_equal(d0["success_rate_sampled"], [[30.0, 50.0], [0.0, 20.0]])
+    # no success, no mean steps: the episode limit (25 steps); a null elsewhere stays NaN
+    np.testing.assert_array_equal(d0["mean_steps"], [[18.0, 25.0], [15.0, 14.0]])
+    np.testing.assert_array_equal(d0["mean_steps_sampled"], [[np.nan, np.nan], [25.0, np.nan]])
+    np.testing.assert_array_equal(data["by_p"][1.0]["mean_steps"], [[25.0, 12.0]])
+    np.testing.assert_array_equal(d0["steps_over_min"], [[2.0, np.nan], [2.0, 2.0]])
+    assert d0["success_rate"].dtype == float and d0["success_rate_physics"].shape == (2, 2)
+    assert np.isnan(d0["success_rate_physics"]).all()  # a run without the planner's verdicts
+    np.testing.assert_array_equal(data["episodes"], [50.0, 100.0])
+    assert data["max_steps"] == 25 and data["eval_every"] == 50
+    # the final window: FINAL_WINDOW checkpoint intervals = 3 x 100 / 50 evaluations
+    assert data["final_window"] == 6
+    assert data["policies"] == ["deterministic", "sampled"]
+    assert data["config"]["eval_every"] == 50 and len(data["results"]) == 3
+
+
+def test_collect_policies_window_and_mismatched_checkpoints(tmp_path):
+    one = {(0.0, 0): [_ev(100, 10.0, 9.0)], (1.0, 0): [_ev(100, 20.0, 8.0)]}
+    data = report.collect(_run_folder(tmp_path / "a", one))
+    assert data["policies"] == ["deterministic"]  # no sampled metrics in these results
+    assert data["eval_every"] == 100 and data["final_window"] == FINAL_WINDOW
+    # sampled metrics in some evaluations only: that policy is not reported
+    part = {(0.0, 0): [_ev(100, 10.0, 9.0, 5.0)], (1.0, 0): [_ev(100, 20.0, 8.0)]}
+    assert report.collect(_run_folder(tmp_path / "b", part))["policies"] == ["deterministic"]
+    bad = {(0.0, 0): [_ev(100, 10.0, 9.0)], (1.0, 0): [_ev(200, 20.0, 8.0)]}
+    with pytest.raises(report.ReportError,
+                       match=r"^p1\.0000_s0: checkpoints differ from the other cells'$"):
+        report.collect(_run_folder(tmp_path / "c", bad))
+    with pytest.raises(report.ReportError, match="not a study run folder"):
+        report.collect(tmp_path / "nothing")
+    (tmp_path / "c" / "cells" / "p0.0000_s0" / "result.json").unlink()
+    (tmp_path / "c" / "cells" / "p1.0000_s0" / "result.json").unlink()
+    with pytest.raises(report.ReportError,
+                       match=r"^.*/c: no finished cell yet \(cells/\*/result\.json\)$"):
+        report.collect(tmp_path / "c")
