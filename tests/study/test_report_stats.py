@@ -334,16 +334,20 @@ def test_claim4_volatility_is_read_from_the_second_half():
     assert not rec.holds and "most volatile p=0.0" in rec.detail
 
 
-def test_claims_without_the_ratios_they_need_are_not_testable():
-    data = _data({0.5: _flat([40.0, 50.0])})
+@pytest.mark.parametrize("sweep", [(0.5,), (0.0, 0.5), (0.5, 1.0), (0.0, 1.0)])
+def test_claims_without_the_ratios_they_need_are_not_testable(sweep):
+    data = _data({p: _flat([40.0, 50.0]) for p in sweep})
     for claim, need in ((claim_similar_success, [0.0, 1.0]),
                         (claim_faster_convergence, [0.0, 1.0]),
                         (claim_fewer_steps, [0.0, 1.0]),
                         (claim_half_most_volatile, [0.0, 0.5, 1.0])):
         rec = claim(data)
+        if set(need) <= set(sweep):
+            assert rec.verdict != "not testable"
+            continue
         assert rec.holds is False and rec.verdict == "not testable"
         assert (rec.test, rec.numbers) == ("", {})
-        assert rec.detail == f"needs ratios {need} in the sweep (have [0.5])"
+        assert rec.detail == f"needs ratios {need} in the sweep (have {list(sweep)})"
     assert [c.claim for c in report.check_claims(data)] == [
         "p=0 and p=1 reach similar success", "p=1 converges faster",
         "p=1 takes fewer steps", "p=0.5 is the most volatile and the worst"]
@@ -440,3 +444,16 @@ def test_collect_policies_window_and_mismatched_checkpoints(tmp_path):
     with pytest.raises(report.ReportError,
                        match=r"^.*/c: no finished cell yet \(cells/\*/result\.json\)$"):
         report.collect(tmp_path / "c")
+
+
+def test_summary_rows_use_the_studys_final_window():
+    """Evaluations every half checkpoint: the final value spans the study's final window
+    (here 2 evaluations), not FINAL_WINDOW evaluations."""
+    s = [[0.0, 10.0, 20.0, 30.0, 40.0, 50.0], [0.0, 20.0, 40.0, 60.0, 80.0, 100.0]]
+    data = {**_data({0.25: s}), "final_window": 2}
+    row = summary_table(data)[0]
+    assert row["p"] == 0.25 and row["seeds"] == 2
+    assert row["success_rate_final"] == pytest.approx(((40 + 50) / 2 + (80 + 100) / 2) / 2)
+    assert row["mean_steps_final"] == pytest.approx(20.0)
+    assert summary_table(_data({0.25: s}))[0]["success_rate_final"] == pytest.approx(
+        ((30 + 40 + 50) / 3 + 80) / 2)  # no window given: FINAL_WINDOW
