@@ -457,3 +457,112 @@ def test_summary_rows_use_the_studys_final_window():
     assert row["mean_steps_final"] == pytest.approx(20.0)
     assert summary_table(_data({0.25: s}))[0]["success_rate_final"] == pytest.approx(
         ((30 + 40 + 50) / 3 + 80) / 2)  # no window given: FINAL_WINDOW
+
+
+# --------------------------------------------------------------------- claims.json records in full
+# The record is what claims.json and report.md show a researcher: every number and the
+# sentences that state them, here recomputed for known cases.
+
+
+def test_claim1_record_in_full():
+    a, b = [50.0, 51.0, 49.0, 50.5, 49.5], [51.0, 52.5, 50.0, 51.0, 50.5]
+    rec = claim_similar_success(_data({0.0: _flat(a), 1.0: _flat(b)}))
+    a, b = np.array(a), np.array(b)
+    lower = stats.ttest_ind(b + SIMILAR_MARGIN, a, equal_var=False, alternative="greater").pvalue
+    upper = stats.ttest_ind(b - SIMILAR_MARGIN, a, equal_var=False, alternative="less").pvalue
+    tost, welch = max(lower, upper), stats.ttest_ind(a, b, equal_var=False).pvalue
+    assert rec.to_dict() == {
+        "claim": "p=0 and p=1 reach similar success", "holds": True, "verdict": "holds",
+        "test": ("equivalence test (TOST: two one-sided Welch t-tests) on final success (mean "
+                 "of the last 3 checkpoints per seed) with margin +-10 points; similar = TOST "
+                 "p < 0.05"),
+        "numbers": {"final_success_p0": pytest.approx(50.0), "final_success_p1":
+                    pytest.approx(51.0), "difference": pytest.approx(1.0), "p_value": tost,
+                    "welch_difference_p_value": welch},
+        "detail": (f"final success 50.0% (p=0) vs 51.0% (p=1), difference 1.0 points, TOST "
+                   f"p = {tost:.3f} (Welch test of a difference: p = {welch:.3f})")}
+
+
+def test_claim2_record_in_full():
+    p0 = [[0, 10, 20, 33, 40, 40], [0, 0, 35, 40, 40, 40], [0, 0, 0, 20, 40, 40]]
+    p1 = [[35, 40, 40, 40, 40, 40], [0, 33, 40, 40, 40, 40], [30, 30, 40, 40, 40, 40]]
+    rec = claim_faster_convergence(_data({0.0: p0, 1.0: p1}))
+    # the lower final success: p=0's, (37.67 + 40 + 33.33) / 3 = 37 (p=1: 40)
+    t = 0.8 * 37
+    e0 = [300 + (t - 20) / 13 * 100, 200 + t / 35 * 100, 400 + (t - 20) / 20 * 100]
+    e1 = [t / 35 * 100, 100 + t / 33 * 100, t / 30 * 100]
+    u = stats.mannwhitneyu(e1, e0, alternative="less").pvalue
+    # the first half of training: evaluations at episodes 100, 200, 300 (span 200)
+    half0 = [(10 / 2 + 30 / 2) / 2, (0 + 35 / 2) / 2, 0.0]
+    half1 = [(75 / 2 + 80 / 2) / 2, (33 / 2 + 73 / 2) / 2, (30 + 70 / 2) / 2]
+    half_p = stats.ttest_ind(half1, half0, equal_var=False, alternative="greater").pvalue
+    auc0 = np.mean(report._auc(np.asarray(p0, float), EPISODES))
+    auc1 = np.mean(report._auc(np.asarray(p1, float), EPISODES))
+    assert rec.numbers == {
+        "threshold": pytest.approx(t), "episodes_p0": pytest.approx(e0),
+        "episodes_p1": pytest.approx(e1), "p_value": u,
+        "grid_episodes_p0": [400.0, 300.0, 500.0], "grid_episodes_p1": [100.0, 200.0, 100.0],
+        "success_auc_p0": pytest.approx(auc0), "success_auc_p1": pytest.approx(auc1),
+        "first_half_auc_p0": pytest.approx(np.mean(half0)),
+        "first_half_auc_p1": pytest.approx(np.mean(half1)),
+        "first_half_auc_p_value": pytest.approx(half_p, rel=1e-12)}
+    # three seeds each, all faster: the smallest one-sided U-test p there is, 1/20, not < 0.05
+    assert u == pytest.approx(0.05)
+    assert (rec.claim, rec.holds, rec.verdict) == (
+        "p=1 converges faster", False, "direction agrees, not significant (p = 0.050 >= 0.05)")
+    assert rec.test == ("episodes until success first reaches 0.8 x the lower final success "
+                        "of p=0 and p=1 (29.6%), per seed, interpolated linearly between "
+                        "evaluations (from 0% at episode 0; never = 700); one-sided "
+                        "Mann-Whitney U")
+    assert rec.detail == (
+        f"mean episodes to 29.6%: {np.mean(e0):.0f} (p=0) vs {np.mean(e1):.0f} (p=1), U-test "
+        f"p = {u:.3f}; first-half success AUC {np.mean(half0):.1f} vs {np.mean(half1):.1f} "
+        f"(Welch p = {half_p:.3f}); success AUC {auc0:.1f} vs {auc1:.1f}")
+
+
+def test_claim3_record_in_full_and_a_tie_is_not_fewer():
+    s = _flat([50.0] * 4)
+    steps0 = [[30.0] * 6, [32.0] * 6, [29.0] * 6, [31.0] * 6]
+    steps1 = [[20.0] * 6, [21.0] * 6, [19.0] * 6, [22.0] * 6]
+    rec = claim_fewer_steps(_data({0.0: s, 1.0: s}, {0.0: steps0, 1.0: steps1}))
+    p = stats.ttest_ind([20.0, 21, 19, 22], [30.0, 32, 29, 31], equal_var=False,
+                        alternative="less").pvalue
+    assert rec.to_dict() == {
+        "claim": "p=1 takes fewer steps", "holds": True, "verdict": "holds",
+        "test": ("one-sided Welch t-test on final mean steps over successes (last 3 "
+                 "checkpoints per seed)"),
+        "numbers": {"final_steps_p0": 30.5, "final_steps_p1": 20.5, "p_value": p,
+                    "steps_over_min_p0": pytest.approx(3.05),
+                    "steps_over_min_p1": pytest.approx(2.05)},
+        "detail": (f"final mean steps 30.5 (p=0) vs 20.5 (p=1), Welch p = {p:.3f}; "
+                   "steps / oracle bound 3.05 vs 2.05")}
+    tie = claim_fewer_steps(_data({0.0: s, 1.0: s}, {0.0: steps0, 1.0: steps0}))
+    assert not tie.holds and tie.verdict == "does not hold"
+
+
+def test_claim4_record_in_full():
+    data = _volatile_case(30.0)
+    rec = claim_half_most_volatile(data)
+    vol = {p: report._volatility(d["success_rate"]) for p, d in data["by_p"].items()}
+    auc = {p: report._auc(d["success_rate"], EPISODES) for p, d in data["by_p"].items()}
+    largest = max(rec.numbers["p_values"].values())
+    assert largest < ALPHA
+    assert rec.numbers["volatility"] == pytest.approx({str(p): v.mean() for p, v in vol.items()})
+    assert rec.numbers["success_auc"] == pytest.approx({str(p): v.mean() for p, v in auc.items()})
+    assert rec.numbers["final_steps"] == {"0.0": 25.0, "0.5": 30.0, "1.0": 20.0}
+    assert (rec.claim, rec.holds, rec.verdict) == (
+        "p=0.5 is the most volatile and the worst", True, "holds")
+    assert rec.test == ("volatility = mean |change| of success between consecutive "
+                        "checkpoints (second half of training); p=0.5 must rank most "
+                        "volatile, lowest success AUC and highest final steps of all ratios, "
+                        "and one-sided Welch t-tests vs p=0 and p=1 on volatility and success "
+                        "AUC must all be significant")
+    assert rec.detail == (
+        "most volatile p=0.5, lowest success AUC p=0.5, most steps p=0.5; volatility "
+        + ", ".join(f"p={p}: {vol[p].mean():.1f}" for p in (0.0, 0.5, 1.0))
+        + f"; largest test p-value {largest:.3f}")
+
+
+def test_constant_values_have_a_zero_width_interval():
+    assert bootstrap_ci(np.array([5.0, 5.0])) == (5.0, 5.0, 5.0)
+    assert bootstrap_ci(np.array([2.5, 2.5, 2.5, np.nan])) == (2.5, 2.5, 2.5)
