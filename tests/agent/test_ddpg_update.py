@@ -25,7 +25,7 @@ from mixreplay.agent.ddpg import (
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
 
 OBS_DIM = 4
-N = 4  # rows per batch; every demonstration pattern of the 4 rows is tried
+N = 5  # rows per batch; every demonstration pattern of the 5 rows is tried
 
 
 def _optimizer(cfg):
@@ -105,13 +105,13 @@ def _batch(rng, demo_rows):
 
 CONFIGS = {
     "paper": LearnerConfig(hidden=(8,), batch_size=N, lr=0.05, tau=0.2),
-    "twin_bc_per_variable": LearnerConfig(hidden=(8, 8), batch_size=N, lr=0.05, tau=0.2,
-                                          twin_critics=True, critic_layer_norm=True,
-                                          bc_weight=0.7, grad_clip_mode="per_variable",
-                                          temperature=0.6, logit_penalty=0.05),
-    "twin_delay3_bc": LearnerConfig(hidden=(8,), batch_size=N, lr=0.05, tau=0.2,
-                                    twin_critics=True, policy_delay=3, bc_weight=2.0,
-                                    gamma=0.8, grad_clip=5.0),
+    # every option beyond the paper at once, a policy delay of 3 (not 2, where counting the
+    # steps from 0 or from 1 would agree), other temperature, penalty, discount and clip
+    "td3_bc_layer_norm": LearnerConfig(hidden=(8, 8), batch_size=N, lr=0.05, tau=0.2,
+                                       twin_critics=True, policy_delay=3, bc_weight=2.0,
+                                       critic_layer_norm=True, grad_clip_mode="per_variable",
+                                       temperature=0.6, logit_penalty=0.05, gamma=0.8,
+                                       grad_clip=5.0),
 }
 
 
@@ -120,6 +120,11 @@ def test_update_equals_the_algorithm_written_out(name):
     cfg = CONFIGS[name]
     step, reference = jax.jit(update), jax.jit(_reference, static_argnums=3)
     state = init_learner(jax.random.PRNGKey(1), OBS_DIM, cfg)
+    n_critics = 2 if cfg.twin_critics else 1
+    if cfg.twin_critics:  # the two critics' leaves stacked (2, ...)
+        assert {x.shape[0] for x in jax.tree.leaves(state.critic_params)} == {2}
+    assert q_values(cfg, state.critic_params, jnp.zeros((3, OBS_DIM)),
+                    jnp.zeros((3, 5))).shape == (n_critics, 3)
     rng = np.random.default_rng(2)
     kept, acted = set(), []
     # every demonstration pattern of the rows, one update each, the state carried over

@@ -291,7 +291,7 @@ def _volatile_case(half_noise: float, seeds: int = 5, spread: float = 0.2):
     jump = [20.0 + half_noise * (1 + spread * k) for k in range(seeds)]
     curves = {
         0.0: [rise + [60.0, 61.0 + 0.5 * k, 60.0] for k in range(seeds)],
-        1.0: [rise + [62.0, 63.0 + 0.5 * k, 62.0] for k in range(seeds)],
+        1.0: [rise + [62.0, 63.0 + 0.3 * k, 62.0] for k in range(seeds)],  # calmer than p=0
         0.5: [[0.0, 10.0, 20.0, j, 20.0, j] for j in jump],
     }
     steps = {0.0: [[25.0] * 6] * seeds, 0.5: [[30.0] * 6] * seeds, 1.0: [[20.0] * 6] * seeds}
@@ -566,3 +566,121 @@ def test_claim4_record_in_full():
 def test_constant_values_have_a_zero_width_interval():
     assert bootstrap_ci(np.array([5.0, 5.0])) == (5.0, 5.0, 5.0)
     assert bootstrap_ci(np.array([2.5, 2.5, 2.5, np.nan])) == (2.5, 2.5, 2.5)
+
+
+# --------------------------------------------------------------------- boundaries and edge cases
+
+
+def test_claims_use_the_studys_final_window_and_show_missing_numbers_as_na():
+    """Evaluations every half checkpoint (final window 2 evaluations, not FINAL_WINDOW);
+    a number that cannot be computed reads "n/a" in the sentence."""
+    s = _flat([50.0] * 3)
+    steps0 = [[30.0, 30.0, 30.0, 90.0, 30.0, 30.0]] * 2 + [[32.0, 32, 32, 90, 32, 32]]
+    steps1 = [[20.0, 20.0, 20.0, 90.0, 20.0, 20.0]] * 2 + [[22.0, 22, 22, 90, 22, 22]]
+    data = {**_data({0.0: s, 1.0: s}, {0.0: steps0, 1.0: steps1}), "final_window": 2}
+    rec = claim_fewer_steps(data)
+    assert rec.numbers["final_steps_p0"] == pytest.approx((30 + 30 + 32) / 3)
+    assert rec.numbers["steps_over_min_p1"] == pytest.approx((2.0 + 2.0 + 2.2) / 3)
+    # the last 3 evaluations would include the 90-step outlier
+    assert claim_fewer_steps(_data({0.0: s, 1.0: s}, {0.0: steps0, 1.0: steps1})).numbers[
+        "final_steps_p0"] == pytest.approx(np.mean([150 / 3, 150 / 3, 154 / 3]))
+    one = claim_fewer_steps(_data({0.0: s[:1], 1.0: s[:1]}, {0.0: steps0[:1],
+                                                             1.0: steps1[:1]}))
+    assert "Welch p = n/a;" in one.detail
+
+
+def test_claim1_a_difference_of_exactly_the_margin_is_not_similar():
+    a = [50.0, 51.0, 49.0, 50.0, 50.0]
+    rec = claim_similar_success(_data({0.0: _flat(a), 1.0: _flat([v + 10 for v in a])}))
+    assert rec.numbers["difference"] == SIMILAR_MARGIN
+    assert not rec.holds and rec.verdict == "does not hold"
+
+
+def test_interpolated_threshold_touching_falling_back_and_never():
+    from mixreplay.study.report import interpolated_episodes_to_threshold
+
+    episodes = np.array([100, 200, 300, 400])  # integers, as read from JSON
+    curves = np.array([[10, 10, 10, 10],  # never: not the end of the list
+                       [20, 40, 30, 60],  # touches 40 at episode 200, then falls back
+                       [0, 0, 80, 80]])
+    got = interpolated_episodes_to_threshold(curves, episodes, 40.0, never=500.0)
+    np.testing.assert_allclose(got, [500.0, 200.0, 200 + 40 / 80 * 100])
+
+
+def test_claim2_success_fraction_eval_every_and_never_reached():
+    """The threshold is the config's success_fraction (0.8 for older run folders) x the
+    lower final success; a seed that never reaches it counts as the last evaluation plus
+    the evaluation interval, on the grid too."""
+    p0 = [[0, 0, 0, 0, 40, 40], [0, 0, 0, 0, 0, 10], [0, 0, 0, 40, 40, 40]]
+    p1 = [[0, 40, 40, 40, 40, 40]] * 3
+    data = {**_data({0.0: p0, 1.0: p1}), "eval_every": 50,
+            "config": {"checkpoint_every": 100, "success_fraction": 0.5}}
+    rec = claim_faster_convergence(data)
+    level = (80 / 3 + 10 / 3 + 40) / 3  # p=0's final success (last 3): 80/3, 10/3, 40
+    assert rec.numbers["threshold"] == pytest.approx(0.5 * level)
+    t = rec.numbers["threshold"]
+    assert rec.numbers["episodes_p0"] == pytest.approx(
+        [400 + t / 40 * 100, 650.0, 300 + t / 40 * 100])
+    assert rec.numbers["grid_episodes_p0"] == [500.0, 650.0, 400.0]
+    assert "success first reaches 0.5 x the lower final" in rec.test
+    assert "never = 650" in rec.test
+    # an older run folder: no success_fraction, no eval_every (the checkpoint interval)
+    old = claim_faster_convergence({**_data({0.0: p0, 1.0: p1}),
+                                    "config": {"checkpoint_every": 100}})
+    assert old.numbers["threshold"] == pytest.approx(0.8 * level)
+    assert "success first reaches 0.8 x" in old.test and "never = 700" in old.test
+
+
+def test_claim2_seed_counts_ties_and_tiny_learning():
+    fast, slow = [0, 40, 40, 40, 40, 40], [0, 0, 40, 40, 40, 40]
+    # two seeds each are enough for the U test (smallest p: 1/6); one and three are not
+    two = claim_faster_convergence(_data({0.0: [slow, slow[:1] + [0] + slow[2:]],
+                                          1.0: [fast, fast]}))
+    e0, e1 = two.numbers["episodes_p0"], two.numbers["episodes_p1"]
+    assert two.numbers["p_value"] == stats.mannwhitneyu(e1, e0, alternative="less").pvalue
+    for seeds0, seeds1 in ((1, 3), (3, 1)):
+        few = claim_faster_convergence(_data({0.0: [slow] * seeds0, 1.0: [fast] * seeds1}))
+        assert math.isnan(few.numbers["p_value"])
+        assert few.verdict == "direction agrees, not testable (too few seeds)"
+    # identical curves: equal episodes, not faster, the test's p is 1
+    same = claim_faster_convergence(_data({0.0: [fast] * 3, 1.0: [fast] * 3}))
+    assert same.numbers["p_value"] == 1.0 and same.verdict == "does not hold"
+    # a spread of less than one episode is still a spread: the U test decides
+    near = claim_faster_convergence(_data({0.0: [[0, 39.9] + [40] * 4] * 2,
+                                           1.0: [[0, 40.0] + [40] * 4] * 2}))
+    assert 0 < np.ptp(near.numbers["episodes_p0"] + near.numbers["episodes_p1"]) < 1
+    assert near.numbers["p_value"] == stats.mannwhitneyu(
+        near.numbers["episodes_p1"], near.numbers["episodes_p0"], alternative="less").pvalue
+    # learning to 1% is learning: threshold 0.8%, testable
+    tiny = claim_faster_convergence(_data({0.0: [[0, 0, 1, 1, 1, 1]] * 3,
+                                           1.0: [[0, 1, 1, 1, 1, 1]] * 3}))
+    assert tiny.numbers["threshold"] == pytest.approx(0.8)
+    assert not tiny.verdict.startswith("not testable")
+    # no learning: every curve "reaches" 0 at its first evaluation; not testable
+    none = claim_faster_convergence(_data({0.0: _flat([0.0] * 2), 1.0: _flat([0.0] * 2)}))
+    assert none.numbers["episodes_p0"] == [100.0, 100.0] == none.numbers["grid_episodes_p1"]
+    assert none.verdict == "not testable (no learning: final success is 0 for p=0 or p=1)"
+
+
+def test_first_half_auc_of_a_single_evaluation_is_its_value():
+    data = _data({0.0: [[10.0], [20.0]], 1.0: [[30.0], [50.0]]}, episodes=np.array([100.0]))
+    rec = claim_faster_convergence(data)
+    assert rec.numbers["first_half_auc_p0"] == 15.0 and rec.numbers["first_half_auc_p1"] == 40.0
+
+
+def test_claim4_no_steps_at_all_and_one_seed_at_p1():
+    data = _volatile_case(30.0)
+    for d in data["by_p"].values():
+        d["mean_steps"] = np.full_like(d["mean_steps"], np.nan)  # nothing solved anywhere
+    rec = claim_half_most_volatile(data)
+    assert not rec.holds and rec.verdict == "does not hold"
+    assert "most steps p=None" in rec.detail
+    # p=1 has one seed: its two comparisons cannot be made, so the claim cannot be decided
+    # even though the comparisons with p=0 are significant
+    data = _volatile_case(30.0)
+    data["by_p"][1.0] = {k: (v[:1] if k != "seeds" else v[:1])
+                         for k, v in data["by_p"][1.0].items()}
+    rec = claim_half_most_volatile(data)
+    pv = rec.numbers["p_values"]
+    assert pv["volatility_vs_p0"] < ALPHA and math.isnan(pv["volatility_vs_p1"])
+    assert not rec.holds and rec.verdict == "direction agrees, not testable (too few seeds)"
