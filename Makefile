@@ -57,16 +57,18 @@ bench: $(STAMP)
 
 # Mutation testing (slow; not part of `make test`): mutmut 3, configured in pyproject
 # [tool.mutmut]. MUTANTS narrows the run (mutmut name globs); the default covers the
-# verdict-deciding code: the report's statistics and claims, the mixing, the metrics,
-# and ddpg's targets and losses. Scores per module: see the README.
-MUTANTS ?= mixreplay.study.metrics.* mixreplay.data.mixing.x_mix_indices_* \
-  mixreplay.data.mixing.x_mix_buffers_* mixreplay.data.mixing.x__gather_* \
-  mixreplay.agent.ddpg.x_td_target_* mixreplay.agent.ddpg.x_polyak_* \
-  mixreplay.agent.ddpg.x_update_* \
-  $(foreach f,bootstrap_ci _final _auc _volatility _welch _verdict _episodes_to_threshold \
-    _nanmean _finite_mean summary_table claim_similar_success claim_faster_convergence \
-    claim_fewer_steps claim_half_most_volatile check_claims collect,mixreplay.study.report.x_$(f)_*)
+# verdict-deciding code: the report's statistics, claims and collect, the mixing (whole
+# module), the metrics, and ddpg's targets and losses. MUTMUT_CHILDREN: parallel mutants
+# (1 on a shared 2-core machine). Scores per module: see the README.
+MUTMUT_CHILDREN ?= 1
+MUTANTS ?= mixreplay.study.metrics.* mixreplay.data.mixing.* \
+  $(foreach f,update td_target polyak q_values gumbel_softmax,mixreplay.agent.ddpg.x_$(f)__mutmut_*) \
+  $(foreach f,bootstrap_ci collect _max_steps policy_view _nanmean _final _auc _final_of \
+    _volatility summary_table _welch _fmt _verdict _not_testable _finite_mean \
+    claim_similar_success _episodes_to_threshold interpolated_episodes_to_threshold \
+    _first_half_auc claim_faster_convergence claim_fewer_steps claim_half_most_volatile \
+    check_claims,mixreplay.study.report.x_$(f)__mutmut_*) mixreplay.study.report.xǁClaimRecordǁ*
 mutation: $(STAMP)
 	$(PY) -m pip install -q -e ".[mutation]"
-	$(VENV)/bin/mutmut run --max-children 2 $(foreach m,$(MUTANTS),"$(m)")
+	nice -n 5 $(VENV)/bin/mutmut run --max-children $(MUTMUT_CHILDREN) $(foreach m,$(MUTANTS),"$(m)")
 	$(PY) tools/mutation_scores.py $(foreach m,$(MUTANTS),"$(m)")

@@ -263,6 +263,7 @@ def test_claim2_mann_whitney_equals_scipy():
     e1 = [t / 35 * 100, 100 + t / 33 * 100, 200 + t / 40 * 100, 700.0]
     np.testing.assert_allclose(rec.numbers["episodes_p0"], e0)
     np.testing.assert_allclose(rec.numbers["episodes_p1"], e1)
+    assert rec.numbers["grid_episodes_p1"] == [100.0, 200.0, 300.0, 700.0]  # never: 700 too
     want = stats.mannwhitneyu(e1, e0, alternative="less").pvalue
     assert rec.numbers["p_value"] == want
     assert want > ALPHA and not rec.holds  # faster on average, not significant with 4 seeds
@@ -418,9 +419,10 @@ def test_collect_reads_every_cell_into_seed_by_checkpoint_arrays(tmp_path):
     assert d0["success_rate"].dtype == float and d0["success_rate_physics"].shape == (2, 2)
     assert np.isnan(d0["success_rate_physics"]).all()  # a run without the planner's verdicts
     np.testing.assert_array_equal(data["episodes"], [50.0, 100.0])
+    assert data["episodes"].dtype == float  # episodes are JSON integers
     assert data["max_steps"] == 25 and data["eval_every"] == 50
     # the final window: FINAL_WINDOW checkpoint intervals = 3 x 100 / 50 evaluations
-    assert data["final_window"] == 6
+    assert data["final_window"] == 6 and isinstance(data["final_window"], int)  # slices
     assert data["policies"] == ["deterministic", "sampled"]
     assert data["config"]["eval_every"] == 50 and len(data["results"]) == 3
 
