@@ -224,3 +224,45 @@ def test_per_variable_clip_clips_each_leaf_on_its_own():
         optax.tree.norm(new.critic_opt_state[1][0].mu))
     with pytest.raises(ValueError, match="LearnerConfig.grad_clip_mode"):
         LearnerConfig(grad_clip_mode="leafwise").validate()
+
+
+def test_q_filter_is_strict_a_critic_that_cannot_tell_the_actions_apart_adds_no_bc():
+    """Nair et al.'s filter imitates a demonstration only where the critic prefers it:
+    with a constant critic Q(s, demo action) = Q(s, policy action), so no BC term."""
+    cfg = LearnerConfig(hidden=(3,), batch_size=3, bc_weight=1.0)
+    state = init_learner(jax.random.PRNGKey(0), OBS_DIM, cfg)
+    state = state.replace(critic_params=_constant_critic(state.critic_params, 0.0))
+    batch = _batch([-0.5, -1.0, -2.0], [False] * 3, [False] * 3,
+                   source=[SOURCE_DEMO, SOURCE_DEMO, SOURCE_SELF])
+    new, metrics = update(state, batch, jax.random.PRNGKey(1))
+    q = float(new.critic_params["params"]["MLP_0"]["Dense_1"]["bias"][0])
+    logits = actor_logits(cfg, state.actor_params, batch.obs)
+    penalty = 1e-3 * float(jnp.mean(logits**2))
+    bc = float(jnp.sum(jnp.square(jax.nn.softmax(logits) - batch.action), axis=-1)[:2].mean())
+    assert bc > 0.1  # what the term would add with a non-strict filter
+    np.testing.assert_allclose(float(metrics["actor_loss"]), -q + penalty, rtol=1e-5, atol=1e-8)
+    assert float(metrics["demo_fraction"]) == pytest.approx(2 / 3)
+
+
+def test_gumbel_softmax_default_temperature_and_acting_on_any_leading_shape():
+    """openai/maddpg's sample at temperature 1 by default; `act` on one observation and on
+    a (seeds, envs, obs) block: the softmax runs over the 5 action components."""
+    from mixreplay.agent.ddpg import gumbel_softmax
+
+    logits = jnp.array([[0.3, -1.0, 2.0, 0.0, 0.5]])
+    key = jax.random.PRNGKey(4)
+    g = np.asarray(jax.random.gumbel(key, logits.shape, jnp.float32))
+    z = np.asarray(logits) + g
+    want = np.exp(z - z.max()) / np.exp(z - z.max()).sum()
+    np.testing.assert_allclose(np.asarray(gumbel_softmax(key, logits)), want, rtol=1e-5)
+    state = init_learner(jax.random.PRNGKey(0), OBS_DIM, CFG)
+    obs = jnp.asarray(np.random.default_rng(3).normal(size=(2, 3, OBS_DIM)), jnp.float32)
+    for explore in (False, True):
+        block = np.asarray(act(state.actor_params, obs, key, explore, CFG))
+        assert block.shape == (2, 3, 5)
+        np.testing.assert_allclose(block.sum(-1), 1.0, rtol=1e-5)
+        one = np.asarray(act(state.actor_params, obs[0, 0], key, explore, CFG))
+        assert one.shape == (5,) and abs(one.sum() - 1) < 1e-5
+    det = np.asarray(act(state.actor_params, obs, key, False, CFG))
+    np.testing.assert_allclose(det, np.asarray(jax.nn.softmax(actor_logits(
+        CFG, state.actor_params, obs), axis=-1)), rtol=1e-6)

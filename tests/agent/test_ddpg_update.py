@@ -108,7 +108,7 @@ CONFIGS = {
     # every option beyond the paper at once, a policy delay of 3 (not 2, where counting the
     # steps from 0 or from 1 would agree), other temperature, penalty, discount and clip
     "td3_bc_layer_norm": LearnerConfig(hidden=(8, 8), batch_size=N, lr=0.05, tau=0.2,
-                                       twin_critics=True, policy_delay=3, bc_weight=2.0,
+                                       twin_critics=True, policy_delay=3, bc_weight=0.7,
                                        critic_layer_norm=True, grad_clip_mode="per_variable",
                                        temperature=0.6, logit_penalty=0.05, gamma=0.8,
                                        grad_clip=5.0),
