@@ -572,6 +572,16 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+
+def _claim_rows(claims: list[ClaimRecord]) -> list[str]:
+    """The Markdown table of claims: header, then one row per claim."""
+    rows = ["| claim | verdict | numbers | test |", "|---|---|---|---|"]
+    for c in claims:
+        note = "" if c.verdict in ("holds", "does not hold") else f" ({c.verdict})"
+        rows.append(f"| {c.claim} | **{'HOLDS' if c.holds else 'does not hold'}**"
+                    f"{note} | {c.detail} | {c.test} |")
+    return rows
+
 def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
                     ) -> tuple[list[str], list[ClaimRecord]]:
     """Figures, table and claims of one evaluation policy; its report.md lines."""
@@ -594,13 +604,7 @@ def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
     for m, path in figures.items():
         lines += [f"![{METRICS[m][0]}]({path.name})", ""]
     lines += ["### Final values and area under the curve", "", table_md,
-              "### The paper's claims", "",
-              "| claim | verdict | numbers | test |", "|---|---|---|---|"]
-    for c in claims:
-        note = "" if c.verdict in ("holds", "does not hold") else f" ({c.verdict})"
-        lines.append(f"| {c.claim} | **{'HOLDS' if c.holds else 'does not hold'}**"
-                     f"{note} | {c.detail} | {c.test} |")
-    lines.append("")
+              "### The paper's claims", "", *_claim_rows(claims), ""]
     write_json(out / f"claims{suffix}.json", [c.to_dict() for c in claims])
     return lines, claims
 
@@ -1129,12 +1133,7 @@ def write_variants_report(run_dir: str | Path) -> Path:
                   "Learning curves per variant: "
                   + ", ".join(f"[{v['name']}](../{(v['source'] / 'report').relative_to(run_dir)}"
                               f"/success{suffix}.png)" for v in views), "",
-                  "### The two claims across variants", "",
-                  "| claim | verdict | numbers | test |", "|---|---|---|---|"]
-        for c in cross:
-            note = "" if c.verdict in ("holds", "does not hold") else f" ({c.verdict})"
-            lines.append(f"| {c.claim} | **{'HOLDS' if c.holds else 'does not hold'}**"
-                         f"{note} | {c.detail} | {c.test} |")
+                  "### The two claims across variants", "", *_claim_rows(cross)]
         claim_names = [c.claim for c in next(iter(per_variant.values()))]
         lines += ["", "### The paper's four claims in each variant", "",
                   "| variant | " + " | ".join(claim_names) + " |",
