@@ -38,7 +38,7 @@ def test_side_process_records_what_the_study_process_would(tmp_path, monkeypatch
     # The study's process finds the record: nothing is recorded again.
     import mixreplay.study.stages as stages
 
-    monkeypatch.setattr(stages, "_scripted_demos", None)  # would fail if called
+    monkeypatch.setattr(stages, "_record_demos", None)  # would fail if called
     assert stage_demos(CFG, side, quiet).ref == demos.ref.__class__(
         b["dataset_id"], b["data_dir"], b["digest"])
 

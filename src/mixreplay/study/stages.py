@@ -194,15 +194,10 @@ def stage_demos(cfg: StudyConfig, out: Path, console: Any,
     dataset_id = f"mixreplay/study-{kind}{count}-s{seed}-v0"
     if record and record.get("settings") == to_json_safe(settings):
         return SourceDataset(DatasetRef(record["dataset_id"], data_dir, record["digest"]))
-    if cfg.demonstrator == "path":
-        console.print(f"[bold]demonstrations[/] (data seed {seed}): {cfg.demo_transitions} "
-                      "transitions from the scripted demonstrator")
-        info = _scripted_demos(dataset_id, data_dir, cfg.demo_transitions, seed, console)
-    else:
-        console.print(f"[bold]demonstrations[/] (data seed {seed}): {cfg.demo_transitions} "
-                      f"transitions from the {cfg.demonstrator} demonstrator")
-        info = _other_demos(cfg.demonstrator, dataset_id, data_dir, cfg.demo_transitions, seed,
-                            console)
+    console.print(f"[bold]demonstrations[/] (data seed {seed}): {cfg.demo_transitions} "
+                  f"transitions from the {_demo_label(cfg.demonstrator)} demonstrator")
+    info = _record_demos(cfg.demonstrator, dataset_id, data_dir, cfg.demo_transitions, seed,
+                         console)
     return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=True,
                    settings=settings, info=info)
 
@@ -223,11 +218,16 @@ def demo_quality(demos: Any) -> dict[str, Any]:
             else 0.0, "mean_steps": float(lengths[won].mean()) if won.any() else None}
 
 
-def _other_demos(name: str, dataset_id: str, data_dir: str, count: int, seed: int,
-                 console: Any) -> dict[str, Any]:
-    """Record (or finish recording) demonstrations of the named demonstrator (the
-    expert or one of `demos.demonstrators`); resumable by batch."""
+def _demo_label(name: str) -> str:
+    return "scripted" if name == "path" else name
+
+
+def _record_demos(name: str, dataset_id: str, data_dir: str, count: int, seed: int,
+                  console: Any) -> dict[str, Any]:
+    """Record (or finish recording) the demonstrations of demonstrator `name`: `path`
+    (the scripted path follower), `expert`, or one of `demos.demonstrators`; resumable."""
     import dataclasses
+    import functools
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
@@ -237,52 +237,34 @@ def _other_demos(name: str, dataset_id: str, data_dir: str, count: int, seed: in
     from mixreplay.env.planner import PlannerSettings
 
     params = EnvParams()
-    if name == "expert":
-        settings: Any = scripted.DemoSettings()
-        meta = {"demonstrator": dataclasses.asdict(settings), "demonstrator_kind": "expert",
+    settings: Any
+    if name == "path":
+        settings = scripted.DemoSettings()
+        described = scripted.settings_dict(settings)
+        meta = {"demonstrator": described, "seed": seed}
+        generate: Any = scripted.generate
+    elif name == "expert":
+        settings = scripted.DemoSettings()
+        described = dataclasses.asdict(settings)
+        meta = {"demonstrator": described, "demonstrator_kind": "expert",
                 "planner": dataclasses.asdict(PlannerSettings()), "seed": seed}
+        generate = expert.generate
     else:
         settings = demonstrators.get(name).defaults
-        meta = {"demonstrator": dataclasses.asdict(settings), "demonstrator_name": name,
-                "seed": seed}
+        described = dataclasses.asdict(settings)
+        meta = {"demonstrator": described, "demonstrator_name": name, "seed": seed}
+        generate = functools.partial(demonstrators.generate, name)
     with EpisodeWriter(dataset_id, source="scripted", metadata=meta, env_params=params,
                        data_dir=data_dir) as writer, Progress(
             "{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
             console=console) as bar:
-        task = bar.add_task(f"{name} demonstrations", total=count,
+        task = bar.add_task(f"{_demo_label(name)} demonstrations", total=count,
                             completed=min(writer.num_steps, count))
-        if name == "expert":
-            expert.generate(writer, count, seed, settings, params,
-                            progress=lambda n: bar.advance(task, n))
-        else:
-            demonstrators.generate(name, writer, count, seed, settings, params,
-                                   progress=lambda n: bar.advance(task, n))
-        return {"transitions": writer.num_steps, "episodes": writer.num_episodes,
-                "demonstrator": name, "settings": dataclasses.asdict(settings)}
-
-
-def _scripted_demos(dataset_id: str, data_dir: str, count: int, seed: int,
-                    console: Any) -> dict[str, Any]:
-    """Record (or finish recording) the scripted demonstrations; resumable by episode."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-
-    from mixreplay.data.datasets import EpisodeWriter
-    from mixreplay.demos import scripted
-    from mixreplay.env.core import EnvParams
-
-    settings = scripted.DemoSettings()
-    params = EnvParams()
-    meta = {"demonstrator": scripted.settings_dict(settings), "seed": seed}
-    with EpisodeWriter(dataset_id, source="scripted", metadata=meta, env_params=params,
-                       data_dir=data_dir) as writer, Progress(
-            "{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-            console=console) as bar:
-        task = bar.add_task("scripted demonstrations", total=count,
-                            completed=min(writer.num_steps, count))
-        scripted.generate(writer, count, seed, settings, params,
-                          progress=lambda n: bar.advance(task, n))
-        return {"transitions": writer.num_steps, "episodes": writer.num_episodes,
-                "settings": scripted.settings_dict(settings)}
+        generate(writer, count, seed, settings, params, progress=lambda n: bar.advance(task, n))
+        info: dict[str, Any] = {"transitions": writer.num_steps, "episodes": writer.num_episodes}
+        if name != "path":
+            info["demonstrator"] = name
+        return {**info, "settings": described}
 
 
 _LAYOUT_KEYS = ("seeds", "solvable", "length", "min_steps", "physics_solved", "physics_steps",
