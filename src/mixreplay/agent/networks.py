@@ -7,6 +7,9 @@ forward rate, and the narrow ones (m = 5 actions, m = 1 Q value) at a tenth;
 splitting the batch into 8 slices, one batched product and a sum of the 8 partial
 gradients, runs 1.4x to 7x faster (benchmarks/update_profile.py). The result is the
 same gradient up to float32 rounding (the sum is taken in a different order).
+
+The ReLU has a hand-written backward pass too: the same gradient bit for bit, computed
+in a form XLA:CPU runs faster (see `relu`).
 """
 
 from __future__ import annotations
@@ -58,6 +61,32 @@ def _dense_dot(lhs, rhs, dimension_numbers, precision=None, preferred_element_ty
     return out.reshape(lhs.shape[:-1] + (rhs.shape[1],))
 
 
+@jax.custom_vjp
+def relu(x: jax.Array) -> jax.Array:
+    """max(x, 0), whose gradient is g * sign(max(x, 0)).
+
+    sign of the output is exactly 1 where x > 0 and 0 elsewhere, so this is jax's ReLU
+    gradient (select(x > 0, g, 0)) value for value, except that a non-finite g at
+    x <= 0 gives NaN instead of 0. XLA:CPU runs jax's form as a loop that recomputes the
+    pre-activation and selects; a multiply by the output's sign is ~5 % of the whole
+    update faster (benchmarks/update_profile.py), with the same trained parameters bit
+    for bit (tests/agent/test_networks.py).
+    """
+    return jnp.maximum(x, 0)
+
+
+def _relu_fwd(x):
+    y = jnp.maximum(x, 0)
+    return y, y
+
+
+def _relu_bwd(y, g):
+    return (g * jnp.sign(y),)
+
+
+relu.defvjp(_relu_fwd, _relu_bwd)
+
+
 # tf.contrib.layers.fully_connected, which openai/maddpg uses, initialises with Glorot uniform.
 _KERNEL_INIT = nn.initializers.glorot_uniform()
 
@@ -75,7 +104,7 @@ class MLP(nn.Module):
             x = nn.Dense(width, kernel_init=_KERNEL_INIT, dot_general=_dense_dot)(x)
             if self.layer_norm:
                 x = nn.LayerNorm()(x)
-            x = nn.relu(x)
+            x = relu(x)
         return nn.Dense(self.out_dim, kernel_init=_KERNEL_INIT, dot_general=_dense_dot)(x)
 
 
