@@ -11,9 +11,17 @@ the first allowed core, at `--batch` on a 100,000-transition buffer:
 - the Gumbel noise of one update alone (actor and target actor, 2 x batch x 5);
 - the same draws through plain `jax.random` keys (jax's CPU Threefry lowering, a
   rolled loop) for comparison with `mixreplay.rng.fast_key`;
-- the dense layers alone (`jnp.dot` at the update's shapes) and XLA's dot rate.
+- the dense layers alone (`jnp.dot` at the update's shapes) and XLA's dot rate;
+- with `--xla-profile`, XLA's own profile of the whole update: every XLA:CPU thunk
+  (fusion, product, gather) of one traced run, grouped by the part of the update it
+  belongs to (from the HLO's op names) and by kind (products in YNNPACK fusions,
+  products in Eigen, element-wise loops, gathers). Tracing itself slows every thunk,
+  so the figures are scaled to the untraced time of the whole update (the many small
+  thunks suffer most from tracing, so their shares are upper bounds). A fusion that
+  holds products counts for the part of its first product (e.g. the target actor's
+  Gumbel noise, fused with its forward pass).
 
-    python benchmarks/update_profile.py [--batch 1024] [--scan 200]
+    python benchmarks/update_profile.py [--batch 1024] [--scan 200] [--xla-profile]
 
 Last line: one JSON object with every figure.
 """
@@ -68,6 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--scan", type=int, default=100, help="updates per jitted call")
     ap.add_argument("--rounds", type=int, default=10, help="timed calls per case (best kept)")
+    ap.add_argument("--xla-profile", action="store_true",
+                    help="also trace the update with jax.profiler and print XLA's per-thunk "
+                         "breakdown by part of the update and by kind")
     args = ap.parse_args(argv)
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
 
@@ -150,6 +161,10 @@ def main(argv: list[str] | None = None) -> int:
     if flops:
         res["gflops_update"] = flops / us["update (sample + update)"] / 1e3
         res["gflops_networks"] = flops / rest / 1e3
+    if args.xla_profile:
+        full_scan = jax.jit(lambda c, ks: jax.lax.scan(lambda c, k: (full(c, k), None), c, ks)[0])
+        res["xla_profile_us"] = xla_profile(full_scan, state, jax.random.split(
+            jax.random.PRNGKey(0), n), n, us["update (sample + update)"])
     for k, v in us.items():
         print(f"{k:58s} {v:9.1f} us")
     for k in ("sampling_us", "noise_us", "networks_us"):
@@ -159,6 +174,96 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{k:58s} {v:9.1f}")
     print(json.dumps(res))
     return 0
+
+
+def _hlo_parts(hlo: str) -> dict[str, tuple[str, str]]:
+    """Instruction name -> (part of the update, kind), from the optimised HLO text."""
+    import re
+
+    fused: dict[str, list[str]] = {}  # fused computation -> op names of its products
+    current = None
+    for line in hlo.splitlines():
+        head = re.match(r"^%?([\w.\-]+) \(.*\) -> .* \{$", line)
+        if head:
+            current = head.group(1)
+            fused[current] = []
+        elif current and re.search(r" dot\(", line):
+            m = re.search(r'op_name="([^"]*)"', line)
+            fused[current].append(m.group(1) if m else "")
+    parts = {}
+    for line in hlo.splitlines():
+        m = re.match(r"^\s*(?:ROOT )?%([\w.\-]+) = \S+ ([\w\-]+)\(", line)
+        if not m:
+            continue
+        name, op = m.groups()
+        op_name = re.search(r'op_name="([^"]*)"', line)
+        op_name = op_name.group(1) if op_name else ""
+        calls = re.search(r"calls=%([\w.\-]+)", line)
+        dots = fused.get(calls.group(1), []) if calls else []
+        if op == "dot":
+            dots = [op_name]
+        where = dots[0] if dots else op_name
+        if "__ynn_fusion" in line:
+            kind = "products (YNNPACK)" if dots else "other (YNNPACK)"
+        elif dots:
+            kind = "products (Eigen)"
+        elif "gather" in name or "gather" in op_name:
+            kind = "gather"
+        else:
+            kind = "element-wise"
+        if "_gumbel" in where or "_uniform" in where:
+            part = "Gumbel noise"
+        elif "gather" in where or "_randint" in where or "gather" in name:
+            part = "sampling"
+        elif "Actor" in where or "Critic" in where:
+            net = "actor" if "Actor" in where else "critic"
+            if "transpose(" in where:
+                part = f"{net} backward"
+            elif "jvp(" in where:
+                part = f"{net} forward"
+            else:
+                part = f"target {net} forward"
+        else:
+            part = "losses, Adam, clipping, Polyak, keys"
+        parts[name] = (part, kind)
+    return parts
+
+
+def xla_profile(f, carry, keys, n: int, untraced_us: float) -> dict[str, float]:
+    """XLA's per-thunk profile of `f(carry, keys)` (n updates), printed by part and kind,
+    scaled so that the thunks sum to `untraced_us` per update."""
+    import collections
+    import glob
+    import gzip
+    import tempfile
+
+    import jax
+
+    jax.block_until_ready(f(carry, keys))
+    parts = _hlo_parts(f.lower(carry, keys).compile().as_text())
+    with tempfile.TemporaryDirectory() as d:
+        with jax.profiler.trace(d, create_perfetto_trace=True):
+            jax.block_until_ready(f(carry, keys))
+        (path,) = glob.glob(os.path.join(d, "**", "perfetto_trace.json.gz"), recursive=True)
+        with gzip.open(path) as fh:
+            trace = json.load(fh)
+    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    by_part, by_kind = collections.Counter(), collections.Counter()
+    for e in events:
+        if e.get("ph") == "X" and e.get("name") in parts:
+            part, kind = parts[e["name"]]
+            by_part[part] += e["dur"]
+            by_kind[kind] += e["dur"]
+    traced = sum(by_part.values())  # microseconds of all n updates
+    out = {}
+    print(f"XLA's profile of one update (traced {traced / n:.0f} us, scaled to the "
+          f"untraced {untraced_us:.0f} us)")
+    for title, table in (("part", by_part), ("kind", by_kind)):
+        for k, v in table.most_common():
+            us = untraced_us * v / traced
+            out[f"{title}: {k}"] = us
+            print(f"  {title}: {k:52s} {us:8.1f} us  {100 * v / traced:5.1f} %")
+    return out
 
 
 if __name__ == "__main__":
