@@ -49,7 +49,7 @@ bench: $(STAMP)
 	$(PY) -m pip install -q -e ".[bench]"
 	$(PY) benchmarks/env_throughput.py
 	$(PY) benchmarks/train_throughput.py
-	$(PY) benchmarks/update_profile.py
+	$(PY) benchmarks/update_profile.py --xla-profile
 	$(PY) benchmarks/study_wallclock.py
 	$(PY) benchmarks/study_stages.py --preset quick
 	$(PY) benchmarks/demos_throughput.py
