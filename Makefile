@@ -35,9 +35,12 @@ system-deps:
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
+# The suite on every core, at most 4 (pytest-xdist; its work units: tests/conftest.py).
+# TEST_WORKERS=0 runs it in this one process; `.venv/bin/pytest` alone does too.
+TEST_WORKERS ?= auto
 test: $(STAMP) system-deps
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/pytest
+	$(VENV)/bin/pytest -n $(TEST_WORKERS) --maxprocesses=4 --dist loadgroup --no-loadscope-reorder
 
 reproduce: $(STAMP)
 	$(VENV)/bin/mixreplay study --preset paper --out runs/paper

@@ -27,3 +27,41 @@ def require():
     from _require import require as _require
 
     return _require
+
+
+# `make test` runs the suite on every core (pytest-xdist: `-n auto --dist loadgroup`, see
+# the Makefile). Each test file is one work unit, so a module-scoped fixture is built once,
+# unless the file names a group of its own (`pytestmark = pytest.mark.xdist_group(...)`:
+# the Ray tests share one, as they start and stop Ray on this machine). Units are handed out
+# in collection order, so the slowest (measured in CI) come first: a long one started last
+# would keep one core busy after the other has finished.
+SLOWEST_FIRST = (
+    "study/test_clean_env.py",
+    "study/test_ray_backend.py",
+    "study/test_study.py",
+    "study/test_cell.py",
+    "study/test_train.py",
+    "study/test_study_variants.py",
+    "demos/test_expert.py",
+    "study/test_interrupt.py",
+    "study/test_explore_cli.py",
+    "demos/web/test_web_serve.py",
+    "demos/test_humanlike.py",
+    "demos/test_recorder_window.py",
+    "demos/web/test_web_browser.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    if "PYTEST_XDIST_WORKER" not in os.environ:  # not distributed: file order, no groups
+        return
+    tests = Path(__file__).resolve().parent
+
+    def unit(item) -> str:
+        return Path(item.fspath).resolve().relative_to(tests).as_posix()
+
+    rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(unit(item)))
+    items.sort(key=lambda item: rank.get(unit(item), len(rank)))  # stable: file order kept

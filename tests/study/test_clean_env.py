@@ -13,8 +13,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from _require import require_import
 
-pytest.importorskip("ray")
+require_import("ray", "needs Ray: pip install -e '.[ray]' (make does it)")
+# pytest-xdist: with the other Ray tests in one work unit (one Ray instance at a time)
+pytestmark = pytest.mark.xdist_group("ray")
 
 TINY = """
 ratios = [0.5]

@@ -23,6 +23,9 @@ import pytest
 from _require import require_import
 
 ray = require_import("ray", "needs Ray: pip install -e '.[ray]' (make does it)")
+# pytest-xdist: one work unit with test_clean_env.py (its Ray instance would meet this
+# cluster's, and `ray stop --force` ends every Ray process of the machine)
+pytestmark = pytest.mark.xdist_group("ray")
 
 from mixreplay.study import runner  # noqa: E402
 from mixreplay.study.config import load_study_config  # noqa: E402

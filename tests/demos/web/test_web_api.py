@@ -244,7 +244,7 @@ def test_floods_from_one_client_get_429_and_others_are_served(setup):
     assert client.get("/api/me", headers=alice.h).status_code == 200
 
 
-def test_export_writes_the_dataset_record_writes(setup, tmp_path):
+def test_export_writes_the_dataset_record_writes(setup, tmp_path, monkeypatch):
     engine, game, client, clock = setup
     alice = Player(client, "alice", clock)
     bob = Player(client, "bob", clock)
@@ -271,8 +271,7 @@ def test_export_writes_the_dataset_record_writes(setup, tmp_path):
         np.asarray(tr.obs[: first.steps]),
         db.from_blob(first.obs, "float32", (first.steps + 1, 22))[:-1])
     # minari itself opens it
-    import os
-    os.environ["MINARI_DATASETS_PATH"] = str(data_dir)
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(data_dir))  # this test's only
     ds = minari.load_dataset("mixreplay/web-all-v0")
     assert ds.total_episodes == 2
     # one operator only, through the CLI; a second export to the same id is refused
