@@ -181,7 +181,10 @@ def map_pinned(
     """[fn(item, report) for item in items], the calls spread over pinned worker processes.
 
     `fn` must be a module-level function. `workers` defaults to the number of usable
-    cores; worker i is pinned to the i-th core (modulo their number). `report(msg)`
+    cores; worker i is pinned to core (first + i) modulo their number, `first` taken from
+    this process's id, so that studies started together on one machine do not all begin
+    on the same core (which core does not change the numbers: each worker may use exactly
+    one). `report(msg)`
     inside `fn` sends a small message (a dict of plain types) to the parent, where
     `on_message(item_index, msg)` receives it. Results come back in the order of
     `items`. If a job raises, the others are stopped and WorkerError names the item.
@@ -194,6 +197,7 @@ def map_pinned(
     n_workers = min(len(items), workers or len(cores))
     if n_workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
+    first = os.getpid() % len(cores)
     ctx = mp.get_context("spawn")
     tasks, results = ctx.Queue(), ctx.Queue()
     for task in enumerate(items):
@@ -202,7 +206,8 @@ def map_pinned(
         tasks.put(None)
     procs = [
         ctx.Process(
-            target=_worker, args=(cores[i % len(cores)], ref, tasks, results), daemon=True
+            target=_worker, args=(cores[(first + i) % len(cores)], ref, tasks, results),
+            daemon=True,
         )
         for i in range(n_workers)
     ]
