@@ -34,18 +34,21 @@ from mixreplay.study.ray_backend import RayBackend  # noqa: E402
 HEAD_IP, WORKER_IP = "127.0.0.2", "127.0.0.3"
 RAY_BIN = Path(sys.executable).with_name("ray")
 
+# test_study.py's tiny study (the same programs: compiled once, through the persistent
+# compilation cache, for both files)
 TINY = {
     "ratios": [0.0, 1.0],
     "seeds": 2,
-    "episodes": 20,
-    "checkpoint_every": 10,
-    "exploration_transitions": 300,
-    "demo_transitions": 300,
-    "buffer_size": 250,
-    "eval_layouts": 6,
-    "batch_size": 32,
+    "episodes": 24,
+    "checkpoint_every": 2,
+    "exploration_transitions": 200,
+    "demo_transitions": 200,
+    "buffer_size": 200,
+    "eval_layouts": 4,
+    "batch_size": 16,
     "updates_per_episode": 2,
 }
+LEARNER = {"hidden": [16, 16]}
 
 
 def _free_port(host: str) -> int:
@@ -89,6 +92,8 @@ def _write_config(path: Path) -> Path:
     lines = []
     for k, v in TINY.items():
         lines.append(f"{k} = {json.dumps(v)}")
+    lines.append("[learner]")
+    lines += [f"{k} = {json.dumps(v)}" for k, v in LEARNER.items()]
     path.write_text("\n".join(lines) + "\n")
     return path
 
@@ -170,7 +175,8 @@ class _KillingBackend(RayBackend):
 
     def map(self, fn, jobs, on_message=None, *, data=None):
         def spy(index, msg):
-            if not self.killed and msg.get("phase") == "train" and msg["episode"] >= 10:
+            if not self.killed and msg.get("phase") == "train" and \
+                    msg["episode"] >= TINY["checkpoint_every"]:
                 self.killed.append(msg["worker_pid"])
                 os.kill(msg["worker_pid"], signal.SIGKILL)
             if on_message is not None:
