@@ -35,18 +35,20 @@ def require():
 # the Ray tests share one, as they start and stop Ray on this machine). Units are handed out
 # in collection order, so the slowest (measured in CI) come first: a long one started last
 # would keep one core busy after the other has finished.
-SLOWEST_FIRST = (
-    "study/test_clean_env.py",
+SLOWEST_FIRST = (  # each unit's seconds in a CI rehearsal (2 workers, loaded machine)
+    "study/test_clean_env.py",  # with test_ray_backend.py: one unit, ~370 s
     "study/test_ray_backend.py",
-    "study/test_study.py",
+    "study/test_study.py",  # ~255 s
     "study/test_cell.py",
-    "study/test_train.py",
-    "study/test_study_variants.py",
     "demos/test_expert.py",
+    "study/test_study_variants.py",
+    "demos/test_humanlike.py",
+    "study/test_train.py",
     "study/test_interrupt.py",
     "study/test_explore_cli.py",
     "demos/web/test_web_serve.py",
-    "demos/test_humanlike.py",
+    "agent/test_ddpg_update.py",
+    "env/test_planner.py",
     "demos/test_recorder_window.py",
     "demos/web/test_web_browser.py",
 )
@@ -58,7 +60,7 @@ def pytest_collection_modifyitems(config, items):
     tests = Path(__file__).resolve().parent
 
     def unit(item) -> str:
-        return Path(item.fspath).resolve().relative_to(tests).as_posix()
+        return Path(item.path).resolve().relative_to(tests).as_posix()
 
     rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
     for item in items:
