@@ -3,7 +3,6 @@ how to install it, except under CI (CI set), where it fails so no install step i
 
 from __future__ import annotations
 
-import os
 import socket
 import subprocess
 import sys
@@ -11,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from _require import in_ci
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
@@ -21,7 +21,7 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
 def unavailable(what: str, how: str) -> None:
     """Skip (or, under CI, fail) because `what` is missing; `how` says how to install it."""
     message = f"{what} is not available: {how}"
-    if os.environ.get("CI"):
+    if in_ci():  # as _require.require decides (CI=false is not CI)
         pytest.fail(f"{message} (CI is set, so this fails instead of skipping)")
     pytest.skip(message)
 
