@@ -3,16 +3,19 @@ synthetic result sets whose verdict is known, checked against scipy and a hand
 calculation; and the cross-variant report of a run folder."""
 
 import json
+import math
 
 import numpy as np
 import pytest
-from scipy.stats import ttest_1samp, ttest_ind
+from scipy.stats import spearmanr, ttest_1samp, ttest_ind
 
 from mixreplay.fileio import write_json
 from mixreplay.study.config import StudyConfig
 from mixreplay.study.report import (
     ALIGNMENT_CLAIM,
+    ALPHA,
     QUALITY_CLAIM,
+    _one_sample,
     claim_alignment_dip,
     claim_quality_speedup,
     write_report,
@@ -215,8 +218,12 @@ def test_cross_variant_report(tmp_path):
     for name in ("expert", "random-keys"):  # each variant's own report and curves
         assert (run / "variants" / name / "report" / "success.png").stat().st_size > 0
         own = json.loads((run / "variants" / name / "report" / "claims.json").read_text())
-        cross = {c["claim"]: c["verdict"] for c in own}
-        assert cross[QUALITY_CLAIM] == cross[ALIGNMENT_CLAIM] == "tested across variants"
+        assert own[4:] == [  # the paper's four claims, then where the other two are tested
+            {"claim": title, "holds": False, "verdict": "tested across variants", "test": "",
+             "numbers": {}, "detail": ("tested across the study's variants, in the report of "
+                                       "the run folder two levels up "
+                                       "(../../report/report.md)")}
+            for title in (QUALITY_CLAIM, ALIGNMENT_CLAIM)]
         assert f"| {name} | 0.5 | {SEEDS} |" in text
         assert f"variants/{name}/report/success.png" in text
     claims = json.loads((run / "report" / "claims_variants.json").read_text())
@@ -238,5 +245,295 @@ def test_cross_variant_report(tmp_path):
     write_json(lone / "study.json", {"config": cfg.to_dict()})
     lone_claims = {c["claim"]: c for c in json.loads(
         (write_report(lone).parent / "claims.json").read_text())}
-    assert lone_claims[QUALITY_CLAIM]["verdict"] == "not testable"
-    assert "--variants quality" in lone_claims[QUALITY_CLAIM]["detail"]
+    for title, axis in ((QUALITY_CLAIM, "quality"), (ALIGNMENT_CLAIM, "alignment")):
+        assert lone_claims[title] == {
+            "claim": title, "holds": False, "verdict": "not testable", "test": "",
+            "numbers": {}, "detail": (f"needs variants along the {axis} axis (e.g. `mixreplay "
+                                      f"study --variants {axis}`); this run has one grid")}
+
+
+# ------------------------------------------------------- the cross-variant records in full
+# The record is what claims_variants.json and the report show a researcher: every number
+# and the sentences stating them, recomputed here for known cases.
+
+
+def _quality_variant(name, p1, quality, steps, seed, p1_seeds=SEEDS, **overrides):
+    """A variant with demonstrator `name` whose p=1 curve is `p1` (p=0: P0), noisy, and
+    demonstrations of `quality` % success in `steps` mean steps (None: no quality)."""
+    v = _variant(name, _curves({0.0: P0, 1.0: p1}, seed=seed), None, demonstrator=name,
+                 **overrides)
+    v["quality"] = None if quality is None else {"success_rate": quality, "mean_steps": steps}
+    d1 = v["data"]["by_p"][1.0]
+    d1["seeds"], d1["success_rate"] = d1["seeds"][:p1_seeds], d1["success_rate"][:p1_seeds]
+    return v
+
+
+def _speedups(v):
+    """Per seed with both ratios, by hand: first-half AUC at p=1 minus at p=0."""
+    by_p = v["data"]["by_p"]
+    return [_first_half_auc(by_p[1.0]["success_rate"][i])
+            - _first_half_auc(by_p[0.0]["success_rate"][s])
+            for i, s in enumerate(by_p[1.0]["seeds"])]
+
+
+def test_quality_claim_record_in_full():
+    """Four quality levels: path and human-like tie on success and are ranked by their
+    mean steps; random-keys' demonstrations never succeed (no mean steps) and rank last;
+    a variant whose demonstrations have no recorded quality is left out; path's p=1 cell
+    of seed 4 is not finished, so its speed-up pairs the seeds 0-3 only."""
+    vs = [_quality_variant("expert", _rise(0.8), 99.0, 10.0, 0),
+          _quality_variant("human-like", _rise(2.0), 95.0, 15.0, 1),
+          _quality_variant("path", _rise(3.0), 95.0, 12.0, 2, p1_seeds=4),
+          _quality_variant("random-keys", _rise(4.0), 0.0, None, 3),
+          _quality_variant("noisy", _rise(1.0), None, None, 4)]
+    rec = claim_quality_speedup(vs)
+    order = ["expert", "path", "human-like", "random-keys"]
+    speed = {v["name"]: _speedups(v) for v in vs[:4]}
+    assert len(speed["path"]) == 4
+    means = {n: float(np.mean(x)) for n, x in speed.items()}
+    assert means["expert"] > means["human-like"] > means["path"] > means["random-keys"]
+    welch = ttest_ind(speed["expert"], speed["random-keys"], equal_var=False,
+                      alternative="greater").pvalue
+    q = [99.0, 95.0, 95.0, 0.0]
+    sp = spearmanr(q, [means[n] for n in order], alternative="greater")
+    # path ranks above human-like but speeds p=1 up less: rho below 1, its p above 0
+    assert 0 < sp.statistic < 1 and 0 < sp.pvalue < 0.5 and welch < ALPHA
+    assert sp.pvalue != pytest.approx(spearmanr(q, [means[n] for n in order]).pvalue)
+    assert rec.to_dict() == {
+        "claim": QUALITY_CLAIM, "holds": True, "verdict": "holds",
+        "test": ("speed-up per seed = first-half success AUC at p=1 minus at p=0 (same "
+                 "seed); demonstration quality = success rate of the demonstrations' own "
+                 "episodes; one-sided Welch t-test best vs worst demonstrations (p < 0.05), "
+                 "and with 3+ levels the mean speed-ups must rise with quality (Spearman "
+                 "rho > 0)"),
+        "numbers": {"variants": order,
+                    "demo_success_rate": {"expert": 99.0, "path": 95.0, "human-like": 95.0,
+                                          "random-keys": 0.0},
+                    "speedup": {n: pytest.approx(x) for n, x in speed.items()},
+                    "mean_speedup": pytest.approx(means), "best": "expert",
+                    "worst": "random-keys", "p_value": pytest.approx(welch),
+                    "spearman_rho": pytest.approx(sp.statistic),
+                    "spearman_p_value": pytest.approx(sp.pvalue)},
+        "detail": ("best to worst: " + ", ".join(
+            f"{n} ({s:.1f}% success, speed-up {means[n]:.1f} pp)" for n, s in zip(
+                order, q, strict=True))
+            + f"; Welch p = {welch:.3f} (expert vs random-keys); Spearman rho = "
+            f"{sp.statistic:.2f} (p = {sp.pvalue:.3f})")}
+    assert list(rec.numbers["speedup"]) == order
+
+
+def test_quality_claim_two_levels_record_and_a_tie_is_not_a_larger_speed_up():
+    expert = _quality_variant("expert", _rise(0.8), 99.0, 10.0, 0)
+    noisy = _quality_variant("noisy", _rise(3.0), 60.0, 14.0, 1)
+    rec = claim_quality_speedup([noisy, expert])
+    se, sn = _speedups(expert), _speedups(noisy)
+    welch = ttest_ind(se, sn, equal_var=False, alternative="greater").pvalue
+    n = rec.numbers
+    assert (rec.holds, rec.verdict, n["variants"], n["best"], n["worst"]) == (
+        True, "holds", ["expert", "noisy"], "expert", "noisy")
+    assert n["p_value"] == pytest.approx(welch)
+    # two levels: no rank correlation (shown as n/a)
+    assert math.isnan(n["spearman_rho"]) and math.isnan(n["spearman_p_value"])
+    assert rec.detail == (f"best to worst: expert (99.0% success, speed-up {np.mean(se):.1f} "
+                          f"pp), noisy (60.0% success, speed-up {np.mean(sn):.1f} pp); Welch "
+                          f"p = {welch:.3f} (expert vs noisy); Spearman rho = n/a (p = n/a)")
+    # better demonstrations, exactly the same results: no larger speed-up
+    twin = _quality_variant("path", _rise(0.8), 95.0, 12.0, 0)
+    tie = claim_quality_speedup([expert, twin])
+    assert tie.numbers["mean_speedup"]["expert"] == tie.numbers["mean_speedup"]["path"]
+    assert (tie.holds, tie.verdict) == (False, "does not hold")
+
+
+def test_quality_claim_small_consistent_differences_still_rank():
+    """Demonstrations a fraction of a point apart and speed-ups a fraction of a point
+    apart, consistently over seeds: ranked, correlated, significant."""
+    vs = [_variant(name, _curves({0.0: P0, 1.0: P0 + d}, noise=0.05, seed=i), None,
+                   demonstrator=name)
+          for i, (name, d) in enumerate((("expert", 0.9), ("path", 0.6), ("noisy", 0.3)))]
+    for v, q in zip(vs, (100.0, 99.8, 99.6), strict=True):
+        v["quality"] = {"success_rate": q, "mean_steps": 10.0}
+    rec = claim_quality_speedup(vs)
+    assert rec.numbers["mean_speedup"] == pytest.approx(
+        {"expert": 0.9, "path": 0.6, "noisy": 0.3}, abs=0.05)
+    assert rec.numbers["spearman_rho"] == pytest.approx(1.0)
+    assert (rec.holds, rec.verdict) == (True, "holds")
+
+
+def test_quality_claim_needs_speed_ups_rising_with_quality_at_three_levels():
+    """expert and path tie on success (path takes more steps) and noisy is worst: expert
+    speeds p=1 up most, but path less than noisy, so the speed-ups do not rise with
+    quality (Spearman rho = 0, with the tie): the claim does not hold."""
+    vs = [_quality_variant("expert", _rise(0.8), 100.0, 9.0, 0),
+          _quality_variant("path", _rise(3.5), 100.0, 12.0, 1),
+          _quality_variant("noisy", _rise(2.0), 80.0, 13.0, 2)]
+    rec = claim_quality_speedup(vs)
+    m = rec.numbers["mean_speedup"]
+    assert m["expert"] > m["noisy"] > m["path"]
+    assert rec.numbers["p_value"] < ALPHA  # best vs worst alone would hold
+    assert rec.numbers["spearman_rho"] == pytest.approx(0.0, abs=1e-12)
+    assert (rec.holds, rec.verdict) == (False, "does not hold")
+
+
+def test_quality_claim_takes_the_largest_group_of_quality_variants():
+    """Three demonstrators with the default learner and two with batch_size 256: two
+    groups along the quality axis; the claim is tested on the larger one."""
+    vs = _quality_set([0.8, 2.0, 4.0], [99.0, 95.0, 80.0])
+    small = [_quality_variant(n, _rise(t), q, 10.0, 7 + i, batch_size=256)
+             for i, (n, t, q) in enumerate((("path", 4.0, 95.0), ("noisy", 0.8, 80.0)))]
+    for v in small:
+        v["name"] += "-256"
+    rec = claim_quality_speedup([*small, *vs])
+    assert rec.numbers["variants"] == ["expert", "path", "human-like"]
+    assert rec.holds
+
+
+def test_quality_claim_not_testable_records():
+    want = {"claim": QUALITY_CLAIM, "holds": False, "verdict": "not testable", "test": "",
+            "numbers": {}}
+    rec = claim_quality_speedup([])
+    assert rec.to_dict() == {**want, "detail": (
+        "needs 2 or more variants that differ only in their demonstrations (e.g. --variants "
+        "quality), each with p=0 and p=1 (this run: none)")}
+    # no p=0 in the sweep
+    vs = [_variant(n, _curves({0.5: P0, 1.0: P0}), q, demonstrator=n)
+          for n, q in (("expert", 99.0), ("path", 90.0))]
+    assert claim_quality_speedup(vs).to_dict() == {**want, "detail": (
+        "needs 2 or more variants that differ only in their demonstrations (e.g. --variants "
+        "quality), each with p=0 and p=1 (this run: expert, path)")}
+
+
+def _vol(row):
+    """By hand: mean |change| over the checkpoints of the second half (indices 5-9)."""
+    return float(np.mean([abs(row[i + 1] - row[i]) for i in range(5, 9)]))
+
+
+def _alignment_variant(mode, dip, wobble=0.0, noise=1.0, seed=0, half_seeds=SEEDS):
+    """p=0.5 `dip` points below p=0 and p=1 (and alternating +-wobble); the p=0.5 cells
+    of the seeds from `half_seeds` on not finished."""
+    half = _rise(3.0) - dip + wobble * (-1.0) ** np.arange(10)
+    v = _variant(mode, _curves({0.0: _rise(3.0), 0.5: half, 1.0: _rise(3.0)}, noise=noise,
+                               seed=seed), 95.0, alignment=mode)
+    d = v["data"]["by_p"][0.5]
+    d["seeds"], d["success_rate"] = d["seeds"][:half_seeds], d["success_rate"][:half_seeds]
+    return v
+
+
+def _dips(v, metric):
+    """By hand, per seed with all three ratios."""
+    by_p = v["data"]["by_p"]
+    f = _auc if metric == "auc" else _vol
+    out = []
+    for i, s in enumerate(by_p[0.5]["seeds"]):
+        pure = (f(by_p[0.0]["success_rate"][s]) + f(by_p[1.0]["success_rate"][s])) / 2
+        half = f(by_p[0.5]["success_rate"][i])
+        out.append(pure - half if metric == "auc" else half - pure)
+    return out
+
+
+def test_alignment_claim_record_in_full():
+    """As recorded p=0.5 dips 15 points and wobbles; nearest-key removes both, canonical
+    most of the dip (its p=0.5 cell of seed 4 not finished: 4 seeds)."""
+    vs = [_alignment_variant("as-recorded", 15.0, wobble=4.0, seed=0),
+          _alignment_variant("nearest-key", 0.0, seed=1),
+          _alignment_variant("canonical", 3.0, seed=2, half_seeds=4)]
+    rec = claim_alignment_dip(vs)
+    names = ["as-recorded", "nearest-key", "canonical"]
+    want = {}
+    for metric in ("auc", "volatility"):
+        dips = {v["name"]: _dips(v, metric) for v in vs}
+        rec_dip = dips["as-recorded"]
+        p_values = {"as-recorded > 0": ttest_1samp(rec_dip, 0.0, alternative="greater").pvalue}
+        for n in names[1:]:
+            p_values[f"as-recorded > {n}"] = ttest_ind(rec_dip, dips[n], equal_var=False,
+                                                       alternative="greater").pvalue
+        means = {n: float(np.mean(x)) for n, x in dips.items()}
+        assert means["as-recorded"] > max(means["nearest-key"], means["canonical"])
+        assert max(p_values.values()) < ALPHA
+        want[metric] = {
+            "dips": {n: pytest.approx(x) for n, x in dips.items()},
+            "mean_dip": pytest.approx(means),
+            "aligned_dip_p_values": {n: pytest.approx(ttest_1samp(
+                dips[n], 0.0, alternative="greater").pvalue) for n in names[1:]},
+            "p_values": pytest.approx(p_values), "p_value": pytest.approx(
+                max(p_values.values())), "direction": True, "verdict": "holds"}
+    assert len(want["auc"]["dips"]["canonical"].expected) == 4
+    auc, vol = want["auc"], want["volatility"]
+    assert rec.to_dict() == {
+        "claim": ALIGNMENT_CLAIM, "holds": True, "verdict": "holds",
+        "test": ("dip of p=0.5 per seed = mean success AUC of p=0 and p=1 minus that of "
+                 "p=0.5; holds if the as-recorded dip is > 0 (one-sided one-sample t-test) "
+                 "and larger than under every other alignment mode (one-sided Welch "
+                 "t-tests), all at p < 0.05; the volatility excess of p=0.5 is tested the "
+                 "same way and shown"),
+        "numbers": {"variants": names, "alignment": {n: n for n in names},
+                    "as_recorded": "as-recorded", "p_value": auc["p_value"],
+                    "auc_dip": auc, "volatility_excess": vol},
+        "detail": rec.detail}
+    m_auc, m_vol = auc["mean_dip"].expected, vol["mean_dip"].expected
+    assert rec.detail == (
+        "mean dip of p=0.5 in success AUC: " + ", ".join(
+            f"{n} ({n}) {m_auc[n]:.1f} pp" for n in names)
+        + f"; largest p = {auc['p_value'].expected:.3f}. Volatility excess of p=0.5: "
+        + ", ".join(f"{n} ({n}) {m_vol[n]:.1f} pp" for n in names)
+        + f"; holds (largest p = {vol['p_value'].expected:.3f})")
+
+
+def test_alignment_claim_boundaries():
+    # no dip at all (p=0.5 exactly on the pure ratios' curve): no dip to explain
+    flat = [_alignment_variant("as-recorded", 0.0, noise=0.0),
+            _alignment_variant("canonical", 0.0, noise=0.0)]
+    rec = claim_alignment_dip(flat)
+    assert rec.numbers["auc_dip"]["mean_dip"] == {"as-recorded": 0.0, "canonical": 0.0}
+    assert (rec.holds, rec.verdict) == (False, "does not hold")
+    # an alignment that changes nothing (the same results): the dip is not smaller
+    same = [_alignment_variant("as-recorded", 15.0, seed=0),
+            _alignment_variant("nearest-key", 15.0, seed=0)]
+    rec = claim_alignment_dip(same)
+    assert rec.numbers["auc_dip"]["dips"]["as-recorded"] == rec.numbers["auc_dip"]["dips"][
+        "nearest-key"]
+    assert (rec.holds, rec.verdict) == (False, "does not hold")
+    # a dip of half a point, consistent over seeds, gone when aligned: it holds
+    small = [_alignment_variant("as-recorded", 0.5, noise=0.05, seed=0),
+             _alignment_variant("canonical", 0.0, noise=0.05, seed=1)]
+    rec = claim_alignment_dip(small)
+    assert rec.numbers["auc_dip"]["mean_dip"]["as-recorded"] == pytest.approx(0.5, abs=0.05)
+    assert (rec.holds, rec.verdict) == (True, "holds")
+    # one aligned variant with a single finished p=0.5 cell: too few seeds to decide
+    few = [_alignment_variant("as-recorded", 15.0, seed=0),
+           _alignment_variant("canonical", 0.0, seed=1, half_seeds=1),
+           _alignment_variant("nearest-key", 0.0, seed=2)]
+    rec = claim_alignment_dip(few)
+    auc = rec.numbers["auc_dip"]
+    assert math.isnan(auc["p_values"]["as-recorded > canonical"]) and math.isnan(
+        auc["p_value"]) and auc["p_values"]["as-recorded > nearest-key"] < ALPHA
+    assert (rec.holds, rec.verdict) == (False, "direction agrees, not testable (too few "
+                                               "seeds)")
+
+
+def test_alignment_claim_not_testable_records():
+    want = {"claim": ALIGNMENT_CLAIM, "holds": False, "verdict": "not testable", "test": "",
+            "numbers": {}}
+    why = ("needs variants that differ only in their action alignment, one of them "
+           "as-recorded (e.g. --variants alignment), each with p=0, 0.5 and 1 (this run: ")
+    assert claim_alignment_dip([]).to_dict() == {**want, "detail": why + "none)"}
+    # no p=0 in the sweep
+    vs = [_variant(m, _curves({0.5: P0, 1.0: P0}), 95.0, alignment=m)
+          for m in ("as-recorded", "canonical")]
+    assert claim_alignment_dip(vs).to_dict() == {
+        **want, "detail": why + "as-recorded, canonical)"}
+
+
+def test_one_sample_test_against_scipy():
+    for x in ([1.0, 2.0], [1.0, 2.0, 1.5, np.nan], [-3.0, 0.5, -1.0, -2.0], [0.2, 0.1, 0.4]):
+        x = np.asarray(x)
+        for alternative in ("greater", "less"):
+            want = ttest_1samp(x[np.isfinite(x)], 0.0, alternative=alternative).pvalue
+            assert _one_sample(x, alternative) == pytest.approx(want, rel=1e-12)
+    # fewer than 2 finite values: no test
+    assert math.isnan(_one_sample(np.array([3.0, np.nan]), "greater"))
+    assert math.isnan(_one_sample(np.array([]), "greater"))
+    # the same value for every seed: decided by its sign, as scipy does for a nonzero
+    # value (p = 0 or 1); zero shows no effect either way (p = 1; scipy gives NaN)
+    for v, greater, less in ((2.0, 0.0, 1.0), (-2.0, 1.0, 0.0), (0.0, 1.0, 1.0)):
+        x = np.full(3, v)
+        assert (_one_sample(x, "greater"), _one_sample(x, "less")) == (greater, less)
