@@ -266,3 +266,89 @@ def test_gumbel_softmax_default_temperature_and_acting_on_any_leading_shape():
     det = np.asarray(act(state.actor_params, obs, key, False, CFG))
     np.testing.assert_allclose(det, np.asarray(jax.nn.softmax(actor_logits(
         CFG, state.actor_params, obs), axis=-1)), rtol=1e-6)
+
+
+@pytest.mark.parametrize(("field", "bad", "edge"), [
+    ("hidden", [(), (8, 0)], (1,)),
+    ("lr", [0.0, -1e-3], 1e-9),
+    ("gamma", [-0.01, 1.01], [0.0, 1.0]),
+    ("batch_size", [0], 1),
+    ("tau", [0.0, 1.01], 1.0),
+    ("grad_clip", [0.0], 1e-9),
+    ("grad_clip_mode", ["leafwise"], ["global", "per_variable"]),
+    ("logit_penalty", [-1e-9], 0.0),
+    ("temperature", [0.0], 1e-3),
+    ("policy_delay", [0], 1),
+    ("bc_weight", [-0.1], 0.0),
+])
+def test_validate_names_each_field_and_accepts_its_edges(field, bad, edge):
+    """Each field's documented range: the first value outside it is refused with the
+    field and the value, its edge values are accepted."""
+    for value in bad:
+        with pytest.raises(ValueError) as e:
+            LearnerConfig(**{field: value}).validate()
+        assert str(e.value) == f"LearnerConfig.{field}: invalid value {value!r}"
+    for value in edge if isinstance(edge, list) else [edge]:
+        LearnerConfig(**{field: value}).validate()
+
+
+def test_hidden_from_lists_of_numbers_and_to_dict():
+    """The CLI and TOML give lists: the config holds a tuple of ints (hashable, as the
+    jitted learner needs), to_dict gives a list back; a non-number is refused by name."""
+    cfg = LearnerConfig(hidden=[16.0, 8], lr=3e-4, twin_critics=True)
+    assert cfg.hidden == (16, 8) and type(cfg.hidden) is tuple
+    assert all(type(h) is int for h in cfg.hidden) and hash(cfg) == hash(
+        LearnerConfig(hidden=(16, 8), lr=3e-4, twin_critics=True))
+    assert cfg.to_dict() == {
+        "hidden": [16, 8], "lr": 3e-4, "gamma": 0.95, "batch_size": 1024, "tau": 0.01,
+        "grad_clip": 0.5, "grad_clip_mode": "global", "logit_penalty": 1e-3,
+        "temperature": 1.0, "twin_critics": True, "policy_delay": 1,
+        "critic_layer_norm": False, "bc_weight": 0.0}
+    assert LearnerConfig(**cfg.to_dict()) == cfg
+    for bad in (("wide",), None, 64):
+        with pytest.raises(ValueError) as e:
+            LearnerConfig(hidden=bad)
+        assert str(e.value) == f"LearnerConfig.hidden: expected layer widths, got {bad!r}"
+
+
+def test_default_learner_and_layer_norm_critic():
+    """init_learner and act without a config: the paper's learner (64-64 ReLU networks);
+    critic_layer_norm puts a LayerNorm after each hidden layer of the critic only."""
+    key = jax.random.PRNGKey(0)
+    state = init_learner(key, OBS_DIM)
+    assert state.cfg == LearnerConfig()
+    shapes = jax.tree.map(lambda x: x.shape, state.actor_params)["params"]["MLP_0"]
+    assert shapes == {"Dense_0": {"bias": (64,), "kernel": (OBS_DIM, 64)},
+                      "Dense_1": {"bias": (64,), "kernel": (64, 64)},
+                      "Dense_2": {"bias": (5,), "kernel": (64, 5)}}
+    obs = jnp.ones((2, OBS_DIM))
+    np.testing.assert_allclose(
+        np.asarray(act(state.actor_params, obs, key, False)),
+        np.asarray(jax.nn.softmax(actor_logits(LearnerConfig(), state.actor_params, obs))),
+        rtol=1e-6)
+    ln = init_learner(key, OBS_DIM, LearnerConfig(hidden=(8, 8), critic_layer_norm=True))
+    critic = ln.critic_params["params"]["MLP_0"]
+    assert {k for k in critic if k.startswith("LayerNorm")} == {"LayerNorm_0", "LayerNorm_1"}
+    assert critic["LayerNorm_0"]["scale"].shape == (8,)
+    assert not any(k.startswith("LayerNorm") for k in ln.actor_params["params"]["MLP_0"])
+
+
+def test_act_explores_at_the_configured_temperature():
+    cfg = LearnerConfig(hidden=(3,), batch_size=3, temperature=0.25)
+    state = init_learner(jax.random.PRNGKey(0), OBS_DIM, cfg)
+    obs, key = jnp.ones((2, OBS_DIM)), jax.random.PRNGKey(7)
+    logits = actor_logits(cfg, state.actor_params, obs)
+    g = np.asarray(jax.random.gumbel(key, logits.shape, jnp.float32))
+    z = (np.asarray(logits) + g) / 0.25
+    want = np.exp(z - z.max(-1, keepdims=True))
+    np.testing.assert_allclose(np.asarray(act(state.actor_params, obs, key, True, cfg)),
+                               want / want.sum(-1, keepdims=True), rtol=1e-5)
+
+
+def test_per_variable_clip_below_unit_norm():
+    """A gradient of norm 0.8 with a clip of 0.5: scaled to norm 0.5 (by 0.5 / 0.8)."""
+    from mixreplay.agent.ddpg import clip_by_norm_per_variable
+
+    g = {"bias": jnp.array([0.48, 0.64])}  # norm 0.8
+    out, _ = clip_by_norm_per_variable(0.5).update(g, optax.EmptyState())
+    np.testing.assert_allclose(np.asarray(out["bias"]), [0.3, 0.4], rtol=1e-6)
