@@ -58,17 +58,24 @@ bench: $(STAMP)
 
 # Mutation testing (slow; not part of `make test`): mutmut 3, configured in pyproject
 # [tool.mutmut]. MUTANTS narrows the run (mutmut name globs); the default covers the
-# verdict-deciding code: the report's statistics, claims and collect, the mixing (whole
-# module), the metrics, and ddpg's targets and losses. MUTMUT_CHILDREN: parallel mutants
-# (1 on a shared 2-core machine). Scores per module: see the README.
+# verdict-deciding code: the report's statistics, claims (the cross-variant two too),
+# collect and its tables and text lines (not the figures, nor write_report), the mixing
+# (whole module), the metrics, and ddpg's config, initialisation, targets, losses and
+# acting. MUTMUT_CHILDREN: parallel mutants (1 on a shared 2-core machine). Scores per
+# module: see the README.
 MUTMUT_CHILDREN ?= 1
 MUTANTS ?= mixreplay.study.metrics.* mixreplay.data.mixing.* \
-  $(foreach f,update td_target polyak q_values gumbel_softmax,mixreplay.agent.ddpg.x_$(f)__mutmut_*) \
+  $(foreach f,update td_target polyak q_values gumbel_softmax init_learner act _optimizer \
+    clip_by_norm_per_variable actor_logits _actor _critic,mixreplay.agent.ddpg.x_$(f)__mutmut_*) \
+  mixreplay.agent.ddpg.xǁLearnerConfigǁ* \
   $(foreach f,bootstrap_ci collect _max_steps policy_view _nanmean _final _auc _final_of \
     _volatility summary_table _welch _fmt _verdict _not_testable _finite_mean \
     claim_similar_success _episodes_to_threshold interpolated_episodes_to_threshold \
     _first_half_auc claim_faster_convergence claim_fewer_steps claim_half_most_volatile \
-    check_claims,mixreplay.study.report.x_$(f)__mutmut_*) mixreplay.study.report.xǁClaimRecordǁ*
+    check_claims claim_quality_speedup claim_alignment_dip _dip _one_sample _groups \
+    _quality_key _seed_values _paired _cross_variant_claims_here _ci markdown_table \
+    variants_table _claim_rows _layout_lines axis_lines _provenance_lines _source_mismatch \
+    add_arguments run,mixreplay.study.report.x_$(f)__mutmut_*) mixreplay.study.report.xǁClaimRecordǁ*
 mutation: $(STAMP)
 	$(PY) -m pip install -q -e ".[mutation]"
 	nice -n 5 $(VENV)/bin/mutmut run --max-children $(MUTMUT_CHILDREN) $(foreach m,$(MUTANTS),"$(m)")
