@@ -479,11 +479,14 @@ def test_alignment_claim_record_in_full():
 
 
 def test_alignment_claim_boundaries():
-    # no dip at all (p=0.5 exactly on the pure ratios' curve): no dip to explain
+    # no dip as recorded (p=0.5 exactly on the pure ratios' curve), even if aligned p=0.5
+    # beats the pure ratios: there is no dip to explain
     flat = [_alignment_variant("as-recorded", 0.0, noise=0.0),
-            _alignment_variant("canonical", 0.0, noise=0.0)]
+            _alignment_variant("canonical", -5.0, noise=0.0)]
     rec = claim_alignment_dip(flat)
-    assert rec.numbers["auc_dip"]["mean_dip"] == {"as-recorded": 0.0, "canonical": 0.0}
+    assert rec.numbers["auc_dip"]["mean_dip"] == pytest.approx(
+        {"as-recorded": 0.0, "canonical": -5.0})
+    assert rec.numbers["auc_dip"]["dips"]["as-recorded"] == [0.0] * SEEDS
     assert (rec.holds, rec.verdict) == (False, "does not hold")
     # an alignment that changes nothing (the same results): the dip is not smaller
     same = [_alignment_variant("as-recorded", 15.0, seed=0),
@@ -534,6 +537,7 @@ def test_one_sample_test_against_scipy():
     assert math.isnan(_one_sample(np.array([]), "greater"))
     # the same value for every seed: decided by its sign, as scipy does for a nonzero
     # value (p = 0 or 1); zero shows no effect either way (p = 1; scipy gives NaN)
-    for v, greater, less in ((2.0, 0.0, 1.0), (-2.0, 1.0, 0.0), (0.0, 1.0, 1.0)):
+    for v, greater, less in ((2.0, 0.0, 1.0), (0.5, 0.0, 1.0), (-2.0, 1.0, 0.0),
+                             (-0.5, 1.0, 0.0), (0.0, 1.0, 1.0)):
         x = np.full(3, v)
         assert (_one_sample(x, "greater"), _one_sample(x, "less")) == (greater, less)
