@@ -38,8 +38,9 @@ def _cells(md):
     """The Markdown table as (header, rows of cells)."""
     lines = md.strip().split("\n")
     split = lambda line: [c.strip() for c in line.strip("|").split("|")]  # noqa: E731
-    assert set(lines[1]) == {"|", "-"}
-    return split(lines[0]), [split(line) for line in lines[2:]]
+    header = split(lines[0])
+    assert lines[1] == "|" + "---|" * len(header)  # a separator cell per column
+    return header, [split(line) for line in lines[2:]]
 
 
 def _shown(row, key, nd):
@@ -120,13 +121,14 @@ def test_layout_lines_count_the_solvable_layouts():
     assert report._layout_lines({"solvable": solvable}, "sampled") == [
         "- evaluation: 8 fixed layouts, both policies (headline: sampled); 6 (75%) solvable "
         "by the hard-disk oracle (no physics planner verdicts in this run folder)"]
-    physics = [True, False, False, True, True, False, False, True]  # 4 of 8
+    solvable += [True] * 3 + [False]  # 9 of 12
+    physics = [True, False, False, True, True, False, False, True, True, True, True, False]
     assert report._layout_lines({"solvable": solvable, "physics_solved": physics},
-                                "deterministic") == [
-        "- evaluation: 8 fixed layouts, both policies (headline: deterministic); 6 (75%) "
-        "solvable by the hard-disk oracle, 4 (50%) solvable under the env's own physics (the "
+                                "deterministic") == [  # 7 of 12 = 58.3%
+        "- evaluation: 12 fixed layouts, both policies (headline: deterministic); 9 (75%) "
+        "solvable by the hard-disk oracle, 7 (58%) solvable under the env's own physics (the "
         "planner's key sequences replay to success in `core.step`): a trained agent's success "
-        "ceiling is therefore 50%, against the paper's ~60% and its 'sometimes there was no "
+        "ceiling is therefore 58%, against the paper's ~60% and its 'sometimes there was no "
         "path to the goal'"]
 
 
@@ -187,3 +189,17 @@ def test_report_command_refuses_a_folder_without_results(tmp_path, capsys):
     assert err == (f"mixreplay report: error: {tmp_path}: no finished cell yet "
                    "(cells/*/result.json)\n")
     assert not (tmp_path / "report").exists()
+
+
+def test_report_command_line_and_success(tmp_path, monkeypatch, capsys):
+    """`mixreplay report RUN_DIR`: its usage and help text; a written report exits 0
+    and prints where report.md is (write_report itself: test_report.py)."""
+    parser = argparse.ArgumentParser(prog="mixreplay report")
+    report.add_arguments(parser)
+    text = parser.format_help()
+    assert text.startswith("usage: mixreplay report [-h] RUN_DIR\n")
+    assert "  RUN_DIR     A study's run folder\n" in text
+    md = tmp_path / "report" / "report.md"
+    monkeypatch.setattr(report, "write_report", lambda run_dir: md)
+    assert report.run(parser.parse_args([str(tmp_path)])) == 0
+    assert capsys.readouterr().out == f"report: {md}\n"
