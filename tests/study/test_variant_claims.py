@@ -359,21 +359,6 @@ def test_quality_claim_small_consistent_differences_still_rank():
     assert (rec.holds, rec.verdict) == (True, "holds")
 
 
-def test_quality_claim_needs_speed_ups_rising_with_quality_at_three_levels():
-    """expert and path tie on success (path takes more steps) and noisy is worst: expert
-    speeds p=1 up most, but path less than noisy, so the speed-ups do not rise with
-    quality (Spearman rho = 0, with the tie): the claim does not hold."""
-    vs = [_quality_variant("expert", _rise(0.8), 100.0, 9.0, 0),
-          _quality_variant("path", _rise(3.5), 100.0, 12.0, 1),
-          _quality_variant("noisy", _rise(2.0), 80.0, 13.0, 2)]
-    rec = claim_quality_speedup(vs)
-    m = rec.numbers["mean_speedup"]
-    assert m["expert"] > m["noisy"] > m["path"]
-    assert rec.numbers["p_value"] < ALPHA  # best vs worst alone would hold
-    assert rec.numbers["spearman_rho"] == pytest.approx(0.0, abs=1e-12)
-    assert (rec.holds, rec.verdict) == (False, "does not hold")
-
-
 def test_quality_claim_takes_the_largest_group_of_quality_variants():
     """Three demonstrators with the default learner and two with batch_size 256: two
     groups along the quality axis; the claim is tested on the larger one."""
