@@ -294,7 +294,8 @@ def test_quality_claim_record_in_full():
     assert means["expert"] > means["human-like"] > means["path"] > means["random-keys"]
     welch = ttest_ind(speed["expert"], speed["random-keys"], equal_var=False,
                       alternative="greater").pvalue
-    q = [99.0, 95.0, 95.0, 0.0]
+    # quality ranks by success, then fewer mean steps: path (12 steps) above human-like
+    q = [4, 3, 2, 1]
     sp = spearmanr(q, [means[n] for n in order], alternative="greater")
     # path ranks above human-like but speeds p=1 up less: rho below 1, its p above 0
     assert 0 < sp.statistic < 1 and 0 < sp.pvalue < 0.5 and welch < ALPHA
@@ -303,9 +304,10 @@ def test_quality_claim_record_in_full():
         "claim": QUALITY_CLAIM, "holds": True, "verdict": "holds",
         "test": ("speed-up per seed = first-half success AUC at p=1 minus at p=0 (same "
                  "seed); demonstration quality = success rate of the demonstrations' own "
-                 "episodes; one-sided Welch t-test best vs worst demonstrations (p < 0.05), "
+                 "episodes, ties broken by fewer mean steps; one-sided Welch t-test best vs "
+                 "worst demonstrations (p < 0.05), "
                  "and with 3+ levels the mean speed-ups must rise with quality (Spearman "
-                 "rho > 0)"),
+                 "rho > 0, quality as that rank)"),
         "numbers": {"variants": order,
                     "demo_success_rate": {"expert": 99.0, "path": 95.0, "human-like": 95.0,
                                           "random-keys": 0.0},
@@ -316,7 +318,7 @@ def test_quality_claim_record_in_full():
                     "spearman_p_value": pytest.approx(sp.pvalue)},
         "detail": ("best to worst: " + ", ".join(
             f"{n} ({s:.1f}% success, speed-up {means[n]:.1f} pp)" for n, s in zip(
-                order, q, strict=True))
+                order, [99.0, 95.0, 95.0, 0.0], strict=True))
             + f"; Welch p = {welch:.3f} (expert vs random-keys); Spearman rho = "
             f"{sp.statistic:.2f} (p = {sp.pvalue:.3f})")}
     assert list(rec.numbers["speedup"]) == order
@@ -342,6 +344,47 @@ def test_quality_claim_two_levels_record_and_a_tie_is_not_a_larger_speed_up():
     tie = claim_quality_speedup([expert, twin])
     assert tie.numbers["mean_speedup"]["expert"] == tie.numbers["mean_speedup"]["path"]
     assert (tie.holds, tie.verdict) == (False, "does not hold")
+
+
+def test_quality_claim_ranks_equal_success_by_mean_steps_in_the_correlation_too():
+    """Three demonstration sets, all at 100 % success, the faster ones speeding p=1 up
+    more: the correlation ranks them as best and worst are chosen (success, then fewer
+    mean steps), so it is 1 and the claim holds (it did not when the correlation ranked
+    by success alone: rho was undefined)."""
+    vs = [_quality_variant("expert", _rise(0.8), 100.0, 9.0, 0),
+          _quality_variant("path", _rise(2.0), 100.0, 12.0, 1),
+          _quality_variant("noisy", _rise(4.0), 100.0, 15.0, 2)]
+    rec = claim_quality_speedup(vs)
+    means = [float(np.mean(_speedups(v))) for v in vs]
+    assert means[0] > means[1] > means[2]
+    n = rec.numbers
+    assert (n["variants"], n["best"], n["worst"]) == (["expert", "path", "noisy"], "expert",
+                                                      "noisy")
+    sp = spearmanr([3, 2, 1], means, alternative="greater")
+    assert n["spearman_rho"] == pytest.approx(1.0) == pytest.approx(sp.statistic)
+    assert n["spearman_p_value"] == pytest.approx(sp.pvalue)
+    assert (rec.holds, rec.verdict) == (True, "holds")
+
+
+def test_quality_claim_tied_quality_levels_share_their_rank():
+    """expert beats the two tied sets (same success, same mean steps), one of which
+    speeds p=1 up more than expert: best beats worst, but the mean speed-ups do not rise
+    with quality (rho = 0 with the tied pair at their mean rank), so the claim does not
+    hold; with two levels only best vs worst would count."""
+    vs = [_quality_variant("expert", _rise(2.0), 99.0, 10.0, 0),
+          _quality_variant("path", _rise(0.8), 90.0, 12.0, 1),
+          _quality_variant("noisy", _rise(4.0), 90.0, 12.0, 2)]
+    rec = claim_quality_speedup(vs)
+    means = {v["name"]: float(np.mean(_speedups(v))) for v in vs}
+    assert means["path"] > means["expert"] > means["noisy"]
+    n = rec.numbers
+    assert (n["best"], n["worst"]) == ("expert", "noisy")
+    assert n["p_value"] < ALPHA
+    sp = spearmanr([3, 1.5, 1.5], [means["expert"], means["path"], means["noisy"]])
+    assert n["spearman_rho"] == pytest.approx(sp.statistic) == pytest.approx(0.0, abs=1e-12)
+    assert (rec.holds, rec.verdict) == (False, "does not hold")
+    two = claim_quality_speedup([vs[0], vs[2]])
+    assert (two.holds, two.verdict) == (True, "holds")
 
 
 def test_quality_claim_small_consistent_differences_still_rank():

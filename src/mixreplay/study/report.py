@@ -877,7 +877,10 @@ def claim_quality_speedup(variants: list[dict[str, Any]]) -> ClaimRecord:
     if len(group) >= 3:
         from scipy.stats import spearmanr
 
-        q = [_quality_key(v)[0] for v in group]
+        # quality as the rank of the full key (success, then fewer mean steps) that
+        # picked best and worst; equal keys share their mean rank
+        keys = [_quality_key(v) for v in group]
+        q = [-float(np.mean([i for i, k2 in enumerate(keys) if k2 == k])) for k in keys]
         m = [means[v["name"]] for v in group]
         if np.ptp(q) > 0 and np.ptp(m) > 0:
             res = spearmanr(q, m, alternative="greater")
@@ -890,9 +893,10 @@ def claim_quality_speedup(variants: list[dict[str, Any]]) -> ClaimRecord:
     return ClaimRecord(
         title, holds, verdict,
         test=("speed-up per seed = first-half success AUC at p=1 minus at p=0 (same seed); "
-              "demonstration quality = success rate of the demonstrations' own episodes; "
-              f"one-sided Welch t-test best vs worst demonstrations (p < {ALPHA}), and with 3+ "
-              "levels the mean speed-ups must rise with quality (Spearman rho > 0)"),
+              "demonstration quality = success rate of the demonstrations' own episodes, "
+              "ties broken by fewer mean steps; one-sided Welch t-test best vs worst "
+              f"demonstrations (p < {ALPHA}), and with 3+ levels the mean speed-ups must "
+              "rise with quality (Spearman rho > 0, quality as that rank)"),
         numbers={"variants": [v["name"] for v in group], "demo_success_rate": quality,
                  "speedup": {n: x.tolist() for n, x in speedup.items()},
                  "mean_speedup": means, "best": best, "worst": worst, "p_value": p_value,
