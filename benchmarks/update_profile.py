@@ -11,6 +11,9 @@ the first allowed core, at `--batch` on a 100,000-transition buffer:
 - the Gumbel noise of one update alone (actor and target actor, 2 x batch x 5);
 - the same draws through plain `jax.random` keys (jax's CPU Threefry lowering, a
   rolled loop) for comparison with `mixreplay.rng.fast_key`;
+- what parts cost (not semantics): the update without its ReLUs, and with linear
+  networks, plain SGD and neither noise nor softmax (the products, the sampling, the
+  losses and Polyak only);
 - the dense layers alone (`jnp.dot` at the update's shapes) and XLA's dot rate;
 - with `--xla-profile`, XLA's own profile of the whole update: every XLA:CPU thunk
   (fusion, product, gather) of one traced run, grouped by the part of the update it
@@ -121,6 +124,26 @@ def main(argv: list[str] | None = None) -> int:
         timer.add("update on a fixed batch, no Gumbel noise", fixed_batch, state)
     finally:
         ddpg.gumbel_softmax = real_gumbel
+
+    # What parts cost, not semantics: the whole update (sampling included) without the
+    # ReLUs, and with linear networks, plain SGD and neither noise nor softmax (what is
+    # left: the products, the sampling, the losses and Polyak).
+    import optax
+
+    import mixreplay.agent.networks as networks
+
+    real_relu, real_opt = networks.relu, ddpg._optimizer
+    try:
+        networks.relu = lambda x: x
+        timer.add("update without ReLUs (identity)", full, state)
+        ddpg._optimizer = lambda c: optax.sgd(c.lr)
+        ddpg.gumbel_softmax = lambda key, logits, t=1.0: logits
+        ddpg._init_learner.clear_cache()  # SGD's state, not Adam's
+        sgd_state = ddpg.init_learner(jax.random.PRNGKey(0), obs_dim, cfg)
+        timer.add("update, linear networks, SGD, no noise or softmax", full, sgd_state)
+    finally:
+        networks.relu, ddpg._optimizer, ddpg.gumbel_softmax = real_relu, real_opt, real_gumbel
+        ddpg._init_learner.clear_cache()
 
     c0 = jnp.float32(0)
     size = buf.size
