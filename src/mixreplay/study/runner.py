@@ -216,15 +216,7 @@ def _run_study_locked(cfg: StudyConfig, out: Path, console: Any, make_report: bo
         data = shared_data(cfg, out, pending, demos, exploration)
     del demos, exploration, explorations, demo_sets  # local workers load their own copies
     run_cells(jobs, backend, console=console, show_progress=show_progress, data=data)
-    timing_path = out / TIMING_FILE
-    timing = read_json(timing_path, "timing", error=StudyError) if timing_path.exists() else {}
-    now = time.time()
-    timing[time.strftime("%Y-%m-%dT%H:%M:%S")] = {
-        "total_seconds": now - started, "setup_seconds": setup_done - started,
-        "cells_seconds": now - setup_done, "cells_run": len(pending)}
-    write_json(timing_path, timing)
-    console.print(f"wall clock: set-up {setup_done - started:.0f} s, {len(pending)} cells "
-                  f"{now - setup_done:.0f} s")
+    _write_timing(out, started, setup_done, len(pending), console)
     if make_report:
         from mixreplay.study.report import write_report
 
@@ -363,6 +355,7 @@ def _run_variants_locked(cfg: StudyConfig, variants: list[Variant], out: Path, c
 
 def _write_timing(out: Path, started: float, setup_done: float, cells_run: int,
                   console: Any) -> None:
+    """Add this run's wall clock (set-up, cells) to timing.json and print it."""
     timing_path = out / TIMING_FILE
     timing = read_json(timing_path, "timing", error=StudyError) if timing_path.exists() else {}
     now = time.time()

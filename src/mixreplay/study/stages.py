@@ -395,16 +395,21 @@ def stage_mixing(cfg: StudyConfig, out: Path, demos: SourceDataset,
     seed = cfg.data_seed if data_seed is None else data_seed
     # The same key for every ratio: nested buffers (see data.mixing).
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 2)
+    extra: dict[str, Any] = {"data_seed": seed, "exhausted": cfg.exhausted}
+    if cfg.demo_budget is not None:
+        extra.update(demo_budget=cfg.demo_budget, demos_dataset_digest=demos.ref.digest)
+    source = source_digest = None  # made once, when the first ratio needs drawing
     for p in cfg.ratios:
         path = (mixed_file(folder, p) if folder is not None
                 else mixed_path(out, p, mixed_seed(cfg, seed)))
         if _mixture_on_disk(path, cfg, demos.ref, exploration.ref, seed):
             continue
-        extra: dict[str, Any] = {"data_seed": seed, "exhausted": cfg.exhausted}
-        source = demos.load()
-        if cfg.demo_budget is not None:
-            source = budgeted_source(cfg, demos)
-            extra.update(demo_budget=cfg.demo_budget, demos_dataset_digest=demos.ref.digest)
+        if source is None:
+            if cfg.demo_budget is None:
+                source, source_digest = demos.load(), demos.ref.digest
+            else:
+                source = budgeted_source(cfg, demos)
+                source_digest = transitions_digest(source)
         try:
             mixed = mix_buffers(key, source, exploration.load(), p, cfg.buffer_size,
                                 exhausted=cfg.exhausted,
@@ -412,8 +417,6 @@ def stage_mixing(cfg: StudyConfig, out: Path, demos: SourceDataset,
         except MixingError as e:
             raise StudyError(f"mixing p={p}: {e} (options: --buffer-size, --exhausted cycle)"
                              ) from None
-        save_mixed(path, mixed, demos_id=demos.ref.dataset_id,
-                   demos_digest=(demos.ref.digest if cfg.demo_budget is None
-                                 else transitions_digest(source)),
+        save_mixed(path, mixed, demos_id=demos.ref.dataset_id, demos_digest=source_digest,
                    exploration_id=exploration.ref.dataset_id,
                    exploration_digest=exploration.ref.digest, extra=extra)
