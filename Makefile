@@ -62,9 +62,8 @@ bench: $(STAMP)
 # Mutation testing (slow; not part of `make test`): mutmut 3, configured in pyproject
 # [tool.mutmut]. MUTANTS narrows the run (mutmut name globs); the default covers the
 # verdict-deciding code: the report's statistics, claims (the cross-variant two too),
-# collect and its tables and text lines (not the figures, nor write_report), the mixing
-# (whole module), the metrics, and ddpg's config, initialisation, targets, losses and
-# acting. MUTMUT_CHILDREN: parallel mutants (1 on a shared 2-core machine). Scores per
+# collect, its tables, text lines, figures and whole reports, the mixing (whole module),
+# the metrics, and ddpg's config, initialisation, targets, losses and acting. MUTMUT_CHILDREN: parallel mutants (1 on a shared 2-core machine). Scores per
 # module: see the README.
 MUTMUT_CHILDREN ?= 1
 MUTANTS ?= mixreplay.study.metrics.* mixreplay.data.mixing.* \
@@ -78,7 +77,8 @@ MUTANTS ?= mixreplay.study.metrics.* mixreplay.data.mixing.* \
     check_claims claim_quality_speedup claim_alignment_dip _dip _one_sample _groups \
     _quality_key _seed_values _paired _cross_variant_claims_here _ci markdown_table \
     variants_table _claim_rows _layout_lines axis_lines _provenance_lines _source_mismatch \
-    add_arguments run,mixreplay.study.report.x_$(f)__mutmut_*) mixreplay.study.report.xǁClaimRecordǁ*
+    add_arguments run plot_metric plot_variants _policy_section write_report _variant_entries \
+    write_variants_report _study_variants,mixreplay.study.report.x_$(f)__mutmut_*) mixreplay.study.report.xǁClaimRecordǁ*
 mutation: $(STAMP)
 	$(PY) -m pip install -q -e ".[mutation]"
 	nice -n 5 $(VENV)/bin/mutmut run --max-children $(MUTMUT_CHILDREN) $(foreach m,$(MUTANTS),"$(m)")

@@ -181,7 +181,9 @@ def test_plot_metric_writes_a_real_png(tmp_path):
 
 
 def _views(n):
-    return [{"name": f"v{k}", "data": _view({0.0: _curves(10 + k), 1.0: _curves(20 + k)})}
+    # 8 seeds: enough that a band depends on its resampling draw (with 3 the percentiles
+    # are the extreme means for almost any draw)
+    return [{"name": f"v{k}", "data": _view({0.0: _curves(10 + k, 8), 1.0: _curves(20 + k, 8)})}
             for k in range(n)]
 
 
@@ -190,8 +192,8 @@ def test_plot_variants_panels(figures, tmp_path):
     views[1]["data"]["by_p"][0.5] = {**views[1]["data"]["by_p"][0.0], "seeds": [0],
                                      "success_rate": _curves(30, n_seeds=1)}
     views[1]["data"]["by_p"] = dict(sorted(views[1]["data"]["by_p"].items()))
-    path = plot_variants(views, tmp_path / "new" / "variants_success.png")
-    assert path == tmp_path / "new" / "variants_success.png"
+    path = plot_variants(views, tmp_path / "new" / "folder" / "variants_success.png")
+    assert path == tmp_path / "new" / "folder" / "variants_success.png"
     fig, kw = figures.at(path)
     assert kw == {"format": "png"}
     assert plt.get_fignums() == []
@@ -493,11 +495,12 @@ def test_report_with_a_demonstrations_stage_given(figures, tmp_path):
     stage = json.loads((run / "stages" / "demos.json").read_text())
     write_json(run / "stages" / "demos.json", {**stage, "made_by_study": False})
     (run / "stages" / "eval_layouts.json").unlink()
+    _edit_config(run, eval_policy=None)  # as an older mixreplay wrote it: deterministic
     lines = write_report(run).read_text().split("\n")
-    assert lines[7:11] == [
+    assert lines[7:13] == [
         "- demos: `mixreplay/demos-path-v0` (digest 0123456789ab, given)",
         "- exploration: `mixreplay/explore-v0` (digest fedcba987654, given)",
-        "", HOW_TO_READ]
+        "", HOW_TO_READ, "", "## Headline: deterministic policy (softmax(logits), no noise)"]
 
 
 def test_report_refuses_results_without_metrics_and_keeps_what_was_saved(figures, tmp_path):
@@ -630,6 +633,12 @@ def test_variant_entries(tmp_path):
     write_json(run / "study.json", study)
     entries, _ = report._variant_entries(run)
     assert entries[0]["quality"] is None and entries[0]["overrides"] == {}
+    # a same_as variant's own study.json is read too: a broken one is named
+    (run / "variants" / "twin" / "study.json").write_text("{broken")
+    with pytest.raises(ReportError) as err:
+        report._variant_entries(run)
+    assert str(err.value).startswith(
+        f"{run / 'variants' / 'twin' / 'study.json'}: study config: not valid JSON (")
 
 
 def test_variants_report_line_by_line(figures, tmp_path):
@@ -724,11 +733,22 @@ def test_variants_report_headline_policy_and_missing_parts(figures, tmp_path):
     assert not (run / "report" / "claims_variants_sampled.json").exists()
     # with both policies in every variant, the headline comes first
     run2 = _variant_run(tmp_path / "run2", {
-        "a": {"curves": _grid(74, 2), "quality": 90.0},
-        "b": {"overrides": {"demonstrator": "noisy"}, "curves": _grid(76, 2), "quality": 50.0},
+        "a": {"overrides": {"demo_budget": 1000}, "curves": _grid(74, 2), "quality": 90.0},
+        "b": {"overrides": {"demonstrator": "noisy", "demo_budget": 4000},
+              "curves": _grid(76, 2), "quality": 50.0},
     }, eval_policy="sampled")
+    lines = write_report(run2).read_text().split("\n")
+    assert [x for x in lines if x.startswith("## ")] == [
+        "## Headline: sampled policy", "## deterministic policy"]
+    assert lines[8:10] == [
+        "", "Demonstration budgets: a variant with demo_budget B draws its demonstrations from "
+        "the first B transitions of the dataset only, reused after a full pass (a: B = 1000, "
+        "at p=1 each used about 100 times; b: B = 4000, at p=1 each used about 25 times)."]
+    # a config of an older mixreplay (no eval_policy): the deterministic policy's is the
+    # headline; the report is written again over the earlier one
+    _edit_config(run2, eval_policy=None)
     heads = [x for x in write_report(run2).read_text().split("\n") if x.startswith("## ")]
-    assert heads == ["## Headline: sampled policy", "## deterministic policy"]
+    assert heads == ["## Headline: deterministic policy", "## sampled policy"]
 
 
 def test_variants_report_without_results_says_why(figures, tmp_path):
