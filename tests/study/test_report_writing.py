@@ -100,7 +100,8 @@ def _band(ax):
 # ----------------------------------------------------------------------------- plot_metric
 
 
-def test_plot_metric_lines_bands_and_labels(figures, tmp_path):
+def test_plot_metric_lines_bands_and_labels(figures, tmp_path, monkeypatch):
+    monkeypatch.setitem(matplotlib.rcParams, "image.cmap", "plasma")  # a user's matplotlibrc
     data = _view({0.0: _curves(0), 0.5: _curves(1, n_seeds=1), 1.0: _curves(2, n_seeds=4)},
                  policy="sampled")
     (tmp_path / "fig").mkdir()  # an existing folder is fine
@@ -187,7 +188,8 @@ def _views(n):
             for k in range(n)]
 
 
-def test_plot_variants_panels(figures, tmp_path):
+def test_plot_variants_panels(figures, tmp_path, monkeypatch):
+    monkeypatch.setitem(matplotlib.rcParams, "image.cmap", "plasma")  # a user's matplotlibrc
     views = _views(5)
     views[1]["data"]["by_p"][0.5] = {**views[1]["data"]["by_p"][0.0], "seeds": [0],
                                      "success_rate": _curves(30, n_seeds=1)}
@@ -495,8 +497,13 @@ def test_report_with_a_demonstrations_stage_given(figures, tmp_path):
     stage = json.loads((run / "stages" / "demos.json").read_text())
     write_json(run / "stages" / "demos.json", {**stage, "made_by_study": False})
     (run / "stages" / "eval_layouts.json").unlink()
-    _edit_config(run, eval_policy=None)  # as an older mixreplay wrote it: deterministic
+    # as an older mixreplay wrote it: no headline policy (deterministic), no data seeds
+    # (shared), no learner fields (the defaults, as StudyConfig.from_dict reads them)
+    _edit_config(run, eval_policy=None, data_seeds=None, learner=None)
     lines = write_report(run).read_text().split("\n")
+    assert lines[5].endswith("gradient clip 0.5 (global); self-exploration learns from 1024 "
+                             "transitions")
+    assert lines[6].startswith("- data: **shared**, one self-exploration run")
     assert lines[7:13] == [
         "- demos: `mixreplay/demos-path-v0` (digest 0123456789ab, given)",
         "- exploration: `mixreplay/explore-v0` (digest fedcba987654, given)",
@@ -531,8 +538,9 @@ def test_the_variants_a_study_lists(tmp_path):
     write_json(tmp_path / "study.json", [1, 2])
     assert report._study_variants(tmp_path) == []
     (tmp_path / "study.json").write_text("{not json")
-    with pytest.raises(ReportError, match="study.json"):
+    with pytest.raises(ReportError) as err:
         report._study_variants(tmp_path)
+    assert str(err.value).startswith(f"{tmp_path / 'study.json'}: study config: not valid JSON")
 
 
 def test_policy_section_figures_only_for_metrics_with_values(figures, tmp_path):
@@ -651,8 +659,13 @@ def test_variants_report_line_by_line(figures, tmp_path):
     })
     md = write_report(run)
     assert md == run / "report" / "report.md"
-    for name in ("expert", "noisy"):  # each variant's own report
-        assert (run / "variants" / name / "report" / "report.md").exists()
+    for name, over in (("expert", "demonstrator = 'expert'"),
+                       ("noisy", "demo_budget = 2000, demonstrator = 'noisy'")):
+        own = (run / "variants" / name / "report" / "report.md").read_text().split("\n")
+        assert own[:3] == ["# Demonstration-ratio study", "",  # each variant's own report
+                           f"Run folder `{run / 'variants' / name}`; 6 of 6 cells finished."]
+        assert (f"- variant **{name}** of the study in `{run}` ({over}); the cross-variant "
+                "report and claims are in its report/") in own
     assert not (run / "variants" / "twin" / "report").exists()
     entries, _ = report._variant_entries(run)
     data = {e["name"]: e["data"] for e in entries}

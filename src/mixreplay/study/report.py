@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from mixreplay.agent.ddpg import LearnerConfig
 from mixreplay.errors import MixreplayError
 from mixreplay.fileio import atomic_target, atomic_write_bytes, read_json, write_csv, write_json
 from mixreplay.study.run_folder import (
@@ -695,11 +696,13 @@ def write_report(run_dir: str | Path) -> Path:
         schedule = f"one update per {cfg['update_every_steps']} environment steps"
     else:
         schedule = f"{cfg['updates_per_episode']} updates per episode"
-    learner = cfg.get("learner", {})
+    # A saved config without (some of) the learner's fields ran with their defaults
+    # (StudyConfig.from_dict fills them in the same way).
+    learner = {**LearnerConfig().to_dict(), **cfg.get("learner", {})}
     lines.append(f"- mixed buffer: {cfg['buffer_size']} slots; mode {cfg['mode']}; batch "
                  f"mixing {cfg['batch_mixing']}; batch {cfg['batch_size']}, {schedule}; "
-                 f"gradient clip {learner.get('grad_clip')} "
-                 f"({learner.get('grad_clip_mode', 'global')}); self-exploration learns from "
+                 f"gradient clip {learner['grad_clip']} "
+                 f"({learner['grad_clip_mode']}); self-exploration learns from "
                  f"{cfg.get('learning_starts', 1024)} transitions")
     data_seeds = cfg.get("data_seeds", "shared")
     if data_seeds == "shared":
