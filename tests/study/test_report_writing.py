@@ -24,6 +24,7 @@ from mixreplay.study import report  # noqa: E402
 from mixreplay.study.config import StudyConfig  # noqa: E402
 from mixreplay.study.report import (  # noqa: E402
     METRICS,
+    ClaimRecord,
     ReportError,
     bootstrap_ci,
     check_claims,
@@ -321,7 +322,7 @@ HOW_TO_READ = (
     "do not tie on the 100-episode grid.")
 
 
-def _section(data, policy, headline, figure_names, cross_verdict="not testable", where=None):
+def _section(data, policy, headline, figure_names):
     """The report.md lines `_policy_section` should write for `policy`, as a reader
     expects them, from the (separately tested) table and claims."""
     view = policy_view(data, policy)
@@ -333,20 +334,15 @@ def _section(data, policy, headline, figure_names, cross_verdict="not testable",
     for m in figure_names:
         lines += [f"![{METRICS[m][0]}]({METRICS[m][1].replace('.png', '')}"
                   f"{'_sampled' if policy == 'sampled' else ''}.png)", ""]
-    claims = check_claims(view)
-    lines += ["### Final values and area under the curve", "",
-              markdown_table(summary_table(view)), "### The paper's claims", "",
-              "| claim | verdict | numbers | test |", "|---|---|---|---|"]
-    for c in claims:
-        note = "" if c.verdict in ("holds", "does not hold") else f" ({c.verdict})"
-        lines.append(f"| {c.claim} | **{'HOLDS' if c.holds else 'does not hold'}**{note} | "
-                     f"{c.detail} | {c.test} |")
-    for axis, title in (("quality", report.QUALITY_CLAIM),
-                        ("alignment", report.ALIGNMENT_CLAIM)):
-        detail = where or (f"needs variants along the {axis} axis (e.g. `mixreplay study "
-                           f"--variants {axis}`); this run has one grid")
-        lines.append(f"| {title} | **does not hold** ({cross_verdict}) | {detail} |  |")
-    return [*lines, ""]
+    cross = [ClaimRecord(title, False, "not testable", "", {},
+                         f"needs variants along the {axis} axis (e.g. `mixreplay study "
+                         f"--variants {axis}`); this run has one grid")
+             for axis, title in (("quality", report.QUALITY_CLAIM),
+                                 ("alignment", report.ALIGNMENT_CLAIM))]
+    # the claims table's rows are checked cell by cell in test_report_tables.py
+    return [*lines, "### Final values and area under the curve", "",
+            markdown_table(summary_table(view)), "### The paper's claims", "",
+            *report._claim_rows(check_claims(view) + cross), ""]
 
 
 ALL_METRICS = list(METRICS)
@@ -571,16 +567,6 @@ def test_policy_section_figures_only_for_metrics_with_values(figures, tmp_path):
 # ------------------------------------------------------------------ a study with variants
 
 
-def _claim_lines(claims):
-    """The claims table as the report should show it."""
-    lines = ["| claim | verdict | numbers | test |", "|---|---|---|---|"]
-    for c in claims:
-        note = "" if c.verdict in ("holds", "does not hold") else f" ({c.verdict})"
-        lines.append(f"| {c.claim} | **{'HOLDS' if c.holds else 'does not hold'}**{note} | "
-                     f"{c.detail} | {c.test} |")
-    return lines
-
-
 def _variant_run(root, variants, **cfg):
     """A run folder with variants {name: {overrides, curves, quality, same_as, sampled}};
     a variant without curves has no folder, one with empty curves no finished cell."""
@@ -699,7 +685,7 @@ def test_variants_report_line_by_line(figures, tmp_path):
                  "### Every variant x p", "", variants_table(tables),
                  f"Learning curves per variant: [expert](../variants/expert/report/success"
                  f"{suffix}.png), [noisy](../variants/noisy/report/success{suffix}.png)", "",
-                 "### The two claims across variants", "", *_claim_lines(cross), "",
+                 "### The two claims across variants", "", *report._claim_rows(cross), "",
                  "### The paper's four claims in each variant", "",
                  "| variant | " + " | ".join(c.claim for c in per_variant["expert"]) + " |",
                  "|---|---|---|---|---|"]
