@@ -63,8 +63,9 @@ bench: $(STAMP)
 # [tool.mutmut]. MUTANTS narrows the run (mutmut name globs); the default covers the
 # verdict-deciding code: the report's statistics, claims (the cross-variant two too),
 # collect, its tables, text lines, figures and whole reports, the mixing (whole module),
-# the metrics, and ddpg's config, initialisation, targets, losses and acting. MUTMUT_CHILDREN: parallel mutants (1 on a shared 2-core machine). Scores per
-# module: see the README.
+# the metrics, and ddpg's config, initialisation, targets, losses and acting.
+# MUTMUT_CHILDREN: parallel mutants (1 on a shared 2-core machine). Scores per module:
+# see the README.
 MUTMUT_CHILDREN ?= 1
 MUTANTS ?= mixreplay.study.metrics.* mixreplay.data.mixing.* \
   $(foreach f,update td_target polyak q_values gumbel_softmax init_learner act _optimizer \
