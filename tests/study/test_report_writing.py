@@ -84,6 +84,12 @@ def _view(by_p, policy=None):
     return data
 
 
+def _stats(a):
+    """Per checkpoint j: (mean, low, high) of the seeds' values, the bootstrap drawn with
+    seed j (as the figures draw it)."""
+    return np.array([bootstrap_ci(a[:, j], seed=j) for j in range(a.shape[1])])
+
+
 def _band(ax):
     """The (low, high) curves of each fill_between band of an axes."""
     out = []
@@ -119,7 +125,7 @@ def test_plot_metric_lines_bands_and_labels(figures, tmp_path, monkeypatch):
         "p = 0 (3 seeds)", "p = 0.5 (1 seeds)", "p = 1 (4 seeds)"]
     for i, (ln, p) in enumerate(zip(ax.lines, (0.0, 0.5, 1.0), strict=True)):
         a = data["by_p"][p]["success_rate"]
-        want = np.array([bootstrap_ci(a[:, j], seed=j) for j in range(4)])
+        want = _stats(a)
         np.testing.assert_array_equal(ln.get_xdata(), EPISODES)
         np.testing.assert_array_equal(ln.get_ydata(), want[:, 0])
         assert ln.get_color() == VIRIDIS(0.9 * i / 2)
@@ -129,7 +135,7 @@ def test_plot_metric_lines_bands_and_labels(figures, tmp_path, monkeypatch):
     assert len(bands) == 2
     for (lo, hi), p in zip(bands, (0.0, 1.0), strict=True):
         a = data["by_p"][p]["success_rate"]
-        want = np.array([bootstrap_ci(a[:, j], seed=j) for j in range(4)])
+        want = _stats(a)
         np.testing.assert_allclose(lo, want[:, 1])
         np.testing.assert_allclose(hi, want[:, 2])
     for coll, i in zip(ax.collections, (0, 2), strict=True):
@@ -215,7 +221,7 @@ def test_plot_variants_panels(figures, tmp_path, monkeypatch):
         assert [ln.get_label() for ln in ax.lines] == [f"p = {p:g}" for p in ps]
         for i, (ln, p) in enumerate(zip(ax.lines, ps, strict=True)):
             a = v["data"]["by_p"][p]["success_rate"]
-            want = np.array([bootstrap_ci(a[:, j], seed=j) for j in range(4)])
+            want = _stats(a)
             np.testing.assert_array_equal(ln.get_xdata(), EPISODES)
             np.testing.assert_array_equal(ln.get_ydata(), want[:, 0])
             assert ln.get_color() == VIRIDIS(0.9 * i / max(len(ps) - 1, 1))
@@ -225,7 +231,7 @@ def test_plot_variants_panels(figures, tmp_path, monkeypatch):
         assert len(bands) == len(with_band)  # no band for one seed
         for (lo, hi), coll, p in zip(bands, ax.collections, with_band, strict=True):
             a = v["data"]["by_p"][p]["success_rate"]
-            want = np.array([bootstrap_ci(a[:, j], seed=j) for j in range(4)])
+            want = _stats(a)
             np.testing.assert_allclose(lo, want[:, 1])
             np.testing.assert_allclose(hi, want[:, 2])
             i = ps.index(p)
@@ -401,7 +407,7 @@ def test_report_md_line_by_line(figures, tmp_path):
             assert ax.get_ylabel() == METRICS[m][0]
             a = view["by_p"][1.0][m]
             np.testing.assert_array_equal(
-                ax.lines[1].get_ydata(), [bootstrap_ci(a[:, j], seed=j)[0] for j in range(4)])
+                ax.lines[1].get_ydata(), _stats(a)[:, 0])
             policy = "deterministic" if not suffix else "sampled"
             assert ax.get_title().startswith(f"{METRICS[m][0]} ({policy} policy)")
     assert sorted(p.name for p in out.iterdir()) == sorted(
@@ -709,7 +715,7 @@ def test_variants_report_line_by_line(figures, tmp_path):
         assert [ax.get_title() for ax in fig.axes] == ["expert", "noisy"]
         a = views[1]["data"]["by_p"][1.0]["success_rate"]
         np.testing.assert_array_equal(fig.axes[1].lines[1].get_ydata(),
-                                      [bootstrap_ci(a[:, j], seed=j)[0] for j in range(4)])
+                                      _stats(a)[:, 0])
     assert md.read_text().split("\n") == "\n".join(want).split("\n")
 
 

@@ -881,9 +881,9 @@ def claim_quality_speedup(variants: list[dict[str, Any]]) -> ClaimRecord:
         from scipy.stats import spearmanr
 
         # quality as the rank of the full key (success, then fewer mean steps) that
-        # picked best and worst; equal keys share their mean rank
-        keys = [_quality_key(v) for v in group]
-        q = [-float(np.mean([i for i, k2 in enumerate(keys) if k2 == k])) for k in keys]
+        # picked best and worst; spearmanr ranks it again, equal keys sharing their mean rank
+        keys = sorted({_quality_key(v) for v in group})
+        q = [keys.index(_quality_key(v)) for v in group]
         m = [means[v["name"]] for v in group]
         if np.ptp(q) > 0 and np.ptp(m) > 0:
             res = spearmanr(q, m, alternative="greater")
