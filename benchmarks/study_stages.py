@@ -5,7 +5,7 @@ run folder and times every stage: self-exploration, the scripted demonstrations,
 the evaluation layouts (hard-disk oracle and physics planner), the mixing, the
 cells (in the backend's worker processes: their CPU time is the children's), the
 report. With two or more cores the demonstrations and layouts run in the study's
-second process during the self-exploration (`study.side_stages`): "side-wait" is
+second process during the self-exploration (`study.setup_process`): "side-wait" is
 how long the study then waited for it (wall) and all that process's CPU time.
 CPU time is user + system of this process and of its finished children
 (`resource.getrusage`), so on a machine shared with other jobs it says what the
@@ -141,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         setattr(runner, name, timed(name.removeprefix("stage_"), getattr(runner, name)))
     import mixreplay.study.report as report
     try:
-        import mixreplay.study.side_stages as side_stages
+        import mixreplay.study.setup_process as side_stages
     except ImportError:  # code before the side stages
         pass
     else:

@@ -36,7 +36,7 @@ def make_buffer(n: int, seed: int = 0):
 
     from mixreplay.agent.ddpg import LearnerConfig, init_learner
     from mixreplay.env.core import EnvParams
-    from mixreplay.study.train import flatten_collected, rollout_episode
+    from mixreplay.study.training_loop import flatten_collected, rollout_episode
 
     params = EnvParams()
     cfg = LearnerConfig()
@@ -56,7 +56,7 @@ def time_ours(tr, episodes: int, updates: int, batch: int, chunk: int) -> tuple[
     from mixreplay.agent.ddpg import LearnerConfig
     from mixreplay.data.replay import buffer_from_transitions
     from mixreplay.env.core import EnvParams
-    from mixreplay.study.train import TrainConfig, init_train, train_episodes
+    from mixreplay.study.training_loop import TrainConfig, init_train, train_episodes
 
     buf = buffer_from_transitions(tr)
     tc = TrainConfig(episodes=episodes, updates_per_episode=updates, mode="fixed",

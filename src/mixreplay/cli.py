@@ -20,9 +20,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export-demos": ("mixreplay.demos.web.cli_export",
                      "Export the browser demonstrations as a Minari dataset."),
     "demos": ("mixreplay.demos.cli_demos", "Scripted demonstrations along the oracle's paths."),
-    "explore": ("mixreplay.study.explore",
+    "explore": ("mixreplay.study.self_exploration",
                 "Self-exploration: train online, save what it collected."),
-    "study": ("mixreplay.study.study_cli", "The demonstration-ratio study, end to end."),
+    "study": ("mixreplay.study.cli", "The demonstration-ratio study, end to end."),
     "report": ("mixreplay.study.report", "Figures, tables and claims from a study's results."),
 }
 

@@ -122,13 +122,13 @@ def test_explore_checks_options_and_outputs_before_training(tmp_path, capsys):
 
 
 def test_explore_with_no_successes_says_so(tmp_path, capsys, monkeypatch):
-    from mixreplay.study import explore
+    from mixreplay.study import self_exploration
 
     def fake(**kw):
-        return explore.ExploreResult(tmp_path, tmp_path / "a", "0" * 64, 2, 4, 100, 0.0,
-                                     math.nan, 3, 3, 0.0)
+        return self_exploration.ExploreResult(tmp_path, tmp_path / "a", "0" * 64, 2, 4, 100, 0.0,
+                                              math.nan, 3, 3, 0.0)
 
-    monkeypatch.setattr(explore, "run_explore", fake)
+    monkeypatch.setattr(self_exploration, "run_explore", fake)
     assert main(["explore", "--out", str(tmp_path / "w"), "--data-dir", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "no successes" in out and "nan" not in out, out

@@ -18,7 +18,7 @@ from mixreplay.study.cell import train_cell
 from mixreplay.study.config import StudyConfig
 from mixreplay.study.run_folder import CellJob, DatasetRef, StudyError, chunk_path
 from mixreplay.study.runner import cell_jobs
-from mixreplay.study.stages import SourceDataset, stage_eval_layouts, stage_mixing
+from mixreplay.study.setup_stages import SourceDataset, stage_eval_layouts, stage_mixing
 
 CFG = StudyConfig(ratios=(0.5,), seeds=1, episodes=4, checkpoint_every=2,
                   updates_per_episode=2, batch_size=16, buffer_size=100, eval_layouts=3,
@@ -176,7 +176,7 @@ def test_result_that_is_not_an_object_is_named_and_recomputed(finished, tmp_path
 
 
 def test_tampered_mixed_buffer_and_stage_record_are_redone(finished, tmp_path, capsys):
-    from mixreplay.study.stages import stage_demos
+    from mixreplay.study.setup_stages import stage_demos
 
     run = tmp_path / "run"
     shutil.copytree(finished.run, run)

@@ -5,7 +5,7 @@ import argparse
 import pytest
 
 from mixreplay.config import ConfigError
-from mixreplay.study import study_cli
+from mixreplay.study import cli as study_cli
 from mixreplay.study.config import PRESETS, StudyConfig, load_study_config
 
 

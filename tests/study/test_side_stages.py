@@ -9,8 +9,8 @@ from rich.console import Console
 
 from mixreplay.agent.ddpg import LearnerConfig
 from mixreplay.study.config import StudyConfig
-from mixreplay.study.side_stages import SideStages, start_side_stages
-from mixreplay.study.stages import stage_demos, stage_eval_layouts
+from mixreplay.study.setup_process import SideStages, start_side_stages
+from mixreplay.study.setup_stages import stage_demos, stage_eval_layouts
 
 CFG = StudyConfig(ratios=(0.5,), seeds=1, episodes=2, checkpoint_every=2, demo_transitions=150,
                   buffer_size=100, eval_layouts=3, batch_size=16,
@@ -26,7 +26,7 @@ def test_side_process_records_what_the_study_process_would(tmp_path, monkeypatch
     quiet = Console(quiet=True)
     demos = stage_demos(CFG, serial, quiet)
     stage_eval_layouts(CFG, serial)
-    import mixreplay.study.side_stages as side_stages
+    import mixreplay.study.setup_process as side_stages
 
     monkeypatch.setattr(side_stages, "available_cores", lambda: [0, 1])  # even on one core
     handle = start_side_stages(CFG, side, "ray")  # no compilation step: stages only
@@ -36,7 +36,7 @@ def test_side_process_records_what_the_study_process_would(tmp_path, monkeypatch
     assert a["digest"] == b["digest"] == demos.ref.digest
     assert _records(serial)["eval_layouts.json"] == _records(side)["eval_layouts.json"]
     # The study's process finds the record: nothing is recorded again.
-    import mixreplay.study.stages as stages
+    import mixreplay.study.setup_stages as stages
 
     monkeypatch.setattr(stages, "_record_demos", None)  # would fail if called
     assert stage_demos(CFG, side, quiet).ref == demos.ref.__class__(
@@ -44,7 +44,7 @@ def test_side_process_records_what_the_study_process_would(tmp_path, monkeypatch
 
 
 def test_one_core_runs_no_second_process(tmp_path, monkeypatch):
-    import mixreplay.study.side_stages as side_stages
+    import mixreplay.study.setup_process as side_stages
 
     monkeypatch.setattr(side_stages, "available_cores", lambda: [0])
     handle = start_side_stages(CFG, tmp_path, "local")

@@ -140,7 +140,7 @@ def test_killed_study_resumes_to_the_same_results(tiny):
               for n in ("exploration", "demos")}
     # Reuse run1's datasets (given by id) so only the sweep is repeated.
     data_dir = stages["demos"]["data_dir"]
-    args = [sys.executable, "-m", "mixreplay.study.study_cli", "--preset", "quick",
+    args = [sys.executable, "-m", "mixreplay.study.cli", "--preset", "quick",
             "--config", str(toml), "--out", str(run2), "--data-dir", data_dir,
             "--demos", stages["demos"]["dataset_id"],
             "--exploration", stages["exploration"]["dataset_id"]]
@@ -178,7 +178,7 @@ def test_per_batch_and_online_cells(tiny, tmp_path):
     from mixreplay.study.cell import train_cell
     from mixreplay.study.run_folder import DatasetRef
     from mixreplay.study.runner import cell_jobs
-    from mixreplay.study.stages import SourceDataset, stage_mixing
+    from mixreplay.study.setup_stages import SourceDataset, stage_mixing
 
     cfg = tiny.cfg
     run = tiny.run
@@ -243,18 +243,18 @@ def test_paper_protocol_per_seed_data_both_policies_and_provenance(tmp_path):
     assert (report / "claims_sampled.json").exists() and (report / "success_sampled.png").exists()
     study = json.loads((run / "study.json").read_text())
     prov = study["provenance"]
-    assert prov["source_files"]["study/train.py"] and prov["versions"]["jax"]
+    assert prov["source_files"]["study/training_loop.py"] and prov["versions"]["jax"]
     assert prov["machine"]["cpu_count"] >= 1 and prov["machine"]["cpu_model"]
 
     # The folder as if made by other code: refused, naming what changed, nothing touched.
-    prov["source_files"]["study/train.py"] = "0" * 64
+    prov["source_files"]["study/training_loop.py"] = "0" * 64
     prov["source_digest"] = "old"
     prov["versions"]["jax"] = "0.0.1"
     from mixreplay.fileio import write_json
 
     write_json(run / "study.json", study)
     before = {p: p.stat().st_mtime_ns for p in run.rglob("*") if p.is_file()}
-    with pytest.raises(StudyError, match=r"changed study/train\.py.*jax 0\.0\.1 -> .*"
+    with pytest.raises(StudyError, match=r"changed study/training_loop\.py.*jax 0\.0\.1 -> .*"
                                          r"--reuse-changed"):
         run_study(cfg, run, show_progress=False)
     assert before == {p: p.stat().st_mtime_ns for p in run.rglob("*") if p.is_file()}

@@ -12,7 +12,7 @@ from mixreplay.data.replay import buffer_from_transitions, buffer_to_transitions
 from mixreplay.data.transition import SOURCE_DEMO, Transition
 from mixreplay.env.core import EnvParams
 from mixreplay.study.evaluate import eval_layout_seeds, evaluate
-from mixreplay.study.train import (
+from mixreplay.study.training_loop import (
     TrainConfig,
     collect_episodes,
     flatten_collected,
@@ -155,15 +155,15 @@ def test_run_cell_vmaps_over_seeds_and_ratios():
 def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
     from mixreplay.agent.checkpoint import load_checkpoint
     from mixreplay.data.datasets import load_transitions
-    from mixreplay.study import train as train_mod
-    from mixreplay.study.explore import run_explore
+    from mixreplay.study import training_loop
+    from mixreplay.study.self_exploration import run_explore
 
     tc, lc = TC, LC  # the configs compiled above: no new compilation
     kw = dict(transitions=700, seed=4, train_cfg=tc, learner_cfg=lc, env_params=EP0,
               eval_layouts=100, data_dir=tmp_path / "data", progress=False)
     whole = run_explore(dataset_id="test/explore-a-v0", work_dir=tmp_path / "a", **kw)
 
-    real, calls = train_mod.collect_episodes, []
+    real, calls = training_loop.collect_episodes, []
 
     def flaky(state, n):
         calls.append(n)
@@ -171,10 +171,10 @@ def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real(state, n)
 
-    monkeypatch.setattr(train_mod, "collect_episodes", flaky)
+    monkeypatch.setattr(training_loop, "collect_episodes", flaky)
     with pytest.raises(KeyboardInterrupt):
         run_explore(dataset_id="test/explore-b-v0", work_dir=tmp_path / "b", **kw)
-    monkeypatch.setattr(train_mod, "collect_episodes", real)
+    monkeypatch.setattr(training_loop, "collect_episodes", real)
     resumed = run_explore(dataset_id="test/explore-b-v0", work_dir=tmp_path / "b", **kw)
 
     assert resumed.agent_sha256 == whole.agent_sha256
@@ -198,7 +198,7 @@ def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
 def test_explore_rerun_after_its_last_chunk_records_the_same_hash(tmp_path):
     """Killed after the last chunk was saved, run again: the agent is restored from the
     saved state, and its hash must be that of the uninterrupted run (issue 15, item 4)."""
-    from mixreplay.study.explore import run_explore
+    from mixreplay.study.self_exploration import run_explore
 
     kw = dict(transitions=300, seed=5, train_cfg=TC, learner_cfg=LC, env_params=EP0,
               eval_layouts=3, data_dir=tmp_path / "data", progress=False,

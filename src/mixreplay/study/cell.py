@@ -160,7 +160,7 @@ def compile_cell_programs(config: dict[str, Any], report: Report | None = None) 
     from mixreplay.data.transition import FIELD_DTYPES, Transition
     from mixreplay.env.core import ACTION_DIM, EnvParams
     from mixreplay.study.evaluate import _evaluate_jit
-    from mixreplay.study.train import train_episodes
+    from mixreplay.study.training_loop import train_episodes
 
     cfg = StudyConfig.from_dict(config)
     if cfg.batch_mixing != "none":
@@ -216,7 +216,7 @@ def _buffers(cell: _Cell, data: CellData | None) -> tuple[Any, Any, float | None
 def _initial_state(cell: _Cell, buffer: Any, demo_buffer: Any) -> Any:
     import jax
 
-    from mixreplay.study.train import TrainConfig, init_train
+    from mixreplay.study.training_loop import TrainConfig, init_train
 
     cfg = cell.cfg
     train_cfg = TrainConfig(
@@ -247,7 +247,7 @@ def _saved_part(cell: _Cell, state: Any) -> Any:
 def _resume(cell: _Cell, state: Any) -> Any:
     """The state after the last finished chunk (the initial one if none)."""
     from mixreplay.agent.checkpoint import CheckpointError
-    from mixreplay.study.train import load_train_state
+    from mixreplay.study.training_loop import load_train_state
 
     path = cell.dir / TRAIN_STATE_FILE
     if path.exists():
@@ -274,8 +274,8 @@ def _resume(cell: _Cell, state: Any) -> Any:
 
 
 def _train_chunks(cell: _Cell, state: Any) -> Any:
-    from mixreplay.study.chunks import check_finite_losses, run_chunks
-    from mixreplay.study.train import save_train_state, train_episodes
+    from mixreplay.study.resumable_chunks import check_finite_losses, run_chunks
+    from mixreplay.study.training_loop import save_train_state, train_episodes
 
     cfg = cell.cfg
     eval_layouts = _EvalLayouts.of(cell.job)

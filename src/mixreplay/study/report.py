@@ -854,7 +854,7 @@ def claim_quality_speedup(variants: list[dict[str, Any]]) -> ClaimRecord:
     """Claim 5 (see above): the p=1 speed-up is larger with better demonstrations.
 
     `variants`: one dict per variant with name, config (StudyConfig.to_dict()), quality
-    (`stages.demo_quality` of its demonstrations) and data (a `policy_view`)."""
+    (`setup_stages.demo_quality` of its demonstrations) and data (a `policy_view`)."""
     title = QUALITY_CLAIM
     usable = [v for v in variants if {0.0, 1.0} <= set(v["data"]["by_p"])
               and math.isfinite(_quality_key(v)[0])]

@@ -1,7 +1,7 @@
 """The study, end to end: every stage, then every (p, seed) cell, then the report.
 
 - `run_study(cfg, out, *, console=None, make_report=True, show_progress=True) -> Path`:
-  every stage (`study.stages`), the sweep, the report, reusing what is on disk.
+  every stage (`study.setup_stages`), the sweep, the report, reusing what is on disk.
 - `cell_jobs(cfg, out, demos, exploration, layouts) -> list[CellJob]` and
   `run_cells(jobs, backend, *, console=None, show_progress=True, data=None)`: the
   sweep alone, given the stages before it.
@@ -42,8 +42,8 @@ from mixreplay.study.run_folder import (
     stage_path,
     variant_path,
 )
-from mixreplay.study.side_stages import start_side_stages
-from mixreplay.study.stages import (
+from mixreplay.study.setup_process import start_side_stages
+from mixreplay.study.setup_stages import (
     SourceDataset,
     budgeted_source,
     check_run_folder,
@@ -245,8 +245,8 @@ def _copy_stage(out: Path, vdir: Path, name: str, as_name: str) -> None:
 
 
 def _ensure_quality(out: Path, name: str, source: SourceDataset) -> None:
-    """Add the demonstrations' quality (`stages.demo_quality`) to their stage record."""
-    from mixreplay.study.stages import demo_quality
+    """Add the demonstrations' quality (`setup_stages.demo_quality`) to their stage record."""
+    from mixreplay.study.setup_stages import demo_quality
 
     path = stage_path(out, name)
     record = read_json(path, f"stage {name}", error=StudyError)
@@ -258,7 +258,7 @@ def _run_variants_locked(cfg: StudyConfig, variants: list[Variant], out: Path, c
                          make_report: bool, show_progress: bool, reuse_changed: bool) -> Path:
     """The study with variants: shared stages at the top of `out`, each variant's cells
     in variants/NAME/ (layout: study.run_folder)."""
-    from mixreplay.study.stages import demos_stage_base, shared_mixed_dir, stage_name
+    from mixreplay.study.setup_stages import demos_stage_base, shared_mixed_dir, stage_name
 
     check_run_folder(cfg, out)
     _check_variant_folders(out, variants)

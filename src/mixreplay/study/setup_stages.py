@@ -119,7 +119,7 @@ def stage_exploration(cfg: StudyConfig, out: Path, console: Any,
     name = stage_name(cfg, "exploration", seed)
     if cfg.exploration is not None:
         return _given_dataset(out, name, cfg.exploration, cfg.data_dir, console)
-    from mixreplay.study.train import TrainConfig
+    from mixreplay.study.training_loop import TrainConfig
 
     train_cfg = TrainConfig(mode="online", update_schedule=cfg.update_schedule,
                             updates_per_episode=cfg.updates_per_episode,
@@ -135,7 +135,7 @@ def stage_exploration(cfg: StudyConfig, out: Path, console: Any,
     console.print(f"[bold]self-exploration[/] (data seed {seed}): collecting "
                   f"{cfg.exploration_transitions} transitions with a learner trained from "
                   "scratch")
-    from mixreplay.study.explore import run_explore
+    from mixreplay.study.self_exploration import run_explore
 
     res = run_explore(
         transitions=cfg.exploration_transitions, seed=seed, train_cfg=train_cfg,

@@ -30,7 +30,7 @@ from mixreplay.fileio import atomic_write_bytes, read_json, to_json_safe, write_
 from mixreplay.study.config import MAX_EVAL_SEEDS, check_learner_memory
 from mixreplay.study.metrics import eval_metrics
 from mixreplay.study.preflight import check_output_dir
-from mixreplay.study.train import TrainConfig
+from mixreplay.study.training_loop import TrainConfig
 
 DEFAULT_DATASET = "mixreplay/self-exploration-v0"
 AGENT_FILE = "agent.msgpack"
@@ -133,9 +133,9 @@ def run_explore(
 
     from mixreplay.data.datasets import dataset_path, write_transitions
     from mixreplay.env.oracle import plan_seeds
-    from mixreplay.study.chunks import check_finite_losses, run_chunks
     from mixreplay.study.evaluate import eval_layout_seeds, evaluate
-    from mixreplay.study.train import (
+    from mixreplay.study.resumable_chunks import check_finite_losses, run_chunks
+    from mixreplay.study.training_loop import (
         collect_episodes,
         flatten_collected,
         init_train,

@@ -2,7 +2,7 @@
 
 On a machine with more than one usable core, `start_side_stages` starts a process
 that records the demonstrations of every data seed and the evaluation layouts (the
-stages of `study.stages`, into the run folder, exactly as the study's own process
+stages of `study.setup_stages`, into the run folder, exactly as the study's own process
 would: same environment, same core affinity), then, for the local backend, compiles
 the cells' programs into the persistent compilation cache (`cell.compile_cell_programs`
 in a worker pinned to one core, as the cells' workers are), while the study's process
@@ -27,7 +27,7 @@ def _side(config: dict[str, Any], out: str, compile_cells: bool) -> None:
     from mixreplay.study.config import StudyConfig
     from mixreplay.study.parallel import map_pinned, set_numerics_env
     from mixreplay.study.run_folder import RESULT_FILE, cell_path
-    from mixreplay.study.stages import stage_demos, stage_eval_layouts
+    from mixreplay.study.setup_stages import stage_demos, stage_eval_layouts
 
     set_numerics_env()
     cfg = StudyConfig.from_dict(config)

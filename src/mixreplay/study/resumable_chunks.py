@@ -1,7 +1,7 @@
 """The resumable chunk loop shared by `mixreplay explore` and the study's cells.
 
 Training runs in chunks (of `checkpoint_every` episodes, built on
-`study.train.train_episodes` or `collect_episodes`). After each chunk its outputs
+`study.training_loop.train_episodes` or `collect_episodes`). After each chunk its outputs
 are written first, then the training state that commits them, then progress is
 reported; a kill at any instant thus resumes from the last committed chunk and
 ends with the same result as an uninterrupted run. Loading the saved state is the

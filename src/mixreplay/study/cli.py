@@ -83,7 +83,7 @@ run = run_study_cmd
 
 
 def main(argv: list[str] | None = None) -> int:
-    """`python -m mixreplay.study.study_cli ...`: the study command on its own."""
+    """`python -m mixreplay.study.cli ...`: the study command on its own."""
     parser = argparse.ArgumentParser(prog="mixreplay study", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)
