@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     if args.cache == "none":
-        os.environ["JAX_COMPILATION_CACHE_DIR"] = ""  # empty: no cache (study.parallel)
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = ""  # empty: no cache (pinned_workers)
     elif args.cache:
         os.environ["JAX_COMPILATION_CACHE_DIR"] = args.cache
     elif "JAX_COMPILATION_CACHE_DIR" not in os.environ:

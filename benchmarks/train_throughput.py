@@ -1,7 +1,7 @@
 """Gradient updates per second of our learner vs Stable-Baselines3 DDPG, side by side.
 
 Measured in one run, every figure in worker processes pinned one per core with one
-XLA / torch thread (mixreplay.study.parallel.map_pinned):
+XLA / torch thread (mixreplay.study.backends.pinned_workers.map_pinned):
 
 - ours: `agent.update` (critic, actor, Polyak) plus the uniform replay sample, many
   updates inside one jitted `lax.scan`, at batch 1024 and 256; for one process, for
@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     bench = importlib.import_module("train_throughput")  # importable by name in workers
-    from mixreplay.study.parallel import available_cores, map_pinned
+    from mixreplay.study.backends.pinned_workers import available_cores, map_pinned
 
     cores = len(available_cores())
     t = args.seconds

@@ -49,7 +49,7 @@ INTERRUPTED = 130
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the `mixreplay` command."""
-    from mixreplay.study.parallel import set_numerics_env
+    from mixreplay.study.backends.pinned_workers import set_numerics_env
 
     set_numerics_env()  # before JAX starts: results do not depend on the caller's shell
     args = build_parser().parse_args(argv)

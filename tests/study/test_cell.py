@@ -227,7 +227,7 @@ def test_a_process_loads_the_cells_data_once(finished, tmp_path, monkeypatch):
 
 _COMPILE = """
 import json, logging, sys
-from mixreplay.study.parallel import pin_to_one_core, set_numerics_env
+from mixreplay.study.backends.pinned_workers import pin_to_one_core, set_numerics_env
 set_numerics_env()
 pin_to_one_core(0)  # as the study's workers are
 logging.basicConfig(level=logging.WARNING, stream=sys.stdout, format="%(message)s")

@@ -4,8 +4,8 @@ otherwise; the Ray backend passes a chosen folder on, not this machine's default
 
 import os
 
-from mixreplay.study.parallel import compile_cache_env, default_compile_cache_dir
-from mixreplay.study.ray_backend import worker_env
+from mixreplay.study.backends.pinned_workers import compile_cache_env, default_compile_cache_dir
+from mixreplay.study.backends.ray_cluster import worker_env
 
 
 def test_default_folder_and_thresholds():

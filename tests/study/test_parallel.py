@@ -4,7 +4,7 @@ import os
 
 import pytest
 
-from mixreplay.study.parallel import WorkerError, available_cores, map_pinned
+from mixreplay.study.backends.pinned_workers import WorkerError, available_cores, map_pinned
 
 
 def probe(item, report):

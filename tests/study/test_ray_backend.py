@@ -28,8 +28,8 @@ ray = require_import("ray", "needs Ray: pip install -e '.[ray]' (make does it)")
 pytestmark = pytest.mark.xdist_group("ray")
 
 from mixreplay.study import runner  # noqa: E402
+from mixreplay.study.backends.ray_cluster import RayBackend  # noqa: E402
 from mixreplay.study.config import load_study_config  # noqa: E402
-from mixreplay.study.ray_backend import RayBackend  # noqa: E402
 
 HEAD_IP, WORKER_IP = "127.0.0.2", "127.0.0.3"
 RAY_BIN = Path(sys.executable).with_name("ray")
@@ -214,7 +214,8 @@ def test_ray_backend_bad_address_is_a_clear_error(tmp_path):
 def test_without_ray_the_backend_says_how_to_install_it():
     code = (
         "import sys; sys.modules['ray'] = None\n"  # as if Ray were not installed
-        "from mixreplay.study.backends import StudyError, make_backend\n"
+        "from mixreplay.study.backends import make_backend\n"
+        "from mixreplay.study.run_folder import StudyError\n"
         "try:\n"
         "    make_backend('ray')\n"
         "except StudyError as e:\n"

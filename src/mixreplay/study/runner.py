@@ -8,7 +8,7 @@
 
 Where the rest lives: the run folder's layout and records in `study.run_folder`, one
 cell's training in `study.cell`, the backends in `study.backends` (and
-`study.ray_backend`), the progress display in `study.progress`, the report in
+`study.backends.ray_cluster`), the progress display in `study.progress`, the report in
 `study.report`. Imports point one way: cli -> runner -> backends / stages / report ->
 cell -> run_folder -> data, agent, env.
 """
@@ -22,9 +22,9 @@ from typing import Any
 
 from mixreplay.fileio import locked, read_json, write_json
 from mixreplay.study.backends import Backend, make_backend
+from mixreplay.study.backends.pinned_workers import set_numerics_env
 from mixreplay.study.cell import train_cell
 from mixreplay.study.config import StudyConfig
-from mixreplay.study.parallel import set_numerics_env
 from mixreplay.study.preflight import check_output_dir, check_study_inputs
 from mixreplay.study.progress import SweepProgress
 from mixreplay.study.run_folder import (

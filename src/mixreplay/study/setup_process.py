@@ -18,14 +18,14 @@ import multiprocessing as mp
 from pathlib import Path
 from typing import Any
 
-from mixreplay.study.parallel import available_cores
+from mixreplay.study.backends.pinned_workers import available_cores
 
 
 def _side(config: dict[str, Any], out: str, compile_cells: bool) -> None:
     from rich.console import Console
 
+    from mixreplay.study.backends.pinned_workers import map_pinned, set_numerics_env
     from mixreplay.study.config import StudyConfig
-    from mixreplay.study.parallel import map_pinned, set_numerics_env
     from mixreplay.study.run_folder import RESULT_FILE, cell_path
     from mixreplay.study.setup_stages import stage_demos, stage_eval_layouts
 

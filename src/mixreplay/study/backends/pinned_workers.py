@@ -1,7 +1,7 @@
 """Independent jobs in worker processes, one per core, each pinned and XLA on one thread.
 
 On this project's CPUs, one pinned single-threaded XLA process per core beats both
-multi-threaded XLA and vmapping seeds in one process (issue 4), so sweeps go through
+multi-threaded XLA and vmapping seeds in one process, so sweeps go through
 `map_pinned`. Workers are started with multiprocessing 'spawn' and set `XLA_FLAGS`
 (and the BLAS thread counts) before anything imports jax; the job function is named
 by module and qualified name and imported in the worker after that. Messages and

@@ -24,8 +24,8 @@ from typing import Any
 
 from mixreplay.errors import MixreplayError
 from mixreplay.fileio import atomic_write_bytes
-from mixreplay.study.backends import CellFn, OnMessage
-from mixreplay.study.parallel import (
+from mixreplay.study.backends.base import CellFn, OnMessage
+from mixreplay.study.backends.pinned_workers import (
     COMPILE_CACHE_VAR,
     _fn_ref,
     _resolve,
