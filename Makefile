@@ -71,15 +71,20 @@ MUTANTS ?= mixreplay.study.metrics.* mixreplay.data.mixing.* \
   $(foreach f,update td_target polyak q_values gumbel_softmax init_learner act _optimizer \
     clip_by_norm_per_variable actor_logits _actor _critic,mixreplay.agent.ddpg.x_$(f)__mutmut_*) \
   mixreplay.agent.ddpg.xǁLearnerConfigǁ* \
-  $(foreach f,bootstrap_ci collect _max_steps policy_view _nanmean _final _auc _final_of \
-    _volatility summary_table _welch _fmt _verdict _not_testable _finite_mean \
-    claim_similar_success _episodes_to_threshold interpolated_episodes_to_threshold \
-    _first_half_auc claim_faster_convergence claim_fewer_steps claim_half_most_volatile \
-    check_claims claim_quality_speedup claim_alignment_dip _dip _one_sample _groups \
-    _quality_key _seed_values _paired _cross_variant_claims_here _ci markdown_table \
-    variants_table _claim_rows _layout_lines axis_lines _provenance_lines _source_mismatch \
-    add_arguments run plot_metric plot_variants _policy_section write_report _variant_entries \
-    write_variants_report _study_variants,mixreplay.study.report.x_$(f)__mutmut_*) mixreplay.study.report.xǁClaimRecordǁ*
+  $(foreach f,collect _max_steps policy_view _source_mismatch _study_variants,mixreplay.study.report.loading.x_$(f)__mutmut_*) \
+  $(foreach f,bootstrap_ci _nanmean _final _auc _final_of _volatility summary_table _welch \
+    _finite_mean _episodes_to_threshold interpolated_episodes_to_threshold _first_half_auc \
+    _one_sample,mixreplay.study.report.statistics.x_$(f)__mutmut_*) \
+  $(foreach f,_fmt _verdict _not_testable claim_similar_success claim_faster_convergence \
+    claim_fewer_steps claim_half_most_volatile check_claims,mixreplay.study.report.claims.x_$(f)__mutmut_*) \
+  $(foreach f,claim_quality_speedup claim_alignment_dip _dip _groups _quality_key \
+    _seed_values _paired _cross_variant_claims_here,mixreplay.study.report.variant_claims.x_$(f)__mutmut_*) \
+  $(foreach f,_ci markdown_table variants_table _claim_rows _layout_lines axis_lines \
+    _provenance_lines,mixreplay.study.report.tables.x_$(f)__mutmut_*) \
+  $(foreach f,plot_metric plot_variants,mixreplay.study.report.figures.x_$(f)__mutmut_*) \
+  $(foreach f,_policy_section write_report _variant_entries write_variants_report,mixreplay.study.report.writing.x_$(f)__mutmut_*) \
+  $(foreach f,add_arguments run,mixreplay.study.report.cli.x_$(f)__mutmut_*) \
+  mixreplay.study.report.claims.xǁClaimRecordǁ*
 mutation: $(STAMP)
 	$(PY) -m pip install -q -e ".[mutation]"
 	nice -n 5 $(VENV)/bin/mutmut run --max-children $(MUTMUT_CHILDREN) $(foreach m,$(MUTANTS),"$(m)")

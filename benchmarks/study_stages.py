@@ -140,6 +140,7 @@ def main(argv: list[str] | None = None) -> int:
                  "run_cells"):
         setattr(runner, name, timed(name.removeprefix("stage_"), getattr(runner, name)))
     import mixreplay.study.report as report
+    import mixreplay.study.report.writing as report_writing
     try:
         import mixreplay.study.setup_process as side_stages
     except ImportError:  # code before the side stages
@@ -147,7 +148,9 @@ def main(argv: list[str] | None = None) -> int:
     else:
         side_stages.SideStages.wait = timed("side-wait", side_stages.SideStages.wait)
 
-    report.write_report = timed("report", report.write_report)
+    # the runner's import (the package) and write_variants_report's calls (writing)
+    report.write_report = report_writing.write_report = timed("report",
+                                                              report_writing.write_report)
     load0 = _load()
     t0, c0 = time.perf_counter(), _cpu()
     runner.run_study(cfg, out, console=Console(stderr=True), show_progress=False,

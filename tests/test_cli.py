@@ -40,7 +40,7 @@ def test_each_error_class_exits_1_with_its_message(error, monkeypatch, capsys):
     def fail(args):
         raise error("run_dir/study.json: field 'ratios' is wrong")
 
-    monkeypatch.setattr("mixreplay.study.report.run", fail)
+    monkeypatch.setattr("mixreplay.study.report.cli.run", fail)
     assert cli.main(["report", "some/run"]) == 1
     err = capsys.readouterr().err
     assert err == "mixreplay report: error: run_dir/study.json: field 'ratios' is wrong\n"
@@ -50,14 +50,14 @@ def test_ctrl_c_exits_130_and_a_bug_keeps_its_traceback(monkeypatch, capsys):
     def interrupted(args):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("mixreplay.study.report.run", interrupted)
+    monkeypatch.setattr("mixreplay.study.report.cli.run", interrupted)
     assert cli.main(["report", "x"]) == 130
     assert "interrupted; finished work is saved" in capsys.readouterr().err
 
     def bug(args):
         raise ZeroDivisionError("a bug")
 
-    monkeypatch.setattr("mixreplay.study.report.run", bug)
+    monkeypatch.setattr("mixreplay.study.report.cli.run", bug)
     with pytest.raises(ZeroDivisionError, match="a bug"):
         cli.main(["report", "x"])
 

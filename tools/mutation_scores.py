@@ -34,10 +34,10 @@ def main(patterns: list[str]) -> int:
         by_module[module][state] += 1
         if state != "killed":
             survivors[module].append(f"{name.rpartition('.')[2]} ({status})")
-    print(f"{'module':32} {'killed':>7} {'survived':>8} {'no tests':>8} {'score':>6}")
+    print(f"{'module':40} {'killed':>7} {'survived':>8} {'no tests':>8} {'score':>6}")
     for module, c in sorted(by_module.items()):
         total = c["killed"] + c["survived"] + c["no tests"]
-        print(f"{module:32} {c['killed']:7d} {c['survived']:8d} {c['no tests']:8d} "
+        print(f"{module:40} {c['killed']:7d} {c['survived']:8d} {c['no tests']:8d} "
               f"{100 * c['killed'] / max(total, 1):5.1f}%")
     for module, names in sorted(survivors.items()):
         print(f"\n{module}: {len(names)} not killed\n  " + "\n  ".join(names))

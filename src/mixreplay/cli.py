@@ -23,7 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "explore": ("mixreplay.study.self_exploration",
                 "Self-exploration: train online, save what it collected."),
     "study": ("mixreplay.study.cli", "The demonstration-ratio study, end to end."),
-    "report": ("mixreplay.study.report", "Figures, tables and claims from a study's results."),
+    "report": ("mixreplay.study.report.cli", "Figures, tables and claims from a study's results."),
 }
 
 

@@ -26,6 +26,16 @@ from mixreplay.study.report import (
     claim_similar_success,
     summary_table,
 )
+from mixreplay.study.report.claims import _verdict
+from mixreplay.study.report.statistics import (
+    _auc,
+    _episodes_to_threshold,
+    _final,
+    _finite_mean,
+    _nanmean,
+    _volatility,
+    _welch,
+)
 
 # Some cases give one group identical values on purpose (scipy then warns about precision).
 pytestmark = pytest.mark.filterwarnings("ignore:Precision loss occurred:RuntimeWarning")
@@ -59,26 +69,26 @@ def test_final_auc_volatility_by_hand():
                   [10.0, 20.0, 30.0, 40.0, np.nan, 60.0]])
     # final: mean of the last FINAL_WINDOW = 3 checkpoints, NaN ignored
     assert FINAL_WINDOW == 3
-    np.testing.assert_allclose(report._final(a), [(50 + 10 + 14) / 3, (40 + 60) / 2])
+    np.testing.assert_allclose(_final(a), [(50 + 10 + 14) / 3, (40 + 60) / 2])
     # AUC: trapezoid over checkpoints / episode span (the curve's mean height)
     row = a[:1]
     trapezoid = 100 * ((0 + 50) + (50 + 0) + (0 + 50) + (50 + 10) + (10 + 14)) / 2
-    np.testing.assert_allclose(report._auc(row, EPISODES), [trapezoid / 500])
+    np.testing.assert_allclose(_auc(row, EPISODES), [trapezoid / 500])
     # a gap: the AUC over the evaluations that have a value (episodes 100-400 and 600)
     gap = (100 * (10 + 20) + 100 * (20 + 30) + 100 * (30 + 40) + 200 * (40 + 60)) / 2
-    np.testing.assert_allclose(report._auc(a, EPISODES)[1], gap / 500)
-    np.testing.assert_allclose(report._auc(a[:, :1], EPISODES[:1]), [0.0, 10.0])
+    np.testing.assert_allclose(_auc(a, EPISODES)[1], gap / 500)
+    np.testing.assert_allclose(_auc(a[:, :1], EPISODES[:1]), [0.0, 10.0])
     # volatility: mean |change| over the second half (checkpoints 3..5): |10-50|, |14-10|
-    np.testing.assert_allclose(report._volatility(a[:1]), [(40 + 4) / 2])
+    np.testing.assert_allclose(_volatility(a[:1]), [(40 + 4) / 2])
     # odd length 5: the second half starts at index 2 -> 0, 50, 10: |50|, |40|
-    np.testing.assert_allclose(report._volatility(a[:1, :5]), [(50 + 40) / 2])
-    assert np.isnan(report._volatility(a[:, :2])).all()  # one checkpoint in the half
-    assert report._volatility(a[:, :1]).shape == (2,)  # one NaN per seed
-    np.testing.assert_allclose(report._volatility(np.array([[0.0, 10.0, 20.0, 50.0]])), [30.0])
+    np.testing.assert_allclose(_volatility(a[:1, :5]), [(50 + 40) / 2])
+    assert np.isnan(_volatility(a[:, :2])).all()  # one checkpoint in the half
+    assert _volatility(a[:, :1]).shape == (2,)  # one NaN per seed
+    np.testing.assert_allclose(_volatility(np.array([[0.0, 10.0, 20.0, 50.0]])), [30.0])
     # a NaN step is left out of the mean, not the whole seed
-    np.testing.assert_allclose(report._volatility(a[1:]), [np.nan], equal_nan=True)
+    np.testing.assert_allclose(_volatility(a[1:]), [np.nan], equal_nan=True)
     b = np.array([[0.0, 0.0, 0.0, 5.0, np.nan, 6.0, 10.0, 10.0]])
-    np.testing.assert_allclose(report._volatility(b), [(0 + 4) / 2])  # |6-10|, |10-10|
+    np.testing.assert_allclose(_volatility(b), [(0 + 4) / 2])  # |6-10|, |10-10|
 
 
 def test_no_finite_value_is_nan_without_a_warning():
@@ -86,20 +96,20 @@ def test_no_finite_value_is_nan_without_a_warning():
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert math.isnan(report._finite_mean(np.array([np.nan, np.nan])))
-        assert math.isnan(report._nanmean(np.array([np.nan])))
-        assert report._nanmean([1.0, None, 3.0]) == 2.0  # JSON null is no value
-        np.testing.assert_array_equal(report._final(np.array([[1.0, np.nan, np.nan, np.nan],
+        assert math.isnan(_finite_mean(np.array([np.nan, np.nan])))
+        assert math.isnan(_nanmean(np.array([np.nan])))
+        assert _nanmean([1.0, None, 3.0]) == 2.0  # JSON null is no value
+        np.testing.assert_array_equal(_final(np.array([[1.0, np.nan, np.nan, np.nan],
                                                               [1.0, 2.0, 3.0, 4.0]])),
                                       [np.nan, 3.0])
-        assert report._finite_mean(np.array([np.nan, 4.0, 2.0])) == 3.0
+        assert _finite_mean(np.array([np.nan, 4.0, 2.0])) == 3.0
 
 
 def test_episodes_to_threshold_by_hand():
     curves = np.array([[0.0, 10.0, 39.9, 40.0, 10.0, 60.0],
                        [50.0, 0.0, 0.0, 0.0, 0.0, 0.0],
                        [0.0, 0.0, 0.0, 0.0, 0.0, 39.0]])
-    got = report._episodes_to_threshold(curves, EPISODES, 40.0, never=700.0)
+    got = _episodes_to_threshold(curves, EPISODES, 40.0, never=700.0)
     np.testing.assert_array_equal(got, [400.0, 100.0, 700.0])  # first hit, >=, never
 
 
@@ -158,7 +168,7 @@ B = np.array([62.0, 40.0, 75.0, 57.0, 66.0, 80.0, 52.0])  # another size and spr
 
 @pytest.mark.parametrize("alternative", ["less", "greater", "two-sided"])
 def test_welch_equals_scipy_and_is_not_student(alternative):
-    got = report._welch(A, B, alternative)
+    got = _welch(A, B, alternative)
     assert got == stats.ttest_ind(A, B, equal_var=False, alternative=alternative).pvalue
     student = stats.ttest_ind(A, B, equal_var=True, alternative=alternative).pvalue
     assert abs(got - student) > 1e-3
@@ -176,10 +186,10 @@ def test_welch_degenerate_cases():
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # too few values: NaN without asking scipy
-        assert math.isnan(report._welch(B, np.array([1.0]), "less"))
-    assert math.isnan(report._welch(np.array([1.0]), B, "less"))  # one finite value
-    assert math.isnan(report._welch(np.array([1.0, np.nan]), B, "less"))
-    assert report._welch(np.array([3.0, 3.0]), np.array([3.0, 3.0]), "less") == 1.0
+        assert math.isnan(_welch(B, np.array([1.0]), "less"))
+    assert math.isnan(_welch(np.array([1.0]), B, "less"))  # one finite value
+    assert math.isnan(_welch(np.array([1.0, np.nan]), B, "less"))
+    assert _welch(np.array([3.0, 3.0]), np.array([3.0, 3.0]), "less") == 1.0
 
 
 def test_claim1_tost_equals_two_scipy_one_sided_tests_and_takes_the_larger():
@@ -211,11 +221,11 @@ def test_claim1_holds_when_both_sides_reject_and_not_beyond_the_margin():
 
 
 def test_verdict_paths_and_the_alpha_boundary():
-    assert report._verdict(True, ALPHA / 2) == (True, "holds")
-    assert report._verdict(True, ALPHA)[0] is False  # significant means p < ALPHA
-    assert report._verdict(False, 0.0) == (False, "does not hold")
-    assert report._verdict(None, 0.0) == (False, "not testable")
-    assert report._verdict(True, math.nan) == (
+    assert _verdict(True, ALPHA / 2) == (True, "holds")
+    assert _verdict(True, ALPHA)[0] is False  # significant means p < ALPHA
+    assert _verdict(False, 0.0) == (False, "does not hold")
+    assert _verdict(None, 0.0) == (False, "not testable")
+    assert _verdict(True, math.nan) == (
         False, "direction agrees, not testable (too few seeds)")
 
 
@@ -268,7 +278,7 @@ def test_claim2_mann_whitney_equals_scipy():
     assert rec.numbers["p_value"] == want
     assert want > ALPHA and not rec.holds  # faster on average, not significant with 4 seeds
     assert rec.verdict.startswith("direction agrees, not significant")
-    assert rec.numbers["success_auc_p1"] == pytest.approx(np.mean(report._auc(
+    assert rec.numbers["success_auc_p1"] == pytest.approx(np.mean(_auc(
         np.asarray(p1, float), EPISODES)))
     # 8 seeds, all faster: significant
     fast = claim_faster_convergence(_data({0.0: [[0, 0, 0, 0, 40, 40]] * 8,
@@ -302,8 +312,8 @@ def _volatile_case(half_noise: float, seeds: int = 5, spread: float = 0.2):
 def test_claim4_p_values_equal_scipy_and_the_largest_decides():
     data = _volatile_case(30.0)
     rec = claim_half_most_volatile(data)
-    vol = {p: report._volatility(d["success_rate"]) for p, d in data["by_p"].items()}
-    auc = {p: report._auc(d["success_rate"], EPISODES) for p, d in data["by_p"].items()}
+    vol = {p: _volatility(d["success_rate"]) for p, d in data["by_p"].items()}
+    auc = {p: _auc(d["success_rate"], EPISODES) for p, d in data["by_p"].items()}
     np.testing.assert_allclose(vol[0.0], 1 + 0.5 * np.arange(5))  # |61-60|, |60-61|, ...
     welch = lambda a, b: stats.ttest_ind(a, b, equal_var=False, alternative="less").pvalue  # noqa: E731
     want = {"volatility_vs_p0": welch(vol[0.0], vol[0.5]),
@@ -498,8 +508,8 @@ def test_claim2_record_in_full():
     half0 = [(10 / 2 + 30 / 2) / 2, (0 + 35 / 2) / 2, 0.0]
     half1 = [(75 / 2 + 80 / 2) / 2, (33 / 2 + 73 / 2) / 2, (30 + 70 / 2) / 2]
     half_p = stats.ttest_ind(half1, half0, equal_var=False, alternative="greater").pvalue
-    auc0 = np.mean(report._auc(np.asarray(p0, float), EPISODES))
-    auc1 = np.mean(report._auc(np.asarray(p1, float), EPISODES))
+    auc0 = np.mean(_auc(np.asarray(p0, float), EPISODES))
+    auc1 = np.mean(_auc(np.asarray(p1, float), EPISODES))
     assert rec.numbers == {
         "threshold": pytest.approx(t), "episodes_p0": pytest.approx(e0),
         "episodes_p1": pytest.approx(e1), "p_value": u,
@@ -545,8 +555,8 @@ def test_claim3_record_in_full_and_a_tie_is_not_fewer():
 def test_claim4_record_in_full():
     data = _volatile_case(30.0)
     rec = claim_half_most_volatile(data)
-    vol = {p: report._volatility(d["success_rate"]) for p, d in data["by_p"].items()}
-    auc = {p: report._auc(d["success_rate"], EPISODES) for p, d in data["by_p"].items()}
+    vol = {p: _volatility(d["success_rate"]) for p, d in data["by_p"].items()}
+    auc = {p: _auc(d["success_rate"], EPISODES) for p, d in data["by_p"].items()}
     largest = max(rec.numbers["p_values"].values())
     assert largest < ALPHA
     assert rec.numbers["volatility"] == pytest.approx({str(p): v.mean() for p, v in vol.items()})

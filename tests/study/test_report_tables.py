@@ -15,6 +15,9 @@ import pytest
 from mixreplay.fileio import write_json
 from mixreplay.study import report
 from mixreplay.study.report import ClaimRecord, markdown_table, summary_table, variants_table
+from mixreplay.study.report import cli as report_cli
+from mixreplay.study.report.loading import _source_mismatch
+from mixreplay.study.report.tables import _ci, _claim_rows, _layout_lines, _provenance_lines
 
 EPISODES = np.array([100.0, 200.0, 300.0, 400.0])
 
@@ -82,12 +85,12 @@ def test_markdown_table_reads_back_as_the_rows(physics):
 
 def test_interval_cells():
     row = {"m": 12.345, "m_lo": 10.0, "m_hi": 14.25}
-    assert report._ci(row, "m") == "12.3 [10.0, 14.2]"
-    assert report._ci(row, "m", 2) == "12.35 [10.00, 14.25]"
-    assert report._ci({**row, "m_lo": math.nan}, "m") == "12.3"  # one seed: no interval
-    assert report._ci({**row, "m_lo": None}, "m", 2) == "12.35"
-    assert report._ci({**row, "m": math.nan}, "m") == "n/a"
-    assert report._ci({**row, "m": None}, "m") == "n/a"
+    assert _ci(row, "m") == "12.3 [10.0, 14.2]"
+    assert _ci(row, "m", 2) == "12.35 [10.00, 14.25]"
+    assert _ci({**row, "m_lo": math.nan}, "m") == "12.3"  # one seed: no interval
+    assert _ci({**row, "m_lo": None}, "m", 2) == "12.35"
+    assert _ci({**row, "m": math.nan}, "m") == "n/a"
+    assert _ci({**row, "m": None}, "m") == "n/a"
 
 
 def test_variants_table_reads_back_as_each_variants_rows():
@@ -107,7 +110,7 @@ def test_claims_table_verdict_column():
             ClaimRecord("c", False, "not testable", "", {}, "needs p=0.5"),
             ClaimRecord("d", False, "direction agrees, not significant (p = 0.060 >= 0.05)",
                         "t4", {}, "d4")]
-    assert report._claim_rows(recs) == [
+    assert _claim_rows(recs) == [
         "| claim | verdict | numbers | test |", "|---|---|---|---|",
         "| a | **HOLDS** | d1 | t1 |",
         "| b | **does not hold** | d2 | t2 |",
@@ -118,12 +121,12 @@ def test_claims_table_verdict_column():
 
 def test_layout_lines_count_the_solvable_layouts():
     solvable = [True, False, True, True, True, False, True, True]  # 6 of 8
-    assert report._layout_lines({"solvable": solvable}, "sampled") == [
+    assert _layout_lines({"solvable": solvable}, "sampled") == [
         "- evaluation: 8 fixed layouts, both policies (headline: sampled); 6 (75%) solvable "
         "by the hard-disk oracle (no physics planner verdicts in this run folder)"]
     solvable += [True] * 3 + [False]  # 9 of 12
     physics = [True, False, False, True, True, False, False, True, True, True, True, False]
-    assert report._layout_lines({"solvable": solvable, "physics_solved": physics},
+    assert _layout_lines({"solvable": solvable, "physics_solved": physics},
                                 "deterministic") == [  # 7 of 12 = 58.3%
         "- evaluation: 12 fixed layouts, both policies (headline: deterministic); 9 (75%) "
         "solvable by the hard-disk oracle, 7 (58%) solvable under the env's own physics (the "
@@ -164,27 +167,27 @@ def test_axis_lines(tmp_path):
 
 def test_provenance_and_source_mismatch_lines(tmp_path):
     write_json(tmp_path / "study.json", {"config": {}})
-    assert report._provenance_lines(tmp_path) == [] and report._source_mismatch(tmp_path) == {}
+    assert _provenance_lines(tmp_path) == [] and _source_mismatch(tmp_path) == {}
     write_json(tmp_path / "study.json", {
         "config": {}, "source_mismatch": {"demos": "self"},
         "provenance": {"package_version": "0.3.1", "source_digest": "0123456789abcdef",
                        "versions": {"jax": "0.4.38", "numpy": "2.1.0"},
                        "machine": {"cpu_model": "Some CPU", "cpu_count": 2}}})
-    assert report._provenance_lines(tmp_path) == [
+    assert _provenance_lines(tmp_path) == [
         "- made by mixreplay 0.3.1 (source digest 0123456789ab), jax 0.4.38, numpy 2.1.0; "
         "machine: Some CPU, 2 cores"]
-    assert report._source_mismatch(tmp_path) == {"demos": "self"}
+    assert _source_mismatch(tmp_path) == {"demos": "self"}
     write_json(tmp_path / "study.json", {"config": {}, "source_mismatch": ["demos"]})
-    assert report._source_mismatch(tmp_path) == {}  # not a mapping: nothing allowed
+    assert _source_mismatch(tmp_path) == {}  # not a mapping: nothing allowed
 
 
 def test_report_command_refuses_a_folder_without_results(tmp_path, capsys):
     write_json(tmp_path / "study.json", {"config": {}})
     parser = argparse.ArgumentParser()
-    report.add_arguments(parser)
+    report_cli.add_arguments(parser)
     args = parser.parse_args([str(tmp_path)])
     assert args.run_dir == str(tmp_path)
-    assert report.run(args) == 1
+    assert report_cli.run(args) == 1
     err = capsys.readouterr().err
     assert err == (f"mixreplay report: error: {tmp_path}: no finished cell yet "
                    "(cells/*/result.json)\n")
@@ -195,11 +198,11 @@ def test_report_command_line_and_success(tmp_path, monkeypatch, capsys):
     """`mixreplay report RUN_DIR`: its usage and help text; a written report exits 0
     and prints where report.md is (write_report itself: test_report.py)."""
     parser = argparse.ArgumentParser(prog="mixreplay report")
-    report.add_arguments(parser)
+    report_cli.add_arguments(parser)
     text = parser.format_help()
     assert text.startswith("usage: mixreplay report [-h] RUN_DIR\n")
     assert "  RUN_DIR     A study's run folder\n" in text
     md = tmp_path / "report" / "report.md"
-    monkeypatch.setattr(report, "write_report", lambda run_dir: md)
-    assert report.run(parser.parse_args([str(tmp_path)])) == 0
+    monkeypatch.setattr(report_cli, "write_report", lambda run_dir: md)
+    assert report_cli.run(parser.parse_args([str(tmp_path)])) == 0
     assert capsys.readouterr().out == f"report: {md}\n"

@@ -36,6 +36,9 @@ from mixreplay.study.report import (  # noqa: E402
     variants_table,
     write_report,
 )
+from mixreplay.study.report.loading import _study_variants  # noqa: E402
+from mixreplay.study.report.tables import _claim_rows  # noqa: E402
+from mixreplay.study.report.writing import _policy_section, _variant_entries  # noqa: E402
 from mixreplay.study.run_folder import cell_name  # noqa: E402
 
 EPISODES = np.array([100.0, 200.0, 300.0, 400.0])
@@ -348,7 +351,7 @@ def _section(data, policy, headline, figure_names):
     # the claims table's rows are checked cell by cell in test_report_tables.py
     return [*lines, "### Final values and area under the curve", "",
             markdown_table(summary_table(view)), "### The paper's claims", "",
-            *report._claim_rows(check_claims(view) + cross), ""]
+            *_claim_rows(check_claims(view) + cross), ""]
 
 
 ALL_METRICS = list(METRICS)
@@ -529,19 +532,19 @@ def test_report_refuses_results_without_metrics_and_keeps_what_was_saved(figures
 
 
 def test_the_variants_a_study_lists(tmp_path):
-    assert report._study_variants(tmp_path) == []  # no study.json
+    assert _study_variants(tmp_path) == []  # no study.json
     write_json(tmp_path / "study.json", {"config": {}})
-    assert report._study_variants(tmp_path) == []
+    assert _study_variants(tmp_path) == []
     write_json(tmp_path / "study.json", {"config": {}, "variants": []})
-    assert report._study_variants(tmp_path) == []
+    assert _study_variants(tmp_path) == []
     listed = [{"name": "a", "overrides": {}}, "b", {"overrides": {}}, {"name": "c"}]
     write_json(tmp_path / "study.json", {"config": {}, "variants": listed})
-    assert report._study_variants(tmp_path) == [listed[0], listed[3]]
+    assert _study_variants(tmp_path) == [listed[0], listed[3]]
     write_json(tmp_path / "study.json", [1, 2])
-    assert report._study_variants(tmp_path) == []
+    assert _study_variants(tmp_path) == []
     (tmp_path / "study.json").write_text("{not json")
     with pytest.raises(ReportError) as err:
-        report._study_variants(tmp_path)
+        _study_variants(tmp_path)
     assert str(err.value).startswith(f"{tmp_path / 'study.json'}: study config: not valid JSON")
 
 
@@ -558,7 +561,7 @@ def test_policy_section_figures_only_for_metrics_with_values(figures, tmp_path):
     _edit_config(run, ratios=[0.0, 1.0])
     data = report.collect(run)
     out = run / "report"
-    lines, claims = report._policy_section(data, "deterministic", out, False)
+    lines, claims = _policy_section(data, "deterministic", out, False)
     made = [m for m in METRICS if m != "steps_over_best"]
     assert lines == _section(data, "deterministic", False, made)
     assert [c.claim for c in claims] == [c.claim for c in check_claims(policy_view(
@@ -605,7 +608,7 @@ def test_variant_entries(tmp_path):
         "later": {"overrides": {"demonstrator": "noisy"}},
         "empty": {"curves": {}, "quality": None},
     })
-    entries, notes = report._variant_entries(run)
+    entries, notes = _variant_entries(run)
     assert notes == ["variant later: no folder (not run yet)",
                      f"variant empty: {run / 'variants' / 'empty'}: no finished cell yet "
                      "(cells/*/result.json)"]
@@ -631,12 +634,12 @@ def test_variant_entries(tmp_path):
     study = json.loads((run / "study.json").read_text())
     study["variants"][0].pop("overrides")
     write_json(run / "study.json", study)
-    entries, _ = report._variant_entries(run)
+    entries, _ = _variant_entries(run)
     assert entries[0]["quality"] is None and entries[0]["overrides"] == {}
     # a same_as variant's own study.json is read too: a broken one is named
     (run / "variants" / "twin" / "study.json").write_text("{broken")
     with pytest.raises(ReportError) as err:
-        report._variant_entries(run)
+        _variant_entries(run)
     assert str(err.value).startswith(
         f"{run / 'variants' / 'twin' / 'study.json'}: study config: not valid JSON (")
 
@@ -659,7 +662,7 @@ def test_variants_report_line_by_line(figures, tmp_path):
         assert (f"- variant **{name}** of the study in `{run}` ({over}); the cross-variant "
                 "report and claims are in its report/") in own
     assert not (run / "variants" / "twin" / "report").exists()
-    entries, _ = report._variant_entries(run)
+    entries, _ = _variant_entries(run)
     data = {e["name"]: e["data"] for e in entries}
     want = [
         "# Study with variants", "",
@@ -691,7 +694,7 @@ def test_variants_report_line_by_line(figures, tmp_path):
                  "### Every variant x p", "", variants_table(tables),
                  f"Learning curves per variant: [expert](../variants/expert/report/success"
                  f"{suffix}.png), [noisy](../variants/noisy/report/success{suffix}.png)", "",
-                 "### The two claims across variants", "", *report._claim_rows(cross), "",
+                 "### The two claims across variants", "", *_claim_rows(cross), "",
                  "### The paper's four claims in each variant", "",
                  "| variant | " + " | ".join(c.claim for c in per_variant["expert"]) + " |",
                  "|---|---|---|---|---|"]

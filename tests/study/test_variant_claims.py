@@ -15,11 +15,11 @@ from mixreplay.study.report import (
     ALIGNMENT_CLAIM,
     ALPHA,
     QUALITY_CLAIM,
-    _one_sample,
     claim_alignment_dip,
     claim_quality_speedup,
     write_report,
 )
+from mixreplay.study.report.statistics import _one_sample
 from mixreplay.study.run_folder import cell_name
 
 EPISODES = np.arange(100.0, 1001.0, 100.0)

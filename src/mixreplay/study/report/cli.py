@@ -1,0 +1,51 @@
+"""`mixreplay report RUN_DIR`: figures, tables and the paper's claims, from saved results only.
+
+`write_report(run_dir)` reads `study.json`, `stages/*.json` and every finished cell's
+`result.json` (format: `study.run_folder`) and writes into `run_dir/report/`:
+
+Every evaluation is made with two acting policies (`study.evaluate`): 'deterministic'
+(softmax of the logits) and 'sampled' (the Gumbel-softmax sample, openai/maddpg's only
+acting function, hence what the paper's figures show). Everything below is made for
+each: unsuffixed files are the deterministic policy's, `_sampled` files the sampled
+one's; the config's `eval_policy` names the headline one (first in report.md).
+
+- `success.png`, `steps.png`, `success_solvable.png`, `steps_over_min.png`: the metric
+  against training episodes, one line per p (mean over seeds), with a 95% bootstrap
+  confidence band over seeds (scipy.stats.bootstrap, percentile method, seeds as the
+  resampled unit; no band with one seed).
+- `table.csv`, `table.md`: per p, the final value (mean over the last FINAL_WINDOW
+  checkpoints of each seed, then over seeds) and the area under the curve (trapezoid
+  over checkpoints divided by the episode span, i.e. the curve's mean height), each
+  with its 95% bootstrap interval over seeds.
+- `claims.json` (`claims_sampled.json`): the paper's four claims, each with its test,
+  numbers and verdict.
+- `report.md`: all of it, figures embedded.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from mixreplay.study.report.claims import CLAIM_TESTS
+from mixreplay.study.report.loading import ReportError
+from mixreplay.study.report.writing import write_report
+
+__doc__ = f"{__doc__ or ''}\n{CLAIM_TESTS}"  # the help: the outputs above, then the claims
+
+
+def add_arguments(parser: Any) -> None:
+    """Options of `mixreplay report`."""
+    parser.add_argument("run_dir", metavar="RUN_DIR", help="A study's run folder")
+
+
+def run(args: Any) -> int:
+    """Write RUN_DIR/report from the saved results."""
+    import sys
+
+    try:
+        path = write_report(args.run_dir)
+    except ReportError as e:
+        print(f"mixreplay report: error: {e}", file=sys.stderr)
+        return 1
+    print(f"report: {path}")
+    return 0

@@ -1,0 +1,112 @@
+"""Reading a run folder: every finished cell's metrics as arrays, and what study.json says.
+
+`collect(run_dir)` reads `study.json` and every finished cell's `result.json` (format:
+`study.run_folder`) into {p: {metric: (seeds, checkpoints)}}; `policy_view` picks one
+evaluation policy's metrics (POLICIES) under the plain metric names (METRICS).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mixreplay.errors import MixreplayError
+from mixreplay.fileio import read_json
+from mixreplay.study.run_folder import STUDY_FILE, StudyError, load_results
+
+FINAL_WINDOW = 3
+"""Checkpoints averaged for a seed's final value (the last 300 episodes by default)."""
+METRICS = {
+    "success_rate": ("Success rate (%)", "success.png"),
+    "mean_steps": ("Mean steps to the goal (successful episodes)", "steps.png"),
+    "success_rate_solvable": ("Success rate over layouts the hard-disk oracle solves (%)",
+                              "success_solvable.png"),
+    "steps_over_min": ("Steps / hard-disk oracle lower bound (successful episodes)",
+                       "steps_over_min.png"),
+    "success_rate_physics": ("Success rate over layouts solvable under the physics (%)",
+                             "success_physics.png"),
+    "steps_over_best": ("Steps / best known (physics planner; successful episodes)",
+                        "steps_over_best.png"),
+}
+POLICIES = {"deterministic": "", "sampled": "_sampled"}
+"""Evaluation policy -> suffix of its metrics in result.json and of its report files."""
+NO_SUCCESS_RULE = ("a checkpoint with no success counts as the episode limit "
+                   "({max_steps} steps) in mean steps (each of its episodes ran that long); "
+                   "steps / bound averages the checkpoints that have a value")
+"""How checkpoints without any solved layout enter the steps figures (no n/a)."""
+
+
+class ReportError(MixreplayError, RuntimeError):
+    """The run folder cannot be reported; the message says why."""
+
+
+def collect(run_dir: str | Path) -> dict[str, Any]:
+    """Arrays of every metric: {p: {metric: (seeds, checkpoints)}}, plus config and episodes."""
+    run_dir = Path(run_dir)
+    try:
+        results = load_results(run_dir)
+    except StudyError as e:
+        raise ReportError(str(e)) from None
+    if not results:
+        raise ReportError(f"{run_dir}: no finished cell yet (cells/*/result.json)")
+    config = read_json(run_dir / STUDY_FILE, "study config", error=ReportError)["config"]
+    episodes = [e["episode"] for e in results[0]["evaluation"]]
+    by_p: dict[float, dict[str, Any]] = {}
+    for r in results:
+        if [e["episode"] for e in r["evaluation"]] != episodes:
+            raise ReportError(f"{r['cell']}: checkpoints differ from the other cells'")
+        keys = [m + suffix for m in METRICS for suffix in POLICIES.values()]
+        d = by_p.setdefault(float(r["p"]), {"seeds": [], **{k: [] for k in keys}})
+        d["seeds"].append(r["seed"])
+        for k in keys:
+            d[k].append([math.nan if e.get(k) is None else float(e[k])
+                         for e in r["evaluation"]])
+    max_steps = _max_steps()
+    for d in by_p.values():
+        for k in list(d):
+            if k != "seeds":
+                d[k] = np.asarray(d[k], float)
+        for suffix in POLICIES.values():  # the no-success rule (NO_SUCCESS_RULE)
+            no_success = np.isnan(d["mean_steps" + suffix]) & (d["success_rate" + suffix] == 0)
+            d["mean_steps" + suffix][no_success] = max_steps
+    eval_every = config.get("eval_every") or config["checkpoint_every"]
+    policies = [pol for pol, suffix in POLICIES.items()
+                if all(("success_rate" + suffix) in e for r in results for e in r["evaluation"])]
+    return {"config": config, "episodes": np.asarray(episodes, float),
+            "by_p": dict(sorted(by_p.items())), "results": results,
+            "eval_every": eval_every, "max_steps": max_steps, "policies": policies,
+            "final_window": max(1, FINAL_WINDOW * config["checkpoint_every"] // eval_every)}
+
+
+def _max_steps() -> int:
+    from mixreplay.env.core import EnvParams
+
+    return int(EnvParams().max_steps)
+
+
+def policy_view(data: dict[str, Any], policy: str) -> dict[str, Any]:
+    """`data` with the metrics of `policy` (one of POLICIES) under the plain names."""
+    suffix = POLICIES[policy]
+    by_p = {p: {"seeds": d["seeds"], **{m: d[m + suffix] for m in METRICS}}
+            for p, d in data["by_p"].items()}
+    return {**data, "by_p": by_p, "policy": policy}
+
+
+def _source_mismatch(run_dir: Path) -> dict[str, str]:
+    """{role: source} of the datasets --allow-source-mismatch let through (study.json)."""
+    study = read_json(Path(run_dir) / STUDY_FILE, "study config", error=ReportError)
+    found = study.get("source_mismatch") if isinstance(study, dict) else None
+    return found if isinstance(found, dict) else {}
+
+
+def _study_variants(run_dir: Path) -> list[dict[str, Any]]:
+    """The variants a run folder's study.json lists ([] for a one-grid study)."""
+    path = Path(run_dir) / STUDY_FILE
+    if not path.exists():
+        return []
+    study = read_json(path, "study config", error=ReportError)
+    found = study.get("variants") if isinstance(study, dict) else None
+    return [v for v in found if isinstance(v, dict) and "name" in v] if found else []
