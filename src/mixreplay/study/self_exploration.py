@@ -28,7 +28,7 @@ from mixreplay.env.core import EnvParams
 from mixreplay.errors import MixreplayError
 from mixreplay.fileio import atomic_write_bytes, read_json, to_json_safe, write_json
 from mixreplay.study.config import MAX_EVAL_SEEDS, check_learner_memory
-from mixreplay.study.metrics import eval_metrics
+from mixreplay.study.metrics import EvalMetrics, eval_metrics
 from mixreplay.study.preflight import check_output_dir
 from mixreplay.study.training_loop import TrainConfig
 
@@ -129,23 +129,61 @@ def run_explore(
     transitions collected so far); the dataset goes to `data_dir/dataset_id` with the
     final agent's checkpoint saved beside it (and a copy in `work_dir`).
     """
-    import jax
-
-    from mixreplay.data.datasets import dataset_path, write_transitions
-    from mixreplay.env.oracle import plan_seeds
-    from mixreplay.study.evaluate import eval_layout_seeds, evaluate
-    from mixreplay.study.resumable_chunks import check_finite_losses, run_chunks
-    from mixreplay.study.training_loop import (
-        collect_episodes,
-        flatten_collected,
-        init_train,
-        load_train_state,
-        save_train_state,
-    )
-
     env_params = env_params or EnvParams()
     train_cfg = train_cfg or TrainConfig()
     learner_cfg = learner_cfg or LearnerConfig()
+    _check_settings(transitions, train_cfg, learner_cfg, dataset_id, data_dir, overwrite)
+
+    work = Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    run_key = {
+        "transitions": transitions,
+        "seed": seed,
+        "train_config": train_cfg.to_dict(),
+        "learner_config": learner_cfg.to_dict(),
+        "env_params": env_params.to_dict(),
+    }
+    state, done = _start_or_resume(work, run_key, seed, train_cfg, learner_cfg, env_params)
+    state = _train_in_chunks(state, done, work, run_key, transitions, train_cfg, progress)
+    data = _collected_transitions(work, done.chunks, transitions)
+    metrics = _evaluate_agent(state, eval_layouts, env_params, learner_cfg)
+    meta = {
+        "seed": seed,
+        "train_episodes": int(state.episode),
+        "train_updates": int(state.updates),
+        "transitions_collected": done.collected,
+        "train_config": train_cfg.to_dict(),
+        "learner_config": learner_cfg.to_dict(),
+        "eval_layouts": eval_layouts,
+        "eval_success_rate": metrics.success_rate,
+        "eval_mean_steps": metrics.mean_steps,
+        "eval_solvable_layouts": metrics.solvable_layouts,
+        "eval_success_rate_solvable": metrics.success_rate_solvable,
+    }
+    out_dir, checkpoint, digest = _save_dataset_and_agent(
+        work, state, data, meta, dataset_id, env_params, data_dir, overwrite)
+    return ExploreResult(
+        dataset_dir=out_dir,
+        checkpoint=checkpoint,
+        agent_sha256=digest,
+        episodes=int(state.episode),
+        updates=int(state.updates),
+        transitions_collected=done.collected,
+        success_rate=metrics.success_rate,
+        mean_steps=metrics.mean_steps,
+        eval_layouts=eval_layouts,
+        solvable_layouts=metrics.solvable_layouts,
+        success_rate_solvable=metrics.success_rate_solvable,
+    )
+
+
+def _check_settings(transitions: int, train_cfg: TrainConfig, learner_cfg: LearnerConfig,
+                    dataset_id: str, data_dir: str | os.PathLike | None,
+                    overwrite: bool) -> None:
+    """Refuse settings the stage cannot run with, and an existing dataset (unless
+    `overwrite`), before anything is trained."""
+    from mixreplay.data.datasets import dataset_path
+
     if transitions < 1:
         raise ValueError(f"--transitions: must be at least 1, got {transitions}")
     if train_cfg.mode != "online":
@@ -160,28 +198,45 @@ def run_explore(
             f"{final_dir}: dataset already exists (pass --overwrite to replace it)"
         )
 
-    work = Path(work_dir)
-    work.mkdir(parents=True, exist_ok=True)
-    run_key = {
-        "transitions": transitions,
-        "seed": seed,
-        "train_config": train_cfg.to_dict(),
-        "learner_config": learner_cfg.to_dict(),
-        "env_params": env_params.to_dict(),
-    }
-    progress_path = work / PROGRESS_FILE
+
+def _start_or_resume(work: Path, run_key: dict[str, Any], seed: int, train_cfg: TrainConfig,
+                     learner_cfg: LearnerConfig, env_params: EnvParams
+                     ) -> tuple[Any, _Collected]:
+    """The fresh training state of `seed`, or the one `work` holds from an interrupted run
+    of the same settings (with how far it got); a run of other settings is refused."""
+    import jax
+
+    from mixreplay.study.training_loop import init_train, load_train_state
+
     template = init_train(jax.random.PRNGKey(seed), train_cfg, learner_cfg, env_params)
-    state, done = template, _Collected()
-    if progress_path.exists():
-        saved = read_json(progress_path, "exploration progress", error=ExploreError)
-        if saved.get("run") != to_json_safe(run_key):
-            raise ExploreError(
-                f"{work}: holds a different exploration run (other settings); "
-                "use another --out or delete it"
-            )
-        done = _Collected(int(saved["chunks"]), int(saved["collected"]),
-                          list(saved.get("history", [])))
-        state = load_train_state(work / _state_file(done.chunks), template)
+    progress_path = work / PROGRESS_FILE
+    if not progress_path.exists():
+        return template, _Collected()
+    saved = read_json(progress_path, "exploration progress", error=ExploreError)
+    if saved.get("run") != to_json_safe(run_key):
+        raise ExploreError(
+            f"{work}: holds a different exploration run (other settings); "
+            "use another --out or delete it"
+        )
+    done = _Collected(int(saved["chunks"]), int(saved["collected"]),
+                      list(saved.get("history", [])))
+    return load_train_state(work / _state_file(done.chunks), template), done
+
+
+def _train_in_chunks(state: Any, done: _Collected, work: Path, run_key: dict[str, Any],
+                     transitions: int, train_cfg: TrainConfig, progress: bool) -> Any:
+    """Train and collect, checkpoint_every episodes per chunk, until `transitions` are
+    collected; each chunk's transitions, the state after it and the progress record are
+    saved (in that order), so an interrupted run resumes from its last finished chunk.
+    Updates `done`; returns the final state."""
+    from mixreplay.study.resumable_chunks import check_finite_losses, run_chunks
+    from mixreplay.study.training_loop import (
+        collect_episodes,
+        flatten_collected,
+        save_train_state,
+    )
+
+    progress_path = work / PROGRESS_FILE
 
     def write_chunk(state: Any, chunk: tuple[Any, Transition]) -> None:
         _save_chunk(_chunk_file(work, done.chunks), chunk[1])
@@ -222,39 +277,44 @@ def run_explore(
                     ),
                 )
 
-        state = run_chunks(state, finished=lambda _: done.collected >= transitions,
-                           run_chunk=run_chunk, write_chunk=write_chunk, commit=commit,
-                           progress=show)
+        return run_chunks(state, finished=lambda _: done.collected >= transitions,
+                          run_chunk=run_chunk, write_chunk=write_chunk, commit=commit,
+                          progress=show)
     finally:
         if bar is not None:
             bar.stop()
-    chunks, collected = done.chunks, done.collected
 
+
+def _collected_transitions(work: Path, chunks: int, transitions: int) -> Transition:
+    """The first `transitions` transitions of the saved chunks, in the order collected."""
     data = Transition.concatenate([_load_chunk(_chunk_file(work, i)) for i in range(chunks)])
-    data = data.take(np.arange(transitions))
+    return data.take(np.arange(transitions))
+
+
+def _evaluate_agent(state: Any, eval_layouts: int, env_params: EnvParams,
+                    learner_cfg: LearnerConfig) -> EvalMetrics:
+    """The trained agent's metrics on the fixed evaluation layouts (`study.metrics`)."""
+    from mixreplay.env.oracle import plan_seeds
+    from mixreplay.study.evaluate import eval_layout_seeds, evaluate
 
     seeds = eval_layout_seeds(eval_layouts)
     result = evaluate(state.learner.actor_params, seeds, env_params, learner_cfg)
     success = np.asarray(result.success, bool)
     plans = plan_seeds(seeds, env_params)
-    metrics = eval_metrics(success, np.asarray(result.steps),
-                           np.array([p.solvable for p in plans], bool),
-                           np.array([p.min_steps for p in plans]))
-    success_rate, mean_steps = metrics.success_rate, metrics.mean_steps
-    solvable_rate = metrics.success_rate_solvable
-    meta = {
-        "seed": seed,
-        "train_episodes": int(state.episode),
-        "train_updates": int(state.updates),
-        "transitions_collected": collected,
-        "train_config": train_cfg.to_dict(),
-        "learner_config": learner_cfg.to_dict(),
-        "eval_layouts": eval_layouts,
-        "eval_success_rate": success_rate,
-        "eval_mean_steps": mean_steps,
-        "eval_solvable_layouts": metrics.solvable_layouts,
-        "eval_success_rate_solvable": solvable_rate,
-    }
+    return eval_metrics(success, np.asarray(result.steps),
+                        np.array([p.solvable for p in plans], bool),
+                        np.array([p.min_steps for p in plans]))
+
+
+def _save_dataset_and_agent(work: Path, state: Any, data: Transition, meta: dict[str, Any],
+                            dataset_id: str, env_params: EnvParams,
+                            data_dir: str | os.PathLike | None, overwrite: bool
+                            ) -> tuple[Path, Path, str]:
+    """Save the agent's checkpoint in `work`, write the dataset (its metadata naming the
+    checkpoint and its hash) and copy the checkpoint beside it; returns (dataset folder,
+    checkpoint there, the agent's sha256)."""
+    from mixreplay.data.datasets import write_transitions
+
     work_ckpt = work / AGENT_FILE
     digest = save_checkpoint(work_ckpt, state.learner.actor_params, {**meta, "kind": "actor"})
     out_dir = write_transitions(
@@ -268,19 +328,7 @@ def run_explore(
     )
     checkpoint = Path(out_dir) / AGENT_FILE
     atomic_write_bytes(checkpoint, work_ckpt.read_bytes())
-    return ExploreResult(
-        dataset_dir=Path(out_dir),
-        checkpoint=checkpoint,
-        agent_sha256=digest,
-        episodes=int(state.episode),
-        updates=int(state.updates),
-        transitions_collected=collected,
-        success_rate=success_rate,
-        mean_steps=mean_steps,
-        eval_layouts=eval_layouts,
-        solvable_layouts=metrics.solvable_layouts,
-        success_rate_solvable=solvable_rate,
-    )
+    return Path(out_dir), checkpoint, digest
 
 
 def _progress(enabled: bool, total: int):
@@ -371,6 +419,12 @@ def run(args: argparse.Namespace) -> int:
     except (MixreplayError, ValueError, FileExistsError) as e:
         print(f"mixreplay explore: error: {e}", file=sys.stderr)
         return 2
+    _print_result(res)
+    return 0
+
+
+def _print_result(res: ExploreResult) -> None:
+    """Where the dataset and agent went, how long it trained, how well the agent does."""
     print(f"dataset: {res.dataset_dir}")
     print(f"agent checkpoint: {res.checkpoint} (sha256 {res.agent_sha256})")
     print(f"trained: {res.episodes} episodes, {res.updates} updates, "
@@ -382,4 +436,3 @@ def run(args: argparse.Namespace) -> int:
     if math.isfinite(res.success_rate_solvable):
         print(f"  on the {res.solvable_layouts} solvable ones (oracle): success "
               f"{res.success_rate_solvable:.1f}%")
-    return 0
