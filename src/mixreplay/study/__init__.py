@@ -1,0 +1,36 @@
+"""The demonstration-ratio study: every stage of a run, and the module that does it.
+
+`mixreplay study` (`cli`) runs the stages below in order, each reusing what the run
+folder already holds; `mixreplay explore` runs the self-exploration stage alone
+(`self_exploration`), `mixreplay report` the last one (`report`).
+
+1. Settings: `config` (`StudyConfig`, its presets and TOML files) and `variants`
+   (named variants of one study along an axis besides p).
+2. Checks before anything runs: `preflight` (inputs and output folder), `provenance`
+   (the code and machine that made a run folder, checked when it is reused).
+3. Set-up stages, `setup_stages`, recorded in the run folder's stages/:
+   - the self-exploration dataset (`stage_exploration`, which trains an agent online
+     through `self_exploration.run_explore`),
+   - the demonstrations (`stage_demos`: a given dataset, or a demonstrator's from
+     `mixreplay.demos`),
+   - the fixed evaluation layouts with the hard-disk oracle's and the physics
+     planner's answer for each (`stage_eval_layouts`),
+   - the mixed buffers, one per ratio p and data seed (`stage_mixing`, with
+     `mixreplay.data.mixing`).
+   `setup_process` runs the stages that do not need the self-exploration in a second
+   process while it trains.
+4. The sweep: `runner` (`run_study`) makes one `CellJob` per (p, seed) and hands them
+   to a backend, `backends` (`make_backend`: pinned local processes in
+   `backends.pinned_workers`, or Ray tasks in `backends.ray_cluster`).
+5. One cell, `cell.train_cell`: the learner trained on its mixed buffer by the one
+   training loop (`training_loop`), in chunks saved as it goes so an interrupted cell
+   resumes (`resumable_chunks`), evaluated every eval_every episodes on the fixed
+   layouts (`evaluate`, whose results `metrics` turns into success rates and steps);
+   `progress` shows the sweep.
+6. Where everything is written: `run_folder` (the layout of a run folder, its records,
+   reading the cells' results back).
+7. The report, `report`: the results collected (`report.loading`), summarised
+   (`report.statistics`), the paper's claims tested (`report.claims`, across variants
+   `report.variant_claims`), tables, figures and report.md written (`report.tables`,
+   `report.figures`, `report.writing`).
+"""
