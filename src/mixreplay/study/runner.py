@@ -7,10 +7,10 @@
   sweep alone, given the stages before it.
 
 Where the rest lives: the run folder's layout and records in `study.run_folder`, one
-cell's training in `study.cell`, the backends in `study.backends` (and
-`study.backends.ray_cluster`), the progress display in `study.progress`, the report in
-`study.report`. Imports point one way: cli -> runner -> backends / stages / report ->
-cell -> run_folder -> data, agent, env.
+cell's training in `study.cell`, the backends in `study.backends`, the progress display
+in `study.progress`, the report in `study.report` (the map of every stage: the
+`mixreplay.study` package docstring). Imports point one way: cli -> runner -> backends /
+setup_stages / setup_process / report -> cell -> run_folder -> data, agent, env.
 """
 
 from __future__ import annotations
