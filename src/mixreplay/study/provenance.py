@@ -1,5 +1,6 @@
-"""What made a run folder: the code (package version, a digest of every source file),
-the numeric libraries' versions and the machine.
+"""What made a run folder: the code (package version, a digest of every source file,
+the git commit where the package runs from a checkout), the numeric libraries' versions
+and the machine.
 
 `run_study` records `current()` in study.json. Run again on a folder made by other
 code or libraries, it names what changed (`changes`) and reuses the folder's results
@@ -12,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import os
 import platform
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +34,33 @@ def source_digest(files: dict[str, str]) -> str:
     """One sha256 over the per-file digests (path and digest, sorted by path)."""
     text = "".join(f"{path}:{digest}\n" for path, digest in sorted(files.items()))
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def git_commit() -> str | None:
+    """The git commit of the checkout the package runs from, with ' (modified)' when the
+    package's files differ from it; None where the package is not a tracked part of a git
+    checkout (an installed wheel, a copy) or git is not there."""
+    import mixreplay
+
+    root = Path(mixreplay.__file__).resolve().parent
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", "-C", str(root), *args], capture_output=True,
+                                  text=True, timeout=10, check=False)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    # A wheel installed into a venv inside some checkout is not that checkout's code:
+    # the package's own __init__.py must be a tracked file.
+    if git("ls-files", "--error-unmatch", "__init__.py") is None:
+        return None
+    commit = git("rev-parse", "HEAD")
+    if not commit:
+        return None
+    modified = git("status", "--porcelain", "--untracked-files=no", "--", ".")
+    return commit + (" (modified)" if modified else "")
 
 
 def cpu_model() -> str:
@@ -59,13 +88,14 @@ def versions() -> dict[str, str]:
 
 
 def current() -> dict[str, Any]:
-    """The provenance of this process: package version, source digest and files,
-    library versions, machine."""
+    """The provenance of this process: package version, git commit, source digest and
+    files, library versions, machine."""
     from mixreplay.study.run_folder import package_version
 
     files = source_files()
     return {
         "package_version": package_version(),
+        "commit": git_commit(),
         "source_digest": source_digest(files),
         "source_files": files,
         "versions": versions(),
@@ -76,7 +106,8 @@ def current() -> dict[str, Any]:
 
 def changes(old: dict[str, Any] | None, new: dict[str, Any]) -> list[str]:
     """What differs between two provenance records, in words (empty: nothing that can
-    change results; the core count and platform string are recorded, not compared)."""
+    change results; the commit, core count and platform string are recorded, not
+    compared: the source digest decides whether the code is the same)."""
     if not old:
         return ["the folder records no provenance (made by an older mixreplay)"]
     out = []
