@@ -15,7 +15,7 @@ def _error_classes() -> list[type[MixreplayError]]:
     """Every MixreplayError subclass of the package (the modules of every command loaded)."""
     for module in (*[m for m, _ in cli.COMMANDS.values()], "mixreplay.agent.checkpoint",
                    "mixreplay.fileio", "mixreplay.data.mixing", "mixreplay.data.datasets",
-                   "mixreplay.config", "mixreplay.study.run_folder"):
+                   "mixreplay.options", "mixreplay.study.run_folder"):
         importlib.import_module(module)
     seen, todo = [], [MixreplayError]
     while todo:

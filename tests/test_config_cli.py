@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from mixreplay.config import add_arguments, cli_overrides
+from mixreplay.options import add_arguments, cli_overrides
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mixreplay.config import ConfigError
 from mixreplay.data.alignment import (
     ALIGNMENTS,
     KEYBOARD_ACTIONS,
@@ -22,6 +21,7 @@ from mixreplay.data.alignment import (
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
 from mixreplay.env import core
 from mixreplay.env.core import EnvParams
+from mixreplay.options import ConfigError
 
 P = EnvParams()
 

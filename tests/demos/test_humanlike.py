@@ -8,13 +8,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mixreplay.config import ConfigError
 from mixreplay.data.datasets import EpisodeWriter, dataset_metadata, load_transitions
 from mixreplay.demos import calibrate, cli_demos
 from mixreplay.demos import demonstrators as D
 from mixreplay.demos.humanlike import HumanLikeSettings, RandomKeySettings, keys_index
 from mixreplay.demos.scripted import DemoSettings, quality
 from mixreplay.env.core import EnvParams
+from mixreplay.options import ConfigError
 
 P = EnvParams()
 N = 300  # layouts of every play here (one compilation per demonstrator)

@@ -10,12 +10,12 @@ import sys
 import numpy as np
 import pytest
 
-from mixreplay.config import ConfigError
 from mixreplay.data.datasets import dataset_path, load_transitions
 from mixreplay.demos import cli_demos
 from mixreplay.demos.common import layout_seeds
 from mixreplay.demos.scripted import DemoSettings, play_layouts, quality
 from mixreplay.env.core import EnvParams
+from mixreplay.options import ConfigError
 
 P = EnvParams()
 BATCH = 500  # one compilation shared by every test here

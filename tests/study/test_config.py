@@ -4,7 +4,7 @@ import argparse
 
 import pytest
 
-from mixreplay.config import ConfigError
+from mixreplay.options import ConfigError
 from mixreplay.study import study_cli
 from mixreplay.study.config import PRESETS, StudyConfig, load_study_config
 

@@ -5,7 +5,7 @@ import argparse
 
 import pytest
 
-from mixreplay.config import ConfigError
+from mixreplay.options import ConfigError
 from mixreplay.study import study_cli
 from mixreplay.study.config import AXIS_DEFAULTS, StudyConfig, load_study_config
 from mixreplay.study.variants import AXES, build_variants, load_study, variant_fields

@@ -24,9 +24,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mixreplay.config import ConfigError
 from mixreplay.data.transition import SOURCE_SELF, Transition
 from mixreplay.demos.common import keys_to_action
+from mixreplay.options import ConfigError
 
 KEYBOARD_ACTIONS = np.stack(
     [keys_to_action(ax, ay) for ax in (-1, 0, 1) for ay in (-1, 0, 1)]

@@ -16,8 +16,6 @@ import sys
 import time
 from typing import Any
 
-from mixreplay.config import ConfigError, cli_overrides
-from mixreplay.config import add_arguments as add_config_arguments
 from mixreplay.data.datasets import (
     DatasetError,
     EpisodeWriter,
@@ -30,6 +28,8 @@ from mixreplay.demos.humanlike import HumanLikeSettings, RandomKeySettings
 from mixreplay.demos.scripted import DemoSettings
 from mixreplay.env.core import EnvParams
 from mixreplay.fileio import os_error_line
+from mixreplay.options import ConfigError, cli_overrides
+from mixreplay.options import add_arguments as add_config_arguments
 
 PREFIX = {"human-like": "human_", "random-keys": "random_"}
 """Option prefix of each demonstrator's own settings (--human-delay-min, ...)."""

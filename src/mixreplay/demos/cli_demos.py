@@ -22,8 +22,6 @@ import os
 import shutil
 import sys
 
-from mixreplay.config import ConfigError, cli_overrides
-from mixreplay.config import add_arguments as add_config_arguments
 from mixreplay.data.datasets import (
     DatasetError,
     EpisodeWriter,
@@ -36,6 +34,8 @@ from mixreplay.demos.scripted import DemoSettings, generate, settings_dict
 from mixreplay.env.core import EnvParams
 from mixreplay.env.planner import PlannerSettings
 from mixreplay.fileio import check_dir_writable, disk_problem, memory_problem, os_error_line
+from mixreplay.options import ConfigError, cli_overrides
+from mixreplay.options import add_arguments as add_config_arguments
 
 DEFAULT_DATASET = "mixreplay/scripted-v0"
 DEFAULT_DATASETS = {"path": DEFAULT_DATASET, "expert": "mixreplay/expert-v0"}

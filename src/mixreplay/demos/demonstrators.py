@@ -19,11 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from mixreplay.config import ConfigError, from_mapping
 from mixreplay.demos import humanlike, scripted
 from mixreplay.demos.humanlike import HumanLikeSettings, RandomKeySettings
 from mixreplay.demos.scripted import DemoSettings
 from mixreplay.env.core import EnvParams
+from mixreplay.options import ConfigError, from_mapping
 
 NOISY_SLIP = 0.3
 """Slip probability of the `noisy` path follower (the default follower slips 0.01)."""

@@ -45,9 +45,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mixreplay.config import ConfigError
 from mixreplay.env import core
 from mixreplay.env.core import EnvParams
+from mixreplay.options import ConfigError
 
 MAX_DELAY = 8
 """Largest reaction delay in steps (the length of the view history)."""

@@ -23,10 +23,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mixreplay.config import ConfigError
 from mixreplay.demos.common import layout_seeds_at
 from mixreplay.env import core, oracle
 from mixreplay.env.core import EnvParams
+from mixreplay.options import ConfigError
 
 MAX_WAYPOINTS = 64
 """Waypoints per layout after padding (longer paths are resampled, keeping both ends)."""

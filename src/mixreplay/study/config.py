@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from mixreplay.agent.ddpg import LearnerConfig
-from mixreplay.config import ConfigError, from_mapping
+from mixreplay.options import ConfigError, from_mapping
 
 PRESETS: dict[str, dict[str, Any]] = {
     # Klein & Cosgun (2021) on openai/maddpg's protocol: one update per 100 env steps,

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from mixreplay import config as cfgmod
+from mixreplay import options as cfgmod
 from mixreplay.agent.checkpoint import save_checkpoint
 from mixreplay.agent.ddpg import LearnerConfig
 from mixreplay.data.transition import FIELD_DTYPES, Transition

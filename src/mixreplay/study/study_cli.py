@@ -19,9 +19,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from mixreplay.config import ConfigError, cli_overrides
-from mixreplay.config import add_arguments as add_config_arguments
 from mixreplay.errors import MixreplayError
+from mixreplay.options import ConfigError, cli_overrides
+from mixreplay.options import add_arguments as add_config_arguments
 from mixreplay.study.config import PRESETS, StudyConfig
 
 

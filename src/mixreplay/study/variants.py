@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from mixreplay.config import ConfigError
+from mixreplay.options import ConfigError
 from mixreplay.study.config import (
     EXECUTION_FIELDS,
     SWEEP_FIELDS,

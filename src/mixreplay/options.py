@@ -1,4 +1,4 @@
-"""Frozen-dataclass configs whose per-field docstrings are the CLI help.
+"""Frozen-dataclass configs as argparse options and TOML tables, documented by their fields.
 
 `field_docs` reads the attribute docstrings from the class source; `add_arguments`
 turns a config class into argparse options; `from_mapping` builds a config from a
