@@ -88,15 +88,15 @@ def bench_gym(seconds: float) -> float:
 
 def bench_oracle(seconds: float) -> float:
     """Layouts per second of the exact path oracle (one core, NumPy + scipy)."""
-    from mixreplay.env import oracle
+    from mixreplay.env import hard_disk_oracle
 
     params = core.EnvParams()
-    starts, goals, obstacles = oracle.layout_arrays_batch(np.arange(2000), params)
+    starts, goals, obstacles = hard_disk_oracle.layout_arrays_batch(np.arange(2000), params)
     done = 0
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         i = done % len(starts)
-        oracle.plan(starts[i], goals[i], obstacles[i], params)
+        hard_disk_oracle.plan(starts[i], goals[i], obstacles[i], params)
         done += 1
     return done / (time.perf_counter() - t0)
 

@@ -34,28 +34,28 @@ import numpy as np
 import mixreplay  # noqa: F401  (registers the environment)
 from mixreplay.demos.common import layout_seeds
 from mixreplay.demos.scripted import DemoSettings, play_layout_seeds
-from mixreplay.env import oracle, planner
+from mixreplay.env import hard_disk_oracle, physics_planner
 from mixreplay.env.core import EnvParams
 from mixreplay.study.evaluate import eval_layout_seeds
 
 
 def evaluate_set(name: str, seeds: np.ndarray, params: EnvParams,
-                 settings: planner.PlannerSettings) -> dict:
+                 settings: physics_planner.PlannerSettings) -> dict:
     n = len(seeds)
-    planner.plan_physics(seeds, params, settings)  # warm-up: same shapes, compiled
+    physics_planner.plan_physics(seeds, params, settings)  # warm-up: same shapes, compiled
     c0, t0 = time.process_time(), time.perf_counter()
-    plan = planner.plan_physics(seeds, params, settings)
+    plan = physics_planner.plan_physics(seeds, params, settings)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    states = planner.layout_states(seeds, params)
-    ok, replay_steps = planner.replay(states, plan.actions, params)
+    states = physics_planner.layout_states(seeds, params)
+    ok, replay_steps = physics_planner.replay(states, plan.actions, params)
     certified = bool(np.all(ok[plan.solved]) and np.all(replay_steps[plan.solved]
                                                           == plan.steps[plan.solved]))
-    hard = oracle.plan_seeds(seeds, params)
+    hard = hard_disk_oracle.plan_seeds(seeds, params)
     hard_path = np.array([p.solvable for p in hard])
     hard_fits = np.array([p.solvable and 1 <= p.min_steps <= params.max_steps for p in hard])
 
     competitors = {}
-    push_ok, push_steps = planner.straight_push(states, params)
+    push_ok, push_steps = physics_planner.straight_push(states, params)
     competitors["straight_push"] = (push_ok, push_steps)
     for label, demo in (("scripted_default", DemoSettings()),
                         ("path_follower_clean", DemoSettings(reaction_delay=0, slip=0.0))):
@@ -144,13 +144,13 @@ def bench_demos(kind: str, count: int, root: str) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=2000)
-    parser.add_argument("--beam", type=int, default=planner.PlannerSettings().beam)
+    parser.add_argument("--beam", type=int, default=physics_planner.PlannerSettings().beam)
     parser.add_argument("--detour-weight", type=float,
-                        default=planner.PlannerSettings().detour_weight)
+                        default=physics_planner.PlannerSettings().detour_weight)
     parser.add_argument("--demos", type=int, default=100_000)
     args = parser.parse_args()
     params = EnvParams()
-    settings = planner.PlannerSettings(beam=args.beam, detour_weight=args.detour_weight)
+    settings = physics_planner.PlannerSettings(beam=args.beam, detour_weight=args.detour_weight)
     out: dict = {"cpus": os.cpu_count(), "load_avg_1m": round(os.getloadavg()[0], 2),
                  "beam": settings.beam, "detour_weight": settings.detour_weight}
     eval_seeds = eval_layout_seeds(100)

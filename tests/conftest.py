@@ -48,7 +48,7 @@ SLOWEST_FIRST = (  # each unit's seconds in a CI rehearsal (2 workers, loaded ma
     "study/test_explore_cli.py",
     "demos/web/test_web_serve.py",
     "agent/test_ddpg_update.py",
-    "env/test_planner.py",
+    "env/test_physics_planner.py",
     "demos/test_recorder_window.py",
     "demos/web/test_web_browser.py",
 )

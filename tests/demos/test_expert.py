@@ -11,7 +11,7 @@ from mixreplay.data.datasets import load_transitions
 from mixreplay.demos import cli_demos, expert
 from mixreplay.demos.common import layout_seeds
 from mixreplay.demos.scripted import DemoSettings
-from mixreplay.env import planner
+from mixreplay.env import physics_planner
 from mixreplay.env.core import EnvParams
 
 P = EnvParams()
@@ -29,12 +29,12 @@ def noisy():
 
 
 def test_without_imperfections_it_plays_the_plan_exactly(clean):
-    plan = planner.plan_physics(layout_seeds(0, 0, N), P)
+    plan = physics_planner.plan_physics(layout_seeds(0, 0, N), P)
     for e, s, st, a in zip(clean, plan.solved, plan.steps, plan.actions, strict=True):
         assert e.info["replans"] == 0 and e.info["physics_solved"] == s
         if s:
             assert e.info["success"] and e.info["steps"] == st
-            np.testing.assert_array_equal(e.actions, planner.action_vectors(a[:st]))
+            np.testing.assert_array_equal(e.actions, physics_planner.action_vectors(a[:st]))
     q = expert.quality(clean)
     assert q["success_rate"] == 1.0 and q["step_ratio"] == 1.0
 

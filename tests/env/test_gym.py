@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import mixreplay  # noqa: F401  (registers the environment)
-from mixreplay.env import core, gym_env, oracle, render
+from mixreplay.env import core, gym_env, hard_disk_oracle, render
 
 ENV_ID = "mixreplay/ObstacleNav-v0"
 P = core.EnvParams()
@@ -58,7 +58,7 @@ def test_layout_matches_the_core_and_the_oracle():
     obs, info = env.reset(options={"layout_seed": 777})
     _, state = core.reset_to_seed(777, P)
     np.testing.assert_allclose(obs, np.asarray(core.get_obs(state)), atol=1e-6)
-    plan = oracle.plan_seed(777, P)
+    plan = hard_disk_oracle.plan_seed(777, P)
     u = env.unwrapped
     assert u.plan is plan  # the shell shares the oracle's per-seed cache
     assert u.layout_seed == 777 == info["layout_seed"]
@@ -188,7 +188,7 @@ def test_rgb_render_draws_the_scene():
 
 def test_draw_scene_accepts_jax_states_and_paths():
     _, state = core.reset_to_seed(21, P)
-    plan = oracle.plan_state(state, P)
+    plan = hard_disk_oracle.plan_state(state, P)
     img = render.render_rgb(state, P, size_px=120, path=plan if plan.solvable else None)
     assert img.shape == (120, 120, 3)
     np.testing.assert_allclose(render.world_to_screen([-1.2, 1.2], 120), [0, 0])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mixreplay.cli import main
-from mixreplay.env import core, oracle, rollout
+from mixreplay.env import core, hard_disk_oracle, rollout
 
 
 def test_rollout_writes_summary_and_png_and_resumes(tmp_path, monkeypatch, capsys):
@@ -22,7 +22,7 @@ def test_rollout_writes_summary_and_png_and_resumes(tmp_path, monkeypatch, capsy
 
     seeds = rollout.layout_seeds_for(1, 6)
     assert len(set(seeds.tolist())) == 6
-    plans = [oracle.plan_seed(int(s), core.EnvParams()) for s in seeds]
+    plans = [hard_disk_oracle.plan_seed(int(s), core.EnvParams()) for s in seeds]
     solvable = [p for p in plans if p.solvable]
     assert summary["solvable_fraction"] == pytest.approx(len(solvable) / 6)
     if solvable:
@@ -44,7 +44,7 @@ def test_rollout_writes_summary_and_png_and_resumes(tmp_path, monkeypatch, capsy
     png = out / "layout.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     if summary["plotted_layout_seed"] is not None:
-        assert oracle.plan_seed(summary["plotted_layout_seed"], core.EnvParams()).solvable
+        assert hard_disk_oracle.plan_seed(summary["plotted_layout_seed"], core.EnvParams()).solvable
 
     # Run again: the finished chunk is reused, not recomputed; same summary.
     def no_recompute(*args, **kwargs):

@@ -339,7 +339,7 @@ def test_evaluation_layouts_carry_the_physics_planners_certified_verdicts(tiny):
     import numpy as np
 
     from mixreplay.env.core import EnvParams
-    from mixreplay.env.planner import layout_states, plan_physics, replay
+    from mixreplay.env.physics_planner import layout_states, plan_physics, replay
 
     run = tiny.run
     layouts = json.loads((run / "stages" / "eval_layouts.json").read_text())

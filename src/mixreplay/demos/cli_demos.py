@@ -32,7 +32,7 @@ from mixreplay.data.datasets import (
 from mixreplay.demos import cli_demonstrators, expert
 from mixreplay.demos.scripted import DemoSettings, generate, settings_dict
 from mixreplay.env.core import EnvParams
-from mixreplay.env.planner import PlannerSettings
+from mixreplay.env.physics_planner import PlannerSettings
 from mixreplay.fileio import check_dir_writable, disk_problem, memory_problem, os_error_line
 from mixreplay.options import ConfigError, cli_overrides
 from mixreplay.options import add_arguments as add_config_arguments

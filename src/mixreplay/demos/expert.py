@@ -1,6 +1,6 @@
 """The expert demonstrator: plays the physics planner's key sequences with binary keys.
 
-Each layout is planned from its start with `env.planner` (beam search on the real
+Each layout is planned from its start with `env.physics_planner` (beam search on the real
 soft-contact physics), then the plan's keys are pressed one per step, with the same
 human-like imperfections as the path follower (`scripted.DemoSettings`, each off at 0):
 
@@ -35,7 +35,7 @@ import numpy as np
 
 from mixreplay.demos.common import layout_seeds_at
 from mixreplay.demos.scripted import DemoSettings, Episode, save_until
-from mixreplay.env import core, planner
+from mixreplay.env import core, physics_planner
 from mixreplay.env.core import EnvParams
 
 MAX_ROUNDS = 64
@@ -53,7 +53,7 @@ def _segment(key, state, plan_ids, keys, held, settings: DemoSettings, params: E
     Returns per-step outputs (max_steps long, `mask` marks played steps), the last state,
     the held keys and their age, and whether the layout needs a new plan.
     """
-    presses = jnp.asarray(planner.KEY_PRESSES)
+    presses = jnp.asarray(physics_planner.KEY_PRESSES)
     t_len = params.max_steps
     carry0 = (state, jnp.int32(0), keys, held, jnp.int32(-1), jnp.bool_(False),
               jnp.bool_(False))
@@ -104,10 +104,10 @@ def play_planned(
     indices: np.ndarray,
     seeds: np.ndarray,
     states: core.EnvState,
-    plan: planner.PhysicsPlan,
+    plan: physics_planner.PhysicsPlan,
     settings: DemoSettings,
     params: EnvParams,
-    planner_settings: planner.PlannerSettings,
+    planner_settings: physics_planner.PlannerSettings,
 ) -> list[Episode]:
     """Play layouts from their start states given their initial plans (host arrays).
 
@@ -125,7 +125,7 @@ def play_planned(
     pieces: list[list[tuple]] = [[] for _ in range(n)]
     live = np.arange(n)
     while len(live):
-        size = planner._bucket(len(live))
+        size = physics_planner._bucket(len(live))
         lane = np.concatenate([live, np.full(size - len(live), live[-1])])
         sub = _take(cur, lane)
         out, st, k2, h2, replan = jax.device_get(_segments(
@@ -141,7 +141,7 @@ def play_planned(
         live = live[replan]
         rounds[live] += 1
         if len(live):
-            again = planner.plan_physics(_take(cur, live), params, planner_settings)
+            again = physics_planner.plan_physics(_take(cur, live), params, planner_settings)
             plan_ids[live] = again.actions
     episodes = []
     for j in range(n):
@@ -183,10 +183,10 @@ def plan_layouts(seed: int, indices: np.ndarray, params_dict: dict[str, Any],
     A plain function of plain arguments, so it also runs in worker processes.
     """
     params = EnvParams.from_dict(params_dict)
-    psettings = planner.PlannerSettings(**planner_dict)
+    psettings = physics_planner.PlannerSettings(**planner_dict)
     seeds = layout_seeds_at(seed, indices)
     states = jax.device_get(_layouts(jnp.asarray(seeds), params))
-    plan = planner.plan_physics(states, params, psettings)
+    plan = physics_planner.plan_physics(states, params, psettings)
     return seeds, states, plan
 
 
@@ -195,18 +195,18 @@ def play_layouts(
     layout_indices: np.ndarray,
     settings: DemoSettings,
     params: EnvParams,
-    planner_settings: planner.PlannerSettings | None = None,
+    planner_settings: physics_planner.PlannerSettings | None = None,
 ) -> list[Episode]:
     """Demonstrate layouts `layout_indices` of the sequence named by `seed`."""
     settings.validate()
     params = EnvParams.from_dict(params.to_dict())
-    psettings = planner_settings or planner.PlannerSettings()
+    psettings = planner_settings or physics_planner.PlannerSettings()
     indices = np.asarray(layout_indices, np.int64).reshape(-1)
     seeds, states, plan = plan_layouts(seed, indices, params.to_dict(), _pdict(psettings))
     return play_planned(seed, indices, seeds, states, plan, settings, params, psettings)
 
 
-def _pdict(psettings: planner.PlannerSettings) -> dict[str, Any]:
+def _pdict(psettings: physics_planner.PlannerSettings) -> dict[str, Any]:
     import dataclasses
 
     return dataclasses.asdict(psettings)
@@ -238,7 +238,7 @@ def generate(
     *,
     batch: int = 256,
     workers: int = 0,
-    planner_settings: planner.PlannerSettings | None = None,
+    planner_settings: physics_planner.PlannerSettings | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> int:
     """Append expert episodes to `writer` until it holds at least `count` transitions.
@@ -249,7 +249,7 @@ def generate(
     """
     settings.validate()
     params = EnvParams.from_dict(params.to_dict())
-    psettings = planner_settings or planner.PlannerSettings()
+    psettings = planner_settings or physics_planner.PlannerSettings()
     psettings.validate()
     pool = None
     if workers > 0:

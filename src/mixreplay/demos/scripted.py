@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mixreplay.demos.common import layout_seeds_at
-from mixreplay.env import core, oracle
+from mixreplay.env import core, hard_disk_oracle
 from mixreplay.env.core import EnvParams
 from mixreplay.options import ConfigError
 
@@ -68,7 +68,9 @@ class DemoSettings:
 # ----------------------------------------------------------------------------- planning
 
 
-def padded_waypoints(plan: oracle.Plan, goal: np.ndarray, k: int = MAX_WAYPOINTS) -> np.ndarray:
+def padded_waypoints(
+    plan: hard_disk_oracle.Plan, goal: np.ndarray, k: int = MAX_WAYPOINTS
+) -> np.ndarray:
     """(k, 2) targets: the plan's waypoints after the start, then the goal centre, padded.
 
     An unsolvable layout gets the goal centre alone (a person would still head for it).
@@ -205,7 +207,7 @@ def plan_batch(
     min_steps = np.full(n, -1, np.int64)
     wps = np.zeros((n, MAX_WAYPOINTS, 2))
     for j in range(n):
-        pl = oracle.plan(starts[j], goals[j], obstacles[j], params)
+        pl = hard_disk_oracle.plan(starts[j], goals[j], obstacles[j], params)
         solvable[j], length[j], min_steps[j] = pl.solvable, pl.length, pl.min_steps
         wps[j] = padded_waypoints(pl, goals[j])
     return solvable, length, min_steps, wps

@@ -21,7 +21,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from mixreplay.env import core, oracle, render
+from mixreplay.env import core, hard_disk_oracle, render
 
 _POSITIVE = ("agent_radius", "goal_radius", "obstacle_radius", "agent_mass", "dt",
              "contact_margin")
@@ -195,7 +195,7 @@ class ObstacleNavEnv(gym.Env):
         self._obstacle_list: list[tuple[float, float]] = []
         self._time = 0
         self.layout_seed: int = -1
-        self.plan: oracle.Plan | None = None
+        self.plan: hard_disk_oracle.Plan | None = None
         self._window = None
         self._clock = None
         self._font = None
@@ -241,7 +241,7 @@ class ObstacleNavEnv(gym.Env):
         self._obstacle_list = [tuple(o) for o in self._obstacles.tolist()]
         self._time = 0
         self.layout_seed = int(layout_seed)
-        self.plan = oracle.plan_seed_layout(
+        self.plan = hard_disk_oracle.plan_seed_layout(
             self.layout_seed, self._pos, self._goal, self._obstacles, self.params
         )
 
@@ -343,7 +343,7 @@ class ObstacleNavVectorEnv(VectorEnv):
     `info["_final_obs"]`) holds the ended episode's last observation. `info` also has
     `success`, `layout_seed` (of the episode just stepped) and `steps`. Layout seeds
     are drawn from the JAX key seeded by `reset(seed=...)`; the oracle is not run
-    here (use `oracle.plan_seeds(info["layout_seed"], params)`).
+    here (use `hard_disk_oracle.plan_seeds(info["layout_seed"], params)`).
     """
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mixreplay.env import core, oracle
+from mixreplay.env import core, hard_disk_oracle
 from mixreplay.fileio import (
     atomic_target,
     atomic_write_bytes,
@@ -149,7 +149,7 @@ def _run_chunk(index: int, seeds: np.ndarray, key: jax.Array, params: core.EnvPa
     padded = np.zeros(size, np.int32)
     padded[: len(seeds)] = seeds
     success, steps = rollout_chunk(jax.random.fold_in(key, index), jnp.asarray(padded), params)
-    plans = oracle.plan_seeds(seeds, params)
+    plans = hard_disk_oracle.plan_seeds(seeds, params)
     return {
         "layout_seed": seeds.astype(np.int64),
         "success": np.asarray(success)[: len(seeds)],
@@ -198,8 +198,8 @@ def plot_layout(path: Path, layout_seed: int, params: core.EnvParams) -> None:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
 
-    start, goal, obstacles = oracle.layout_arrays(layout_seed, params)
-    plan = oracle.plan(start, goal, obstacles, params)
+    start, goal, obstacles = hard_disk_oracle.layout_arrays(layout_seed, params)
+    plan = hard_disk_oracle.plan(start, goal, obstacles, params)
     inflated = params.obstacle_radius + params.agent_radius
     fig, ax = plt.subplots(figsize=(6, 6), dpi=120)
     for centre in obstacles:
@@ -235,7 +235,7 @@ def _pick_layout(data: dict[str, np.ndarray], params: core.EnvParams) -> int | N
     if len(solvable) == 0:
         return None
     seeds = data["layout_seed"][solvable]
-    starts, goals, _ = oracle.layout_arrays_batch(seeds, params)
+    starts, goals, _ = hard_disk_oracle.layout_arrays_batch(seeds, params)
     direct = np.linalg.norm(goals - starts, axis=1) - params.success_radius
     detour = data["path_length"][solvable] - np.maximum(direct, 0.0)
     return int(seeds[int(np.argmax(detour))])

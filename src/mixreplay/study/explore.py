@@ -132,7 +132,7 @@ def run_explore(
     import jax
 
     from mixreplay.data.datasets import dataset_path, write_transitions
-    from mixreplay.env.oracle import plan_seeds
+    from mixreplay.env.hard_disk_oracle import plan_seeds
     from mixreplay.study.chunks import check_finite_losses, run_chunks
     from mixreplay.study.evaluate import eval_layout_seeds, evaluate
     from mixreplay.study.train import (

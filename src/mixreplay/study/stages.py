@@ -234,7 +234,7 @@ def _record_demos(name: str, dataset_id: str, data_dir: str, count: int, seed: i
     from mixreplay.data.datasets import EpisodeWriter
     from mixreplay.demos import demonstrators, expert, scripted
     from mixreplay.env.core import EnvParams
-    from mixreplay.env.planner import PlannerSettings
+    from mixreplay.env.physics_planner import PlannerSettings
 
     params = EnvParams()
     settings: Any
@@ -281,8 +281,8 @@ def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict
     import numpy as np
 
     from mixreplay.env.core import EnvParams
-    from mixreplay.env.oracle import plan_seeds
-    from mixreplay.env.planner import plan_physics
+    from mixreplay.env.hard_disk_oracle import plan_seeds
+    from mixreplay.env.physics_planner import plan_physics
     from mixreplay.study.evaluate import eval_layout_seeds
 
     seeds = [int(s) for s in eval_layout_seeds(cfg.eval_layouts)]
@@ -290,7 +290,7 @@ def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict
     if console is not None:
         console.print(f"[bold]evaluation layouts[/]: planning {len(seeds)} layouts on the "
                       "env's physics")
-    physics = plan_physics(np.asarray(seeds, np.int64), EnvParams())  # certificates: env.planner
+    physics = plan_physics(np.asarray(seeds, np.int64), EnvParams())  # certified: physics_planner
     write_json(stage_path(out, "eval_layouts"), {
         "seeds": seeds, "solvable": [bool(p.solvable) for p in plans],
         "length": [float(p.length) for p in plans],

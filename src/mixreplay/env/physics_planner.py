@@ -1,8 +1,8 @@
-"""Physics planner: key sequences that reach the goal under the env's real soft contact.
+"""Physics planner: key sequences that reach the goal under the real soft-contact physics.
 
-The hard-disk oracle (`oracle.py`) treats obstacles as rigid, but `core.step`'s contact is
-a stiff spring (stiffness 100, softplus margin 0.001): a pushing agent sinks into an
-obstacle and slides along it. This module searches the real dynamics instead.
+The hard-disk oracle (`hard_disk_oracle.py`) treats obstacles as rigid, but `core.step`'s
+contact is a stiff spring (stiffness 100, softplus margin 0.001): a pushing agent sinks
+into an obstacle and slides along it. This module searches the real dynamics instead.
 
 Method: beam search over the 9 keyboard force combinations (binary keys, as `demos/`
 presses them), one depth per env step, all candidates advanced with the real

@@ -9,7 +9,7 @@ import pytest
 
 from mixreplay.demos.common import layout_seeds
 from mixreplay.demos.scripted import DemoSettings, play_layout_seeds
-from mixreplay.env import core, oracle, planner
+from mixreplay.env import core, hard_disk_oracle, physics_planner
 from mixreplay.env.core import EnvParams
 
 P = EnvParams()
@@ -19,17 +19,17 @@ N = 200
 @pytest.fixture(scope="module")
 def layouts():
     seeds = layout_seeds(0, 0, N)
-    return seeds, planner.layout_states(seeds, P), planner.plan_physics(seeds, P)
+    return seeds, physics_planner.layout_states(seeds, P), physics_planner.plan_physics(seeds, P)
 
 
 def test_every_solution_is_a_certificate_core_step_replays(layouts):
     seeds, states, plan = layouts
     assert plan.solved.mean() > 0.95
-    ok, steps = planner.replay(states, plan.actions, P)
+    ok, steps = physics_planner.replay(states, plan.actions, P)
     np.testing.assert_array_equal(ok[plan.solved], True)
     np.testing.assert_array_equal(steps[plan.solved], plan.steps[plan.solved])
     assert np.all(plan.steps[~plan.solved] == -1)
-    a = planner.action_vectors(plan.actions)  # keyboard vectors, as demos/ presses them
+    a = physics_planner.action_vectors(plan.actions)  # keyboard vectors, as demos/ presses them
     assert set(np.unique(a)) <= {0.0, 1.0}
     assert not (a[..., 1] * a[..., 2]).any() and not (a[..., 3] * a[..., 4]).any()
     np.testing.assert_array_equal(a[..., 0], a[..., 1:].sum(-1) == 0)
@@ -47,8 +47,8 @@ def test_bounds_never_exceed_found_steps(layouts):
 @jax.jit
 def _push_into_nearest(states):
     """Press toward the nearest obstacle centre every step: the deepest contacts."""
-    dirs = jnp.asarray(planner.KEY_PRESSES[1:], jnp.float32)
-    acts = jnp.asarray(planner.ACTIONS[1:])
+    dirs = jnp.asarray(physics_planner.KEY_PRESSES[1:], jnp.float32)
+    acts = jnp.asarray(physics_planner.ACTIONS[1:])
     key = jax.random.PRNGKey(0)
 
     def one(s):
@@ -67,7 +67,7 @@ def _push_into_nearest(states):
 
 def test_reach_bound_holds_under_deep_contacts_and_random_keys(layouts):
     _, states, _ = layouts
-    reach = np.asarray(jax.vmap(lambda s: planner.reach_bound(s, P, P.max_steps))(states))
+    reach = np.asarray(jax.vmap(lambda s: physics_planner.reach_bound(s, P, P.max_steps))(states))
     start = np.asarray(states.agent_pos)[:, None]
     pos = np.asarray(_push_into_nearest(states))
     moved = np.linalg.norm(pos - start, axis=-1)
@@ -78,7 +78,7 @@ def test_reach_bound_holds_under_deep_contacts_and_random_keys(layouts):
     assert depth.max() > 0.05
     rng = np.random.default_rng(0)
     ids = rng.integers(0, 9, size=(N, P.max_steps))
-    acts = jnp.asarray(planner.ACTIONS)[ids]
+    acts = jnp.asarray(physics_planner.ACTIONS)[ids]
 
     def roll(s, a):
         def body(st, act):
@@ -92,7 +92,7 @@ def test_reach_bound_holds_under_deep_contacts_and_random_keys(layouts):
 
 def test_solves_every_layout_another_policy_solved(layouts):
     seeds, states, plan = layouts
-    push_ok, push_steps = planner.straight_push(states, P)
+    push_ok, push_steps = physics_planner.straight_push(states, P)
     assert push_ok.mean() > 0.8
     assert np.all(plan.solved[push_ok])
     assert np.all(plan.steps[push_ok] <= push_steps[push_ok])  # its lineage is kept
@@ -101,7 +101,7 @@ def test_solves_every_layout_another_policy_solved(layouts):
         ok = np.array([e.info["success"] for e in eps])
         assert ok.mean() > 0.8
         assert np.all(plan.solved[ok])
-    hard = np.array([p.solvable for p in oracle.plan_seeds(seeds, P)])
+    hard = np.array([p.solvable for p in hard_disk_oracle.plan_seeds(seeds, P)])
     assert np.all(plan.solved[hard])
     assert plan.solved.sum() > hard.sum()  # soft contact: more layouts solvable
 
@@ -109,26 +109,26 @@ def test_solves_every_layout_another_policy_solved(layouts):
 def test_plans_from_a_moving_state_mid_episode(layouts):
     seeds, states, plan = layouts
     sub = jax.tree.map(lambda x: x[:8], states)
-    a = jnp.asarray(planner.ACTIONS)[jnp.asarray(plan.actions[:8, :2])]
+    a = jnp.asarray(physics_planner.ACTIONS)[jnp.asarray(plan.actions[:8, :2])]
     key = jax.random.PRNGKey(0)
     for t in range(2):
         sub = jax.vmap(lambda s, act: core.step(key, s, act, P)[1])(sub, a[:, t])
     assert np.all(np.asarray(sub.time) == 2) and np.any(np.asarray(sub.agent_vel) != 0)
-    again = planner.plan_physics(sub, P)
+    again = physics_planner.plan_physics(sub, P)
     keep = plan.solved[:8] & (plan.steps[:8] > 2)
     assert np.all(again.solved[keep])
     assert np.all(again.steps[keep] <= P.max_steps - 2)
-    ok, steps = planner.replay(sub, again.actions, P)
+    ok, steps = physics_planner.replay(sub, again.actions, P)
     np.testing.assert_array_equal(ok[again.solved], True)
     np.testing.assert_array_equal(steps[again.solved], again.steps[again.solved])
 
 
 def test_bad_input_is_refused():
     with pytest.raises(ValueError, match="layouts"):
-        planner.plan_physics(np.array([[1, 2]]), P)
+        physics_planner.plan_physics(np.array([[1, 2]]), P)
     with pytest.raises(ValueError, match="layouts"):
-        planner.plan_physics(np.array([0.5]), P)
+        physics_planner.plan_physics(np.array([0.5]), P)
     with pytest.raises(ValueError, match="beam"):
-        planner.plan_physics(np.array([1]), P, planner.PlannerSettings(beam=0))
-    empty = planner.plan_physics(np.zeros(0, np.int32), P)
+        physics_planner.plan_physics(np.array([1]), P, physics_planner.PlannerSettings(beam=0))
+    empty = physics_planner.plan_physics(np.zeros(0, np.int32), P)
     assert empty.solved.shape == (0,) and empty.actions.shape == (0, P.max_steps)

@@ -1,4 +1,4 @@
-"""Layout oracle: is there a collision-free path to the goal, and how short is it?
+"""Hard-disk oracle: the exact shortest path to the goal when obstacles are hard disks.
 
 The agent is a disk of radius r_a among obstacle disks of radius r_o, so its centre
 moves among circles of radius R = r_o + r_a. The target is the whole success disk
