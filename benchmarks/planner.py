@@ -32,7 +32,7 @@ import time
 import numpy as np
 
 import mixreplay  # noqa: F401  (registers the environment)
-from mixreplay.demos.common import layout_seeds
+from mixreplay.demos.keyboard import layout_seeds
 from mixreplay.demos.scripted import DemoSettings, play_layout_seeds
 from mixreplay.env import hard_disk_oracle, physics_planner
 from mixreplay.env.core import EnvParams

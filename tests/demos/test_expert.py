@@ -9,7 +9,7 @@ import pytest
 
 from mixreplay.data.datasets import load_transitions
 from mixreplay.demos import cli_demos, expert
-from mixreplay.demos.common import layout_seeds
+from mixreplay.demos.keyboard import layout_seeds
 from mixreplay.demos.scripted import DemoSettings
 from mixreplay.env import physics_planner
 from mixreplay.env.core import EnvParams

@@ -8,7 +8,7 @@ import pytest
 
 from mixreplay.data.datasets import EpisodeWriter, load_transitions
 from mixreplay.demos import cli_record
-from mixreplay.demos.common import keys_to_action, layout_seeds
+from mixreplay.demos.keyboard import keys_to_action, layout_seeds
 from mixreplay.demos.recorder import Recorder, window_size
 from mixreplay.env.core import EnvParams
 

@@ -364,7 +364,7 @@ def test_demonstration_layouts_are_never_evaluation_layouts(tiny):
     import numpy as np
 
     from mixreplay.data.datasets import load_transitions
-    from mixreplay.demos.common import layout_seeds
+    from mixreplay.demos.keyboard import layout_seeds
     from mixreplay.env.core import MAX_LAYOUT_SEED
     from mixreplay.study.evaluate import eval_layout_seeds
 

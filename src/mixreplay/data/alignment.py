@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mixreplay.data.transition import SOURCE_SELF, Transition
-from mixreplay.demos.common import keys_to_action
+from mixreplay.demos.keyboard import keys_to_action
 from mixreplay.options import ConfigError
 
 KEYBOARD_ACTIONS = np.stack(

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mixreplay.demos.common import layout_seeds_at
+from mixreplay.demos.keyboard import layout_seeds_at
 from mixreplay.demos.scripted import DemoSettings, Episode, save_until
 from mixreplay.env import core, physics_planner
 from mixreplay.env.core import EnvParams

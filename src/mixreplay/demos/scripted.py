@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mixreplay.demos.common import layout_seeds_at
+from mixreplay.demos.keyboard import layout_seeds_at
 from mixreplay.env import core, hard_disk_oracle
 from mixreplay.env.core import EnvParams
 from mixreplay.options import ConfigError

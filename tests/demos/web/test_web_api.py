@@ -25,7 +25,7 @@ with warnings.catch_warnings():  # starlette prefers httpx2 now; httpx still wor
 from mixreplay.cli import main as cli_main  # noqa: E402
 from mixreplay.data.datasets import DatasetError, dataset_metadata, load_transitions  # noqa: E402
 from mixreplay.data.transition import SOURCE_DEMO  # noqa: E402
-from mixreplay.demos.common import layout_seeds  # noqa: E402
+from mixreplay.demos.keyboard import layout_seeds  # noqa: E402
 from mixreplay.demos.web import db  # noqa: E402
 from mixreplay.demos.web.app import Limits, create_app  # noqa: E402
 from mixreplay.demos.web.export import export_demos  # noqa: E402

@@ -28,7 +28,7 @@ import jax
 import numpy as np
 import sqlalchemy as sa
 
-from mixreplay.demos.common import keys_to_action, layout_seeds
+from mixreplay.demos.keyboard import keys_to_action, layout_seeds
 from mixreplay.demos.web import db
 from mixreplay.env import core
 from mixreplay.env.core import EnvParams
