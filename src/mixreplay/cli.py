@@ -14,7 +14,7 @@ from mixreplay.errors import MixreplayError
 COMMANDS: dict[str, tuple[str, str]] = {
     "rollout": ("mixreplay.env.rollout",
                 "Random-policy rollout over fixed layouts, with the oracle's bounds."),
-    "record": ("mixreplay.demos.cli_record", "Record keyboard demonstrations in a pygame window."),
+    "record": ("mixreplay.demos.record_cli", "Record keyboard demonstrations in a pygame window."),
     "serve": ("mixreplay.demos.web.cli_serve",
               "Collect demonstrations in the browser: a page many people play at once."),
     "export-demos": ("mixreplay.demos.web.cli_export",

@@ -15,7 +15,7 @@ import pygame
 import pytest
 
 from mixreplay.data.datasets import load_transitions
-from mixreplay.demos import cli_record
+from mixreplay.demos import record_cli
 from mixreplay.demos.recorder import HEADLESS_ENV, NoDisplayError, open_window
 
 
@@ -55,13 +55,13 @@ def test_headless_opt_in_for_tests_records_posted_keys(tmp_path, monkeypatch, ca
     """The explicit opt-in (tests only) lets `record` run in the dummy driver."""
     monkeypatch.setenv(HEADLESS_ENV, "1")
     parser = argparse.ArgumentParser()
-    cli_record.add_arguments(parser)
+    record_cli.add_arguments(parser)
     args = parser.parse_args(["--operator", "tess", "--target", "30", "--fps", "240",
                               "--data-dir", str(tmp_path)])
     pygame.display.init()
     pygame.event.clear()
     post(pygame.KEYDOWN, pygame.K_d)  # held right until the target
-    assert cli_record.run(args) == 0
+    assert record_cli.run(args) == 0
     assert "target reached" in capsys.readouterr().out
     tr, meta = load_transitions("mixreplay/human-tess-v0", data_dir=tmp_path)
     assert tr.size >= 30 and (tr.action[:, 2] == 1).all()
@@ -72,8 +72,8 @@ def test_record_data_dir_that_is_a_file_is_refused_first(tmp_path, capsys, monke
     blocker = tmp_path / "file"
     blocker.write_text("keep me")
     parser = argparse.ArgumentParser()
-    cli_record.add_arguments(parser)
-    assert cli_record.run(parser.parse_args(["--operator", "a", "--data-dir", str(blocker)])) == 2
+    record_cli.add_arguments(parser)
+    assert record_cli.run(parser.parse_args(["--operator", "a", "--data-dir", str(blocker)])) == 2
     err = capsys.readouterr().err.strip()
     assert err == f"error: --data-dir: {blocker}: exists and is not a directory"
     assert blocker.read_text() == "keep me"

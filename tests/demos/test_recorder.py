@@ -7,7 +7,7 @@ import pygame
 import pytest
 
 from mixreplay.data.datasets import EpisodeWriter, load_transitions
-from mixreplay.demos import cli_record
+from mixreplay.demos import record_cli
 from mixreplay.demos.keyboard import keys_to_action, layout_seeds
 from mixreplay.demos.recorder import Recorder, window_size
 from mixreplay.env.core import EnvParams
@@ -152,11 +152,11 @@ def test_cli_refuses_bad_options(tmp_path, capsys):
     import argparse
 
     parser = argparse.ArgumentParser()
-    cli_record.add_arguments(parser)
+    record_cli.add_arguments(parser)
     for argv, flag in ((["--operator", " "], "--operator"), (["--operator", "a", "--fps", "0"],
                        "--fps"), (["--operator", "a", "--dataset", "bad id"], "dataset id")):
         args = parser.parse_args([*argv, "--data-dir", str(tmp_path)])
-        assert cli_record.run(args) == 2
+        assert record_cli.run(args) == 2
         assert flag in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
 
