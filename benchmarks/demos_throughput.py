@@ -27,7 +27,7 @@ import numpy as np
 import mixreplay  # noqa: F401  (registers the environment)
 from mixreplay.data.datasets import EpisodeWriter, load_transitions, write_transitions
 from mixreplay.data.transition import Transition
-from mixreplay.demos.scripted import DemoSettings, generate
+from mixreplay.demos.demonstrators.path_follower import DemoSettings, generate
 from mixreplay.env.core import EnvParams
 
 

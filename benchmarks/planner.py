@@ -6,9 +6,10 @@ demonstrator's sequence (seed 0), side by side in one run (last line JSON):
 * planner speed: layouts/s after a warm-up call of the same shape (wall and CPU time);
 * misses: layouts where a competing policy reached the goal and the planner found
   nothing (goal 0), and where it needed fewer steps than the planner: the straight
-  full-force binary push toward the goal, the scripted path follower `demos/scripted.py`
-  with its default imperfections, and the same follower without them (reaction delay
-  0, slip 0) = the hard-disk oracle's path followed as well as binary keys can;
+  full-force binary push toward the goal, the scripted path follower
+  (`demos/demonstrators/path_follower.py`) with its default imperfections, and the same
+  follower without them (reaction delay 0, slip 0) = the hard-disk oracle's path
+  followed as well as binary keys can;
 * solvable fraction: planner-solved under the physics vs the hard-disk oracle
   (a collision-free path exists; and its step bound fits in max_steps);
 * bound gap: mean (found steps - lower bound) for the proven bound and for the
@@ -32,8 +33,8 @@ import time
 import numpy as np
 
 import mixreplay  # noqa: F401  (registers the environment)
+from mixreplay.demos.demonstrators.path_follower import DemoSettings, play_layout_seeds
 from mixreplay.demos.keyboard import layout_seeds
-from mixreplay.demos.scripted import DemoSettings, play_layout_seeds
 from mixreplay.env import hard_disk_oracle, physics_planner
 from mixreplay.env.core import EnvParams
 from mixreplay.study.evaluate import eval_layout_seeds
@@ -96,9 +97,9 @@ def evaluate_set(name: str, seeds: np.ndarray, params: EnvParams,
 
 def bench_demos(kind: str, count: int, root: str) -> dict:
     from mixreplay.data.datasets import EpisodeWriter, load_transitions
-    from mixreplay.demos import expert, scripted
+    from mixreplay.demos.demonstrators import expert, path_follower
 
-    play = expert.generate if kind == "expert" else scripted.generate
+    play = expert.generate if kind == "expert" else path_follower.generate
     params = EnvParams()
     with EpisodeWriter(f"bench/warm-{kind}-v0", source="scripted", data_dir=root,
                        durable=False) as w:

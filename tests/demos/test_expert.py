@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from mixreplay.data.datasets import load_transitions
-from mixreplay.demos import cli_demos, expert
+from mixreplay.demos import cli_demos
+from mixreplay.demos.demonstrators import expert
+from mixreplay.demos.demonstrators.path_follower import DemoSettings
 from mixreplay.demos.keyboard import layout_seeds
-from mixreplay.demos.scripted import DemoSettings
 from mixreplay.env import physics_planner
 from mixreplay.env.core import EnvParams
 

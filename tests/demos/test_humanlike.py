@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from mixreplay.data.datasets import EpisodeWriter, dataset_metadata, load_transitions
-from mixreplay.demos import calibrate, cli_demos
+from mixreplay.demos import cli_demos
 from mixreplay.demos import demonstrators as D
-from mixreplay.demos.humanlike import HumanLikeSettings, RandomKeySettings, keys_index
-from mixreplay.demos.scripted import DemoSettings, quality
+from mixreplay.demos.demonstrators import calibrate
+from mixreplay.demos.demonstrators.humanlike import HumanLikeSettings, RandomKeySettings, keys_index
+from mixreplay.demos.demonstrators.path_follower import DemoSettings, quality
 from mixreplay.env.core import EnvParams
 from mixreplay.options import ConfigError
 

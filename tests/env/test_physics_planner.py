@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mixreplay.demos.demonstrators.path_follower import DemoSettings, play_layout_seeds
 from mixreplay.demos.keyboard import layout_seeds
-from mixreplay.demos.scripted import DemoSettings, play_layout_seeds
 from mixreplay.env import core, hard_disk_oracle, physics_planner
 from mixreplay.env.core import EnvParams
 

@@ -24,8 +24,8 @@ from mixreplay.data.datasets import (
     default_data_dir,
 )
 from mixreplay.demos import demonstrators
-from mixreplay.demos.humanlike import HumanLikeSettings, RandomKeySettings
-from mixreplay.demos.scripted import DemoSettings
+from mixreplay.demos.demonstrators.humanlike import HumanLikeSettings, RandomKeySettings
+from mixreplay.demos.demonstrators.path_follower import DemoSettings
 from mixreplay.env.core import EnvParams
 from mixreplay.fileio import os_error_line
 from mixreplay.options import ConfigError, cli_overrides
@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                          prefix=PREFIX["human-like"])
     add_config_arguments(parser.add_argument_group("random-keys settings"), RandomKeySettings,
                          prefix=PREFIX["random-keys"])
-    from mixreplay.demos.calibrate import FitOptions
+    from mixreplay.demos.demonstrators.calibrate import FitOptions
 
     add_config_arguments(parser.add_argument_group("calibration (with --like)"), FitOptions,
                          prefix="fit_")
@@ -55,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def handles(args: argparse.Namespace) -> bool:
     """Whether this module runs the command (another demonstrator, --like, or any of its
     options given; with the path follower or the expert those are then refused by name)."""
-    from mixreplay.demos.calibrate import FitOptions
+    from mixreplay.demos.demonstrators.calibrate import FitOptions
 
     return bool(args.demonstrator not in (None, "path", "expert") or args.like
                 or cli_overrides(args, HumanLikeSettings, prefix=PREFIX["human-like"])
@@ -88,7 +88,7 @@ def _settings(args: argparse.Namespace, name: str) -> Any:
 def _calibrate(args, data_dir, path, params: EnvParams, base: HumanLikeSettings):
     """(settings, calibration dict): reused from the dataset when it was fitted to the
     same recording, else fitted now."""
-    from mixreplay.demos import calibrate
+    from mixreplay.demos.demonstrators import calibrate
 
     given = cli_overrides(args, HumanLikeSettings, prefix=PREFIX["human-like"])
     options = calibrate.FitOptions(**{"seed": args.seed,
@@ -120,7 +120,7 @@ def _calibrate(args, data_dir, path, params: EnvParams, base: HumanLikeSettings)
 def run(args: argparse.Namespace) -> int:
     """Generate (or resume) a dataset with a named demonstrator (optionally fitted)."""
     name = args.demonstrator or ("human-like" if args.like else "path")
-    from mixreplay.demos.calibrate import FitOptions
+    from mixreplay.demos.demonstrators.calibrate import FitOptions
 
     if cli_overrides(args, FitOptions, prefix="fit_") and not args.like:
         print("error: --fit-*: calibration options need --like", file=sys.stderr)

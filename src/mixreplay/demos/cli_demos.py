@@ -2,9 +2,9 @@
 demonstrators pressing the keyboard's binary keys with human-like imperfections
 (reaction delay, key-hold persistence, random slips):
 
-* `path` (default): follows the hard-disk oracle's shortest path (`demos/scripted.py`);
+* `path` (default): follows the hard-disk oracle's shortest path (`demonstrators/path_follower.py`);
 * `expert`: plays the physics planner's key sequences, re-planning after a deviation
-  (`demos/expert.py`).
+  (`demonstrators/expert.py`).
 
 The dataset's metadata records which (`demonstrator_kind`).
 
@@ -29,8 +29,9 @@ from mixreplay.data.datasets import (
     dataset_path,
     default_data_dir,
 )
-from mixreplay.demos import cli_demonstrators, expert
-from mixreplay.demos.scripted import DemoSettings, generate, settings_dict
+from mixreplay.demos import cli_demonstrators
+from mixreplay.demos.demonstrators import expert
+from mixreplay.demos.demonstrators.path_follower import DemoSettings, generate, settings_dict
 from mixreplay.env.core import EnvParams
 from mixreplay.env.physics_planner import PlannerSettings
 from mixreplay.fileio import check_dir_writable, disk_problem, memory_problem, os_error_line

@@ -232,7 +232,9 @@ def _record_demos(name: str, dataset_id: str, data_dir: str, count: int, seed: i
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     from mixreplay.data.datasets import EpisodeWriter
-    from mixreplay.demos import demonstrators, expert, scripted
+    from mixreplay.demos import demonstrators
+    from mixreplay.demos.demonstrators import expert
+    from mixreplay.demos.demonstrators import path_follower as scripted
     from mixreplay.env.core import EnvParams
     from mixreplay.env.physics_planner import PlannerSettings
 

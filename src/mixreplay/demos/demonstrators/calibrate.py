@@ -25,8 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from mixreplay.data.datasets import load_transitions
-from mixreplay.demos import humanlike, scripted
-from mixreplay.demos.humanlike import HumanLikeSettings, Traced
+from mixreplay.demos.demonstrators import humanlike, path_follower
+from mixreplay.demos.demonstrators.humanlike import HumanLikeSettings, Traced
 from mixreplay.env import core
 from mixreplay.env.core import EnvParams
 from mixreplay.options import ConfigError
@@ -220,11 +220,11 @@ def load_recording(dataset_id: str, data_dir: Any, params: EnvParams,
 
         parts = np.array_split(np.arange(e), workers)
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as ex:
-            futs = [ex.submit(scripted.plan_batch, starts[p], goals[p], obstacles[p],
+            futs = [ex.submit(path_follower.plan_batch, starts[p], goals[p], obstacles[p],
                               params.to_dict()) for p in parts]
             min_steps = np.concatenate([f.result()[2] for f in futs])
     else:
-        min_steps = scripted.plan_batch(starts, goals, obstacles, params.to_dict())[2]
+        min_steps = path_follower.plan_batch(starts, goals, obstacles, params.to_dict())[2]
     return Recording(keys, mask, success, min_steps, seeds, dataset_id)
 
 

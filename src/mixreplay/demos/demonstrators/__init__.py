@@ -1,10 +1,10 @@
 """The demonstrators by name: the levels of a study's demonstration-quality axis.
 
 Each entry names its settings class, its default settings and its rollout (the policy
-`scripted.generate` plays; None is the path follower's). All of them press the
+`path_follower.generate` plays; None is the path follower's). All of them press the
 keyboard's binary keys and write datasets labelled `scripted`.
 
-- `path`: the oracle-path follower of `scripted.py` at its defaults;
+- `path`: the oracle-path follower of `path_follower.py` at its defaults;
 - `noisy`: the same with a random key combination on `NOISY_SLIP` of the steps;
 - `human-like`: steers by sight with a reaction delay, holds, wrong turns (`humanlike.py`);
 - `random-keys`: uniformly random key combinations, held a geometric number of steps.
@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from mixreplay.demos import humanlike, scripted
-from mixreplay.demos.humanlike import HumanLikeSettings, RandomKeySettings
-from mixreplay.demos.scripted import DemoSettings
+from mixreplay.demos.demonstrators import humanlike, path_follower
+from mixreplay.demos.demonstrators.humanlike import HumanLikeSettings, RandomKeySettings
+from mixreplay.demos.demonstrators.path_follower import DemoSettings
 from mixreplay.env.core import EnvParams
 from mixreplay.options import ConfigError, from_mapping
 
@@ -69,16 +69,16 @@ def make_settings(name: str, overrides: dict[str, Any] | None = None) -> Any:
 
 
 def play_layouts(name: str, settings: Any, seed: int, layout_indices: np.ndarray,
-                 params: EnvParams, *, batch: int | None = None) -> list[scripted.Episode]:
-    """`scripted.play_layouts` with demonstrator `name` (settings of its class)."""
-    return scripted.play_layouts(seed, layout_indices, settings, params, batch=batch,
+                 params: EnvParams, *, batch: int | None = None) -> list[path_follower.Episode]:
+    """`path_follower.play_layouts` with demonstrator `name` (settings of its class)."""
+    return path_follower.play_layouts(seed, layout_indices, settings, params, batch=batch,
                                  rollout=get(name).rollout)
 
 
 def generate(name: str, writer: Any, count: int, seed: int, settings: Any,
              params: EnvParams, **kwargs: Any) -> int:
-    """`scripted.generate` with demonstrator `name` (settings of its class)."""
-    return scripted.generate(writer, count, seed, settings, params,
+    """`path_follower.generate` with demonstrator `name` (settings of its class)."""
+    return path_follower.generate(writer, count, seed, settings, params,
                              rollout=get(name).rollout, **kwargs)
 
 

@@ -1,4 +1,4 @@
-"""The scripted demonstrator: presses the keyboard's binary keys along the oracle's path.
+"""The path follower: presses the keyboard's binary keys along the hard-disk oracle's path.
 
 Each layout is planned on the host with the exact oracle; the waypoints (then the goal
 centre) are padded to a fixed count and a key-pressing policy drives many layouts at once

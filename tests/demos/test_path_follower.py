@@ -12,8 +12,8 @@ import pytest
 
 from mixreplay.data.datasets import dataset_path, load_transitions
 from mixreplay.demos import cli_demos
+from mixreplay.demos.demonstrators.path_follower import DemoSettings, play_layouts, quality
 from mixreplay.demos.keyboard import layout_seeds
-from mixreplay.demos.scripted import DemoSettings, play_layouts, quality
 from mixreplay.env.core import EnvParams
 from mixreplay.options import ConfigError
 

@@ -27,7 +27,7 @@ The model of one person at the keys, per 10 fps step (the recorder's rate):
   misread of the layout) before correcting, about one reaction time later.
 - **Keys.** Per axis, the key that closes the gap between the (perceived) velocity and
   the fastest velocity binary keys can hold towards the aim point, none inside
-  `deadband` (the same rule as the path follower of `scripted.py`).
+  `deadband` (the same rule as the path follower of `path_follower.py`).
 
 The numbers for delay and holds come from the literature cited in words above; wrong
 turns, stickiness and the deadband have no published value for this task and are
@@ -252,7 +252,7 @@ def rollout_traced(seed, layout_index, states, hp: Traced, params: EnvParams):
 
 def rollout(seed, layout_index, states, waypoints, settings: HumanLikeSettings,
             params: EnvParams):
-    """The `scripted.generate` rollout hook (the plan's waypoints are not looked at)."""
+    """The `path_follower.generate` rollout hook (the plan's waypoints are not looked at)."""
     del waypoints
     return rollout_traced(seed, layout_index, states, traced(settings), params)
 
@@ -299,7 +299,7 @@ def _random_rollout(seed, layout_index, states, mean_hold, params: EnvParams):
 
 def random_rollout(seed, layout_index, states, waypoints, settings: RandomKeySettings,
                    params: EnvParams):
-    """The `scripted.generate` rollout hook of the random-keys demonstrator."""
+    """The `path_follower.generate` rollout hook of the random-keys demonstrator."""
     del waypoints
     return _random_rollout(seed, layout_index, states, jnp.float32(settings.mean_hold), params)
 

@@ -2,7 +2,8 @@
 
 Each layout is planned from its start with `env.physics_planner` (beam search on the real
 soft-contact physics), then the plan's keys are pressed one per step, with the same
-human-like imperfections as the path follower (`scripted.DemoSettings`, each off at 0):
+human-like imperfections as the path follower (`path_follower.DemoSettings`, each off
+at 0):
 
 * slip: with probability `slip` per step a random key combination instead;
 * hold: a key combination stays pressed at least `hold` steps, so a plan that changes
@@ -33,8 +34,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mixreplay.demos.demonstrators.path_follower import DemoSettings, Episode, save_until
 from mixreplay.demos.keyboard import layout_seeds_at
-from mixreplay.demos.scripted import DemoSettings, Episode, save_until
 from mixreplay.env import core, physics_planner
 from mixreplay.env.core import EnvParams
 
