@@ -19,7 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
               "Collect demonstrations in the browser: a page many people play at once."),
     "export-demos": ("mixreplay.demos.web.cli_export",
                      "Export the browser demonstrations as a Minari dataset."),
-    "demos": ("mixreplay.demos.cli_demos", "Scripted demonstrations along the oracle's paths."),
+    "demos": ("mixreplay.demos.demos_cli", "Scripted demonstrations along the oracle's paths."),
     "explore": ("mixreplay.study.explore",
                 "Self-exploration: train online, save what it collected."),
     "study": ("mixreplay.study.study_cli", "The demonstration-ratio study, end to end."),

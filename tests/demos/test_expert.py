@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mixreplay.data.datasets import load_transitions
-from mixreplay.demos import cli_demos
+from mixreplay.demos import demos_cli
 from mixreplay.demos.demonstrators import expert
 from mixreplay.demos.demonstrators.path_follower import DemoSettings
 from mixreplay.demos.keyboard import layout_seeds
@@ -76,8 +76,8 @@ def test_hold_keeps_keys_pressed():
 
 def run_cli(*argv: str) -> int:
     parser = argparse.ArgumentParser()
-    cli_demos.add_arguments(parser)
-    return cli_demos.run(parser.parse_args(list(argv)))
+    demos_cli.add_arguments(parser)
+    return demos_cli.run(parser.parse_args(list(argv)))
 
 
 def test_cli_expert_dataset_records_its_demonstrator_and_resumes(tmp_path, capsys):

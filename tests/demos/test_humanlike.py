@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from mixreplay.data.datasets import EpisodeWriter, dataset_metadata, load_transitions
-from mixreplay.demos import cli_demos
 from mixreplay.demos import demonstrators as D
+from mixreplay.demos import demos_cli
 from mixreplay.demos.demonstrators import calibrate
 from mixreplay.demos.demonstrators.humanlike import HumanLikeSettings, RandomKeySettings, keys_index
 from mixreplay.demos.demonstrators.path_follower import DemoSettings, quality
@@ -119,8 +119,8 @@ def test_calibration_recovers_known_parameters(tmp_path):
 
 def run_cli(*argv: str) -> int:
     parser = argparse.ArgumentParser()
-    cli_demos.add_arguments(parser)
-    return cli_demos.run(parser.parse_args(list(argv)))
+    demos_cli.add_arguments(parser)
+    return demos_cli.run(parser.parse_args(list(argv)))
 
 
 def test_cli_demonstrators_and_like(tmp_path, human, capsys):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from mixreplay.data.datasets import dataset_path, load_transitions
-from mixreplay.demos import cli_demos
+from mixreplay.demos import demos_cli
 from mixreplay.demos.demonstrators.path_follower import DemoSettings, play_layouts, quality
 from mixreplay.demos.keyboard import layout_seeds
 from mixreplay.env.core import EnvParams
@@ -78,8 +78,8 @@ def test_imperfections_change_the_play(episodes):
 
 def run_cli(*argv: str) -> int:
     parser = argparse.ArgumentParser()
-    cli_demos.add_arguments(parser)
-    return cli_demos.run(parser.parse_args(list(argv)))
+    demos_cli.add_arguments(parser)
+    return demos_cli.run(parser.parse_args(list(argv)))
 
 
 def test_cli_writes_a_scripted_dataset_and_resumes(tmp_path, capsys):

@@ -1,16 +1,25 @@
-"""`mixreplay demos --demonstrator noisy|human-like|random-keys [--like ID]`.
+"""Scripted demonstrations, labelled `scripted` (never `human`), by one of two
+demonstrators pressing the keyboard's binary keys with human-like imperfections
+(reaction delay, key-hold persistence, random slips):
 
-The options and the run of the demonstrators other than the path follower (which
-`cli_demos` runs itself). `--like mixreplay/human-NAME-v0` fits the human-like
-demonstrator to that recording first (`calibrate.fit`) and stores the fit in the new
-dataset's metadata under `calibration`.
+* `path` (default): follows the hard-disk oracle's shortest path (`demonstrators/path_follower.py`);
+* `expert`: plays the physics planner's key sequences, re-planning after a deviation
+  (`demonstrators/expert.py`).
+
+The dataset's metadata records which (`demonstrator_kind`).
+
+Episodes are saved batch by batch: interrupt it and run the same command again to
+resume; a run with other settings on the same dataset is refused (use --dataset or
+--overwrite).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
+import os
 import shutil
 import sys
 import time
@@ -24,20 +33,124 @@ from mixreplay.data.datasets import (
     default_data_dir,
 )
 from mixreplay.demos import demonstrators
+from mixreplay.demos.demonstrators import expert
 from mixreplay.demos.demonstrators.humanlike import HumanLikeSettings, RandomKeySettings
-from mixreplay.demos.demonstrators.path_follower import DemoSettings
+from mixreplay.demos.demonstrators.path_follower import DemoSettings, generate, settings_dict
 from mixreplay.env.core import EnvParams
-from mixreplay.fileio import os_error_line
+from mixreplay.env.physics_planner import PlannerSettings
+from mixreplay.fileio import check_dir_writable, disk_problem, memory_problem, os_error_line
 from mixreplay.options import ConfigError, cli_overrides
 from mixreplay.options import add_arguments as add_config_arguments
 
+DEFAULT_DATASET = "mixreplay/scripted-v0"
+DEFAULT_DATASETS = {"path": DEFAULT_DATASET, "expert": "mixreplay/expert-v0"}
+BYTES_PER_BATCH_LAYOUT = 1024
+"""A low estimate of the memory each layout of a batch takes (4,096 layouts at once
+measured about 1 KB each), so only batches that surely cannot fit are refused."""
 PREFIX = {"human-like": "human_", "random-keys": "random_"}
 """Option prefix of each demonstrator's own settings (--human-delay-min, ...)."""
 OTHER_DEMONSTRATORS = tuple(n for n in demonstrators.DEMONSTRATORS if n != "path")
-"""The `--demonstrator` values this module runs."""
+"""The `--demonstrator` values `_run_named_demonstrator` runs."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of `mixreplay demos`."""
+    parser.add_argument("--count", type=int, default=100_000,
+                        help="transitions to reach; whole episodes are kept (default: 100000)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the layout sequence and of the slips (default: 0)")
+    parser.add_argument("--demonstrator", default=None,
+                        choices=("path", "expert", *OTHER_DEMONSTRATORS),
+                        help="who presses the keys: path follows the hard-disk oracle's path; "
+                        "expert plays the physics planner's keys; human-like, noisy, "
+                        "random-keys (default: path; human-like with --like)")
+    parser.add_argument("--dataset", default=None,
+                        help="dataset id, [namespace/]name-vN (default: "
+                        + ", ".join(f"{v} for {k}" for k, v in DEFAULT_DATASETS.items())
+                        + "; mixreplay/DEMONSTRATOR-v0 for the others)")
+    parser.add_argument("--data-dir", default=None,
+                        help="data directory (default: $MIXREPLAY_DATA_DIR or ./data)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="delete an existing dataset of that id first")
+    parser.add_argument("--batch", type=int, default=256,
+                        help="layouts played at once (default: 256)")
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                        help="processes planning the next layouts (oracle or planner) while this "
+                        "one plays and saves; 0 plans in this process (default: min(2, CPUs))")
+    add_config_arguments(parser.add_argument_group("demonstrator settings"), DemoSettings)
+    _add_named_demonstrator_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Generate (or resume) a scripted demonstration dataset."""
+    if _runs_named_demonstrator(args):
+        return _run_named_demonstrator(args)
+    try:
+        settings = DemoSettings(**cli_overrides(args, DemoSettings))
+        settings.validate()
+    except ConfigError as e:
+        print(f"error: --{str(e).split(':')[0].replace('_', '-')}: {e}", file=sys.stderr)
+        return 2
+    if args.count < 1:
+        print(f"error: --count: must be >= 1, got {args.count}", file=sys.stderr)
+        return 2
+    if args.workers < 0:
+        print(f"error: --workers: must be >= 0, got {args.workers}", file=sys.stderr)
+        return 2
+    if args.batch < 1:
+        print(f"error: --batch: must be >= 1, got {args.batch}", file=sys.stderr)
+        return 2
+    problem = memory_problem(args.batch * BYTES_PER_BATCH_LAYOUT)
+    if problem:
+        print(f"error: --batch {args.batch}: {problem}", file=sys.stderr)
+        return 2
+    params = EnvParams()
+    kind = args.demonstrator or "path"
+    if args.dataset is None:
+        args.dataset = DEFAULT_DATASETS[kind]
+    metadata = {"operator": "scripted" if kind == "path" else "expert",
+                "demonstrator": settings_dict(settings), "demonstrator_kind": kind,
+                "layout_sequence_seed": args.seed}
+    if kind == "expert":
+        metadata["planner"] = dataclasses.asdict(PlannerSettings())
+    data_dir = args.data_dir if args.data_dir is not None else default_data_dir()
+    try:
+        path = dataset_path(args.dataset, data_dir)
+        have = 0
+        if path.exists() and not args.overwrite:
+            with contextlib.suppress(DatasetError):
+                have = dataset_metadata(args.dataset, data_dir)["total_steps"]
+        problem = disk_problem(check_dir_writable(path), args.count - have)
+        if problem:
+            print(f"error: --count {args.count}: {problem}", file=sys.stderr)
+            return 2
+        if args.overwrite and path.exists():
+            shutil.rmtree(path)
+        writer = EpisodeWriter(
+            args.dataset, source="scripted", env_params=params, data_dir=data_dir, durable=False,
+            metadata=metadata,
+        )
+    except DatasetError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"error: --data-dir: {os_error_line(e)}", file=sys.stderr)
+        return 2
+
+    play = expert.generate if kind == "expert" else generate
+    return write_with_progress(
+        writer, args, path, kind,
+        lambda progress: play(writer, args.count, args.seed, settings, params, batch=args.batch,
+                              workers=args.workers, progress=progress))
+
+# ------------------------------------------------------------- the named demonstrators
+# `--demonstrator noisy|human-like|random-keys [--like ID]`: the demonstrators of the
+# `demonstrators` registry other than the path follower. `--like mixreplay/human-NAME-v0`
+# fits the human-like demonstrator to that recording first (`calibrate.fit`) and stores
+# the fit in the new dataset's metadata under `calibration`.
+
+
+def _add_named_demonstrator_arguments(parser: argparse.ArgumentParser) -> None:
     """`--like` and the option groups of the human-like and random-keys settings."""
     parser.add_argument("--like", default=None, metavar="ID",
                         help="fit the human-like demonstrator to this recording (a dataset "
@@ -52,9 +165,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                          prefix="fit_")
 
 
-def handles(args: argparse.Namespace) -> bool:
-    """Whether this module runs the command (another demonstrator, --like, or any of its
-    options given; with the path follower or the expert those are then refused by name)."""
+def _runs_named_demonstrator(args: argparse.Namespace) -> bool:
+    """Whether `_run_named_demonstrator` runs the command (another demonstrator, --like, or
+    any of its options given; with the path follower or the expert those are then refused
+    by name)."""
     from mixreplay.demos.demonstrators.calibrate import FitOptions
 
     return bool(args.demonstrator not in (None, "path", "expert") or args.like
@@ -117,7 +231,7 @@ def _calibrate(args, data_dir, path, params: EnvParams, base: HumanLikeSettings)
     return cal.settings, out
 
 
-def run(args: argparse.Namespace) -> int:
+def _run_named_demonstrator(args: argparse.Namespace) -> int:
     """Generate (or resume) a dataset with a named demonstrator (optionally fitted)."""
     name = args.demonstrator or ("human-like" if args.like else "path")
     from mixreplay.demos.demonstrators.calibrate import FitOptions
