@@ -76,66 +76,102 @@ def _error(e: WebError) -> JSONResponse:
 
 
 def create_app(game: Game, limits: Limits | None = None, clock=time.monotonic) -> Starlette:
-    """The ASGI app serving `game` (`clock` times the flood limits)."""
+    """The ASGI app serving `game` (`clock` times the flood limits): the page, the JSON
+    API behind the request limits, and the static files."""
     limits = limits or Limits()
-    by_token = Bucket(limits.token_rate, limits.token_burst, clock)
-    by_ip = Bucket(limits.ip_rate, limits.ip_burst, clock)
+    floods = _flood_buckets(limits, clock)
+    routes = [Route("/", _index), *_api_routes(game, limits, floods), _static_files()]
+    return Starlette(routes=routes)
 
-    async def read_json(request: Request) -> Any:
-        declared = request.headers.get("content-length")
-        if declared is not None and (not declared.isdigit() or int(declared) > limits.max_body):
-            raise WebError(413, "too_large", f"body: larger than {limits.max_body} bytes")
-        chunks, size = [], 0
-        async for chunk in request.stream():
-            size += len(chunk)
-            if size > limits.max_body:
-                raise WebError(413, "too_large", f"body: larger than {limits.max_body} bytes")
-            chunks.append(chunk)
-        raw = b"".join(chunks)
-        if not raw:
-            return {}
+
+@dataclass
+class _Floods:
+    """The token buckets of the flood limits: one per operator token, one per address."""
+
+    by_token: Bucket
+    by_ip: Bucket
+
+
+def _flood_buckets(limits: Limits, clock) -> _Floods:
+    return _Floods(by_token=Bucket(limits.token_rate, limits.token_burst, clock),
+                   by_ip=Bucket(limits.ip_rate, limits.ip_burst, clock))
+
+
+async def _read_json(request: Request, max_body: int) -> Any:
+    """The request's JSON body ({} when empty), refused past `max_body` bytes whether
+    declared or streamed."""
+    declared = request.headers.get("content-length")
+    if declared is not None and (not declared.isdigit() or int(declared) > max_body):
+        raise WebError(413, "too_large", f"body: larger than {max_body} bytes")
+    chunks, size = [], 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > max_body:
+            raise WebError(413, "too_large", f"body: larger than {max_body} bytes")
+        chunks.append(chunk)
+    raw = b"".join(chunks)
+    if not raw:
+        return {}
+    try:
+        return json.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        raise WebError(400, "bad_json", "body: not valid UTF-8 JSON") from None
+
+
+def _client_key(request: Request) -> str:
+    return request.client.host if request.client else "?"
+
+
+def _authenticate(request: Request, game: Game, floods: _Floods):
+    """The operator of the request's bearer token (None without one), after its flood
+    limit: per token, or per client address when there is no token."""
+    header = request.headers.get("authorization", "")
+    token = header[7:].strip() if header.lower().startswith("bearer ") else None
+    if not token:
+        if not floods.by_ip.allow(_client_key(request)):
+            raise WebError(429, "flood", "too many requests from this address; slow down")
+    elif not floods.by_token.allow(token[:64]):
+        raise WebError(429, "flood", "too many requests with this token; slow down")
+    return game.operator(token)
+
+
+def _episode_id(request: Request) -> int:
+    raw = request.path_params["episode"]
+    if not raw.isdigit() or len(raw) > 12:
+        raise WebError(404, "unknown_episode", f"episode {raw!r} does not exist")
+    return int(raw)
+
+
+def _endpoint(fn):
+    """An API handler as a route endpoint: its result as JSON, a WebError as its answer."""
+    async def wrapped(request: Request) -> Response:
         try:
-            return json.loads(raw.decode("utf-8"))
-        except (UnicodeDecodeError, ValueError):
-            raise WebError(400, "bad_json", "body: not valid UTF-8 JSON") from None
+            return JSONResponse(await fn(request))
+        except WebError as e:
+            return _error(e)
+    return wrapped
 
-    def client_key(request: Request) -> str:
-        return request.client.host if request.client else "?"
+
+async def _index(request: Request) -> Response:
+    return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+
+
+def _api_routes(game: Game, limits: Limits, floods: _Floods) -> list[Route]:
+    """The JSON API's routes (see the module docstring)."""
 
     def auth(request: Request):
-        header = request.headers.get("authorization", "")
-        token = header[7:].strip() if header.lower().startswith("bearer ") else None
-        if not token:
-            if not by_ip.allow(client_key(request)):
-                raise WebError(429, "flood", "too many requests from this address; slow down")
-        elif not by_token.allow(token[:64]):
-            raise WebError(429, "flood", "too many requests with this token; slow down")
-        return game.operator(token)
+        return _authenticate(request, game, floods)
 
-    def episode_id(request: Request) -> int:
-        raw = request.path_params["episode"]
-        if not raw.isdigit() or len(raw) > 12:
-            raise WebError(404, "unknown_episode", f"episode {raw!r} does not exist")
-        return int(raw)
+    async def read_json(request: Request) -> Any:
+        return await _read_json(request, limits.max_body)
 
-    def endpoint(fn):
-        async def wrapped(request: Request) -> Response:
-            try:
-                return JSONResponse(await fn(request))
-            except WebError as e:
-                return _error(e)
-        return wrapped
-
-    async def index(request: Request) -> Response:
-        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
-
-    @endpoint
+    @_endpoint
     async def config(request: Request):
         return game.config()
 
-    @endpoint
+    @_endpoint
     async def join(request: Request):
-        if not by_ip.allow(client_key(request)):
+        if not floods.by_ip.allow(_client_key(request)):
             raise WebError(429, "flood", "too many joins from this address; slow down")
         body = await read_json(request)
         if not isinstance(body, dict):
@@ -143,39 +179,38 @@ def create_app(game: Game, limits: Limits | None = None, clock=time.monotonic) -
         token, op = game.join(body.get("name"), body.get("consent"))
         return {"token": token, "operator": op.name, "progress": game.progress(op)}
 
-    @endpoint
+    @_endpoint
     async def me(request: Request):
         return {"progress": game.progress(auth(request))}
 
-    @endpoint
+    @_endpoint
     async def new_episode(request: Request):
         op = auth(request)
         await read_json(request)
         return game.episode_json(game.new_episode(op))
 
-    @endpoint
+    @_endpoint
     async def keys(request: Request):
         op = auth(request)
-        ep = episode_id(request)
+        ep = _episode_id(request)
         body = await read_json(request)
         return game.submit_keys(op, ep, body)
 
-    @endpoint
+    @_endpoint
     async def restart(request: Request):
         op = auth(request)
-        ep = episode_id(request)
+        ep = _episode_id(request)
         await read_json(request)
         return game.episode_json(game.restart(op, ep))
 
-    @endpoint
+    @_endpoint
     async def discard(request: Request):
         op = auth(request)
-        ep = episode_id(request)
+        ep = _episode_id(request)
         await read_json(request)
         return game.discard(op, ep)
 
-    routes = [
-        Route("/", index),
+    return [
         Route("/api/config", config),
         Route("/api/join", join, methods=["POST"]),
         Route("/api/me", me),
@@ -183,6 +218,8 @@ def create_app(game: Game, limits: Limits | None = None, clock=time.monotonic) -
         Route("/api/episodes/{episode}/keys", keys, methods=["POST"]),
         Route("/api/episodes/{episode}/restart", restart, methods=["POST"]),
         Route("/api/episodes/{episode}/discard", discard, methods=["POST"]),
-        Mount("/static", StaticFiles(directory=STATIC), name="static"),
     ]
-    return Starlette(routes=routes)
+
+
+def _static_files() -> Mount:
+    return Mount("/static", StaticFiles(directory=STATIC), name="static")
