@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from mixreplay.data.datasets import load_transitions
-from mixreplay.demos import cli_demos, expert
-from mixreplay.demos.common import layout_seeds
-from mixreplay.demos.scripted import DemoSettings
-from mixreplay.env import planner
+from mixreplay.demos import demos_cli
+from mixreplay.demos.demonstrators import expert
+from mixreplay.demos.demonstrators.path_follower import DemoSettings
+from mixreplay.demos.keyboard import layout_seeds
+from mixreplay.env import physics_planner
 from mixreplay.env.core import EnvParams
 
 P = EnvParams()
@@ -29,12 +30,12 @@ def noisy():
 
 
 def test_without_imperfections_it_plays_the_plan_exactly(clean):
-    plan = planner.plan_physics(layout_seeds(0, 0, N), P)
+    plan = physics_planner.plan_physics(layout_seeds(0, 0, N), P)
     for e, s, st, a in zip(clean, plan.solved, plan.steps, plan.actions, strict=True):
         assert e.info["replans"] == 0 and e.info["physics_solved"] == s
         if s:
             assert e.info["success"] and e.info["steps"] == st
-            np.testing.assert_array_equal(e.actions, planner.action_vectors(a[:st]))
+            np.testing.assert_array_equal(e.actions, physics_planner.action_vectors(a[:st]))
     q = expert.quality(clean)
     assert q["success_rate"] == 1.0 and q["step_ratio"] == 1.0
 
@@ -75,8 +76,8 @@ def test_hold_keeps_keys_pressed():
 
 def run_cli(*argv: str) -> int:
     parser = argparse.ArgumentParser()
-    cli_demos.add_arguments(parser)
-    return cli_demos.run(parser.parse_args(list(argv)))
+    demos_cli.add_arguments(parser)
+    return demos_cli.run(parser.parse_args(list(argv)))
 
 
 def test_cli_expert_dataset_records_its_demonstrator_and_resumes(tmp_path, capsys):

@@ -8,13 +8,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mixreplay.config import ConfigError
 from mixreplay.data.datasets import EpisodeWriter, dataset_metadata, load_transitions
-from mixreplay.demos import calibrate, cli_demos
 from mixreplay.demos import demonstrators as D
-from mixreplay.demos.humanlike import HumanLikeSettings, RandomKeySettings, keys_index
-from mixreplay.demos.scripted import DemoSettings, quality
+from mixreplay.demos import demos_cli
+from mixreplay.demos.demonstrators import calibrate
+from mixreplay.demos.demonstrators.humanlike import HumanLikeSettings, RandomKeySettings, keys_index
+from mixreplay.demos.demonstrators.path_follower import DemoSettings, quality
 from mixreplay.env.core import EnvParams
+from mixreplay.options import ConfigError
 
 P = EnvParams()
 N = 300  # layouts of every play here (one compilation per demonstrator)
@@ -118,8 +119,8 @@ def test_calibration_recovers_known_parameters(tmp_path):
 
 def run_cli(*argv: str) -> int:
     parser = argparse.ArgumentParser()
-    cli_demos.add_arguments(parser)
-    return cli_demos.run(parser.parse_args(list(argv)))
+    demos_cli.add_arguments(parser)
+    return demos_cli.run(parser.parse_args(list(argv)))
 
 
 def test_cli_demonstrators_and_like(tmp_path, human, capsys):
