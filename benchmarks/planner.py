@@ -6,9 +6,10 @@ demonstrator's sequence (seed 0), side by side in one run (last line JSON):
 * planner speed: layouts/s after a warm-up call of the same shape (wall and CPU time);
 * misses: layouts where a competing policy reached the goal and the planner found
   nothing (goal 0), and where it needed fewer steps than the planner: the straight
-  full-force binary push toward the goal, the scripted path follower `demos/scripted.py`
-  with its default imperfections, and the same follower without them (reaction delay
-  0, slip 0) = the hard-disk oracle's path followed as well as binary keys can;
+  full-force binary push toward the goal, the scripted path follower
+  (`demos/demonstrators/path_follower.py`) with its default imperfections, and the same
+  follower without them (reaction delay 0, slip 0) = the hard-disk oracle's path
+  followed as well as binary keys can;
 * solvable fraction: planner-solved under the physics vs the hard-disk oracle
   (a collision-free path exists; and its step bound fits in max_steps);
 * bound gap: mean (found steps - lower bound) for the proven bound and for the
@@ -32,30 +33,30 @@ import time
 import numpy as np
 
 import mixreplay  # noqa: F401  (registers the environment)
-from mixreplay.demos.common import layout_seeds
-from mixreplay.demos.scripted import DemoSettings, play_layout_seeds
-from mixreplay.env import oracle, planner
+from mixreplay.demos.demonstrators.path_follower import DemoSettings, play_layout_seeds
+from mixreplay.demos.keyboard import layout_seeds
+from mixreplay.env import hard_disk_oracle, physics_planner
 from mixreplay.env.core import EnvParams
 from mixreplay.study.evaluate import eval_layout_seeds
 
 
 def evaluate_set(name: str, seeds: np.ndarray, params: EnvParams,
-                 settings: planner.PlannerSettings) -> dict:
+                 settings: physics_planner.PlannerSettings) -> dict:
     n = len(seeds)
-    planner.plan_physics(seeds, params, settings)  # warm-up: same shapes, compiled
+    physics_planner.plan_physics(seeds, params, settings)  # warm-up: same shapes, compiled
     c0, t0 = time.process_time(), time.perf_counter()
-    plan = planner.plan_physics(seeds, params, settings)
+    plan = physics_planner.plan_physics(seeds, params, settings)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    states = planner.layout_states(seeds, params)
-    ok, replay_steps = planner.replay(states, plan.actions, params)
+    states = physics_planner.layout_states(seeds, params)
+    ok, replay_steps = physics_planner.replay(states, plan.actions, params)
     certified = bool(np.all(ok[plan.solved]) and np.all(replay_steps[plan.solved]
                                                           == plan.steps[plan.solved]))
-    hard = oracle.plan_seeds(seeds, params)
+    hard = hard_disk_oracle.plan_seeds(seeds, params)
     hard_path = np.array([p.solvable for p in hard])
     hard_fits = np.array([p.solvable and 1 <= p.min_steps <= params.max_steps for p in hard])
 
     competitors = {}
-    push_ok, push_steps = planner.straight_push(states, params)
+    push_ok, push_steps = physics_planner.straight_push(states, params)
     competitors["straight_push"] = (push_ok, push_steps)
     for label, demo in (("scripted_default", DemoSettings()),
                         ("path_follower_clean", DemoSettings(reaction_delay=0, slip=0.0))):
@@ -96,9 +97,9 @@ def evaluate_set(name: str, seeds: np.ndarray, params: EnvParams,
 
 def bench_demos(kind: str, count: int, root: str) -> dict:
     from mixreplay.data.datasets import EpisodeWriter, load_transitions
-    from mixreplay.demos import expert, scripted
+    from mixreplay.demos.demonstrators import expert, path_follower
 
-    play = expert.generate if kind == "expert" else scripted.generate
+    play = expert.generate if kind == "expert" else path_follower.generate
     params = EnvParams()
     with EpisodeWriter(f"bench/warm-{kind}-v0", source="scripted", data_dir=root,
                        durable=False) as w:
@@ -144,13 +145,13 @@ def bench_demos(kind: str, count: int, root: str) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--count", type=int, default=2000)
-    parser.add_argument("--beam", type=int, default=planner.PlannerSettings().beam)
+    parser.add_argument("--beam", type=int, default=physics_planner.PlannerSettings().beam)
     parser.add_argument("--detour-weight", type=float,
-                        default=planner.PlannerSettings().detour_weight)
+                        default=physics_planner.PlannerSettings().detour_weight)
     parser.add_argument("--demos", type=int, default=100_000)
     args = parser.parse_args()
     params = EnvParams()
-    settings = planner.PlannerSettings(beam=args.beam, detour_weight=args.detour_weight)
+    settings = physics_planner.PlannerSettings(beam=args.beam, detour_weight=args.detour_weight)
     out: dict = {"cpus": os.cpu_count(), "load_avg_1m": round(os.getloadavg()[0], 2),
                  "beam": settings.beam, "detour_weight": settings.detour_weight}
     eval_seeds = eval_layout_seeds(100)

@@ -339,7 +339,7 @@ def test_evaluation_layouts_carry_the_physics_planners_certified_verdicts(tiny):
     import numpy as np
 
     from mixreplay.env.core import EnvParams
-    from mixreplay.env.planner import layout_states, plan_physics, replay
+    from mixreplay.env.physics_planner import layout_states, plan_physics, replay
 
     run = tiny.run
     layouts = json.loads((run / "stages" / "eval_layouts.json").read_text())
@@ -364,7 +364,7 @@ def test_demonstration_layouts_are_never_evaluation_layouts(tiny):
     import numpy as np
 
     from mixreplay.data.datasets import load_transitions
-    from mixreplay.demos.common import layout_seeds
+    from mixreplay.demos.keyboard import layout_seeds
     from mixreplay.env.core import MAX_LAYOUT_SEED
     from mixreplay.study.evaluate import eval_layout_seeds
 

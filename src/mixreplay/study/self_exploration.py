@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from mixreplay import config as cfgmod
+from mixreplay import options as cfgmod
 from mixreplay.agent.checkpoint import save_checkpoint
 from mixreplay.agent.ddpg import LearnerConfig
 from mixreplay.data.transition import FIELD_DTYPES, Transition
@@ -294,7 +294,7 @@ def _collected_transitions(work: Path, chunks: int, transitions: int) -> Transit
 def _evaluate_agent(state: Any, eval_layouts: int, env_params: EnvParams,
                     learner_cfg: LearnerConfig) -> EvalMetrics:
     """The trained agent's metrics on the fixed evaluation layouts (`study.metrics`)."""
-    from mixreplay.env.oracle import plan_seeds
+    from mixreplay.env.hard_disk_oracle import plan_seeds
     from mixreplay.study.evaluate import eval_layout_seeds, evaluate
 
     seeds = eval_layout_seeds(eval_layouts)
