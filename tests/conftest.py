@@ -39,6 +39,8 @@ SLOWEST_FIRST = (  # each unit's seconds in a CI rehearsal (2 workers, loaded ma
     "study/test_clean_env.py",  # with test_ray_backend.py: one unit, ~370 s
     "study/test_ray_backend.py",
     "study/test_study.py",  # ~255 s
+    "test_examples.py",  # the examples and the installed wheel: studies and training runs
+    "test_wheel.py",  # in fresh processes, each compiling its own programs
     "study/test_cell.py",
     "demos/test_expert.py",
     "study/test_study_variants.py",
