@@ -16,10 +16,10 @@
     python examples/mix_and_train.py --out /tmp/mixreplay-mix            # small, < 1 min
     MIXREPLAY_EXAMPLE_FULL=1 python examples/mix_and_train.py --out DIR   # the study's sizes
 
-The small run uses 2,000 transitions per source, 300 updates at batch 256 and 20
-evaluation layouts; the full one 100,000 per source, a 100,000-slot buffer, 5,000
-updates at batch 1024 and 100 layouts. Datasets go to --out (never into the repository).
-It prints one JSON line last.
+The small run uses at least 2,000 transitions per source (whole episodes), 300 updates
+at batch 256 and 20 evaluation layouts; the full one at least 100,000 per source (the
+buffer as large as the smaller), 5,000 updates at batch 1024 and 100 layouts. Datasets
+go to --out (never into the repository). It prints one JSON line last.
 """
 
 from __future__ import annotations
