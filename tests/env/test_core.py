@@ -1,4 +1,4 @@
-"""Physics of the pure-JAX core against hand computations (SPEC §2)."""
+"""Physics of the pure-JAX core against hand computations (docs/specification.md §2)."""
 
 import math
 

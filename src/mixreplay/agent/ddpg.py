@@ -1,10 +1,10 @@
 """MADDPG-style DDPG for one agent: a Gumbel-softmax actor over 5 outputs and a Q critic.
 
 With one agent, openai/maddpg is DDPG whose actor emits logits and acts with a
-Gumbel-softmax sample of them. Every default here is openai/maddpg's (SPEC §5). The
-paper's learner is `LearnerConfig()`; the other options (twin critics with delayed
-actor updates, LayerNorm critics, a Q-filtered behaviour-cloning loss on
-demonstrations) go beyond the paper and are off by default.
+Gumbel-softmax sample of them. Every default here is openai/maddpg's
+(docs/specification.md §5). The paper's learner is `LearnerConfig()`; the other
+options (twin critics with delayed actor updates, LayerNorm critics, a Q-filtered
+behaviour-cloning loss on demonstrations) go beyond the paper and are off by default.
 
 Reading order, CleanRL style: `init_learner`, then `update` (critic step, actor step,
 Polyak targets), then `act`.

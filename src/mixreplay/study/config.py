@@ -5,7 +5,7 @@ Every value is checked before anything runs; a bad one raises `ConfigError` nami
 the key (and the file), and nothing is written.
 
 A TOML file holds top-level keys of `StudyConfig`, optionally a `[learner]` table
-of `LearnerConfig` fields (SPEC §5 options such as `twin_critics`, `bc_weight`):
+of `LearnerConfig` fields (docs/specification.md §5 options such as `twin_critics`, `bc_weight`):
 
     ratios = [0.0, 0.5, 1.0]
     seeds = 3

@@ -21,9 +21,9 @@ chunks (e.g. 100 episodes = one checkpoint): the caller shows progress and saves
 `TrainState` between chunks, and a resumed run equals an uninterrupted one bit for bit.
 
 Two modes. 'online': the agent appends its own experience to its ring buffer and
-samples from it (self-exploration, SPEC §1 step 1). 'fixed': the paper's study, the
-agent still acts every episode (its return and success are logged) but samples only
-from the buffer it was given and never appends.
+samples from it (self-exploration, docs/specification.md §1 step 1). 'fixed': the paper's
+study, the agent still acts every episode (its return and success are logged) but
+samples only from the buffer it was given and never appends.
 
 The whole run is a pure function of a key and its swept values (`run_cell`), so it
 can be vmapped over seeds and ratios.
