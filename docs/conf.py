@@ -7,6 +7,7 @@ Everything builds offline: no intersphinx, no remote images or scripts.
 from __future__ import annotations
 
 from importlib.metadata import version as _version
+from pathlib import Path
 
 project = "mixreplay"
 author = "mixreplay contributors"
@@ -41,3 +42,22 @@ napoleon_numpy_docstring = True
 html_theme = "furo"
 html_title = f"mixreplay {release}"
 html_static_path = []
+
+
+# docs/results/ holds generated pages only; before any is generated its index says so
+# instead of a toctree whose glob matches nothing (Sphinx warns on an empty glob).
+_RESULTS = Path(__file__).parent / "results"
+_RESULTS_TOCTREE = ("<!-- results:toctree -->", "<!-- /results:toctree -->")
+
+
+def _results_index(app, docname, source):
+    if docname != "results/index":
+        return
+    if any(p.name != "index.md" for p in _RESULTS.glob("*.md")):
+        return
+    start, end = (source[0].index(m) for m in _RESULTS_TOCTREE)
+    source[0] = source[0][:start] + "No results page has been generated yet.\n" + source[0][end:]
+
+
+def setup(app):
+    app.connect("source-read", _results_index)
