@@ -9,12 +9,12 @@ export OPENBLAS_NUM_THREADS ?= 1
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0
 
-.PHONY: test reproduce bench lint system-deps mutation
+.PHONY: test reproduce bench lint system-deps mutation docs docs-serve
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[dev,ray,web]"
+	$(PY) -m pip install -q -e ".[dev,ray,web,docs]"
 	touch $(STAMP)
 
 # Xvfb and xdotool drive the real recorder window in the tests; chromium and postgresql
@@ -41,6 +41,15 @@ TEST_WORKERS ?= auto
 test: $(STAMP) system-deps
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/pytest -n $(TEST_WORKERS) --maxprocesses=4 --dist loadgroup --no-loadscope-reorder
+
+# The documentation site (Sphinx, MyST pages, furo); warnings are errors, as in
+# tests/test_docs.py. docs-serve builds it, then serves it on localhost:$(DOCS_PORT).
+DOCS_PORT ?= 8000
+docs: $(STAMP)
+	$(VENV)/bin/sphinx-build -W --keep-going -b html docs docs/_build/html
+
+docs-serve: docs
+	$(PY) -m http.server $(DOCS_PORT) --bind 127.0.0.1 --directory docs/_build/html
 
 reproduce: $(STAMP)
 	$(VENV)/bin/mixreplay study --preset paper --out runs/paper
