@@ -24,9 +24,11 @@ one's; the config's `eval_policy` names the headline one (first in report.md).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from mixreplay.study.report.claims import CLAIM_TESTS
+from mixreplay.study.report.docs_page import write_docs_page
 from mixreplay.study.report.loading import ReportError
 from mixreplay.study.report.writing import write_report
 
@@ -36,14 +38,29 @@ __doc__ = f"{__doc__ or ''}\n{CLAIM_TESTS}"  # the help: the outputs above, then
 def add_arguments(parser: Any) -> None:
     """Options of `mixreplay report`."""
     parser.add_argument("run_dir", metavar="RUN_DIR", help="A study's run folder")
+    parser.add_argument("--docs", metavar="PAGE.md", default=None,
+                        help="Also write the report as a documentation page (MyST Markdown), "
+                             "its figures in the folder beside it named after the page, e.g. "
+                             "--docs docs/results/paper.md (figures in docs/results/paper/)")
+    parser.add_argument("--title", default=None,
+                        help="The page's title with --docs (default: 'Results: RUN_DIR's "
+                             "name')")
 
 
 def run(args: Any) -> int:
-    """Write RUN_DIR/report from the saved results."""
+    """Write RUN_DIR/report from the saved results (and the --docs page)."""
     import sys
 
+    if args.title is not None and args.docs is None:
+        print("mixreplay report: error: --title needs --docs PAGE.md", file=sys.stderr)
+        return 1
     try:
-        path = write_report(args.run_dir)
+        if args.docs is None:
+            path = write_report(args.run_dir)
+        else:
+            page = write_docs_page(args.run_dir, args.docs, title=args.title)
+            path = Path(args.run_dir) / "report" / "report.md"
+            print(f"documentation page: {page}")
     except ReportError as e:
         print(f"mixreplay report: error: {e}", file=sys.stderr)
         return 1

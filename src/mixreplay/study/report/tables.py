@@ -95,7 +95,8 @@ def _provenance_lines(run_dir: Path) -> list[str]:
         return []
     versions = ", ".join(f"{k} {v}" for k, v in prov.get("versions", {}).items())
     machine = prov.get("machine", {})
-    return [f"- made by mixreplay {prov.get('package_version')} (source digest "
+    commit = f"commit {prov['commit']}, " if prov.get("commit") else ""
+    return [f"- made by mixreplay {prov.get('package_version')} ({commit}source digest "
             f"{str(prov.get('source_digest'))[:12]}), {versions}; machine: "
             f"{machine.get('cpu_model')}, {machine.get('cpu_count')} cores"]
 
