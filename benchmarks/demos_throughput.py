@@ -3,7 +3,7 @@
 1. `mixreplay demos` path: scripted demonstrator writing --count transitions (default
    100,000) into a fresh dataset, with the oracle planning in-process, in 1 and in 2
    worker processes (after one warm-up batch, so the jit compilation is not counted;
-   the first run of the command pays it once, about 10 s on a loaded 2-core machine);
+   the first run of the command pays it once);
 2. writing 100,000 self-exploration-like transitions (25-step episodes): our
    `write_transitions` (arrow, the default; and hdf5) against the peer,
    `minari.create_dataset_from_buffers` (Minari's own writer, hdf5);

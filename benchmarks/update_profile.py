@@ -94,11 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     import mixreplay.agent.ddpg as ddpg
     from mixreplay.data.replay import buffer_from_transitions, buffer_sample
     from mixreplay.env.core import EnvParams
-
-    try:
-        from mixreplay.rng import fast_key
-    except ImportError:  # before issue 13
-        fast_key = None
+    from mixreplay.rng import fast_key
 
     b, n = args.batch, args.scan
     obs_dim = EnvParams().obs_dim
@@ -156,11 +152,10 @@ def main(argv: list[str] | None = None) -> int:
               summed(lambda k: jax.random.randint(k, (b,), 0, size)), c0)
     timer.add("Gumbel noise alone (2 x batch x 5), jax.random keys",
               summed(lambda k: jax.random.gumbel(k, (2, b, 5))), c0)
-    if fast_key is not None:
-        timer.add("indices alone, fast_key",
-                  summed(lambda k: jax.random.randint(fast_key(k), (b,), 0, size)), c0)
-        timer.add("Gumbel noise alone (2 x batch x 5), fast_key",
-                  summed(lambda k: jax.random.gumbel(fast_key(k), (2, b, 5))), c0)
+    timer.add("indices alone, fast_key",
+              summed(lambda k: jax.random.randint(fast_key(k), (b,), 0, size)), c0)
+    timer.add("Gumbel noise alone (2 x batch x 5), fast_key",
+              summed(lambda k: jax.random.gumbel(fast_key(k), (2, b, 5))), c0)
     base = jax.random.randint(jax.random.PRNGKey(3), (b,), 0, size)
 
     def gather(c, k):

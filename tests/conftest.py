@@ -35,7 +35,7 @@ def require():
 # the Ray tests share one, as they start and stop Ray on this machine). Units are handed out
 # in collection order, so the slowest (measured in CI) come first: a long one started last
 # would keep one core busy after the other has finished.
-SLOWEST_FIRST = (  # each unit's seconds in a CI rehearsal (2 workers, loaded machine)
+SLOWEST_FIRST = (  # each unit's seconds in a run of the suite on 2 workers
     "study/test_clean_env.py",  # with test_ray_backend.py: one unit, ~370 s
     "study/test_ray_backend.py",
     "study/test_study.py",  # ~255 s

@@ -69,7 +69,7 @@ def _reversed_keys(tree):
 
 def test_hash_ignores_key_order_of_a_restored_dict(tmp_path):
     """A resumed run restores the same weights into a dict with another key order: the
-    hash (and the saved file) must be the same (issue 15, item 4)."""
+    hash (and the saved file) must be the same."""
     import flax.serialization
 
     params = jax.tree.map(np.asarray, _params())

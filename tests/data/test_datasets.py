@@ -220,7 +220,7 @@ def test_bad_metadata_names_the_field(tmp_path):
 
 def test_out_of_range_actions_name_file_episode_and_field(tmp_path):
     """A row like [-1e30, 5, 7, 0, 0] is finite but no key press: refused on load, on
-    write and on append (issue 15, item 5)."""
+    write and on append."""
     file = _arrow_file(tmp_path)
     actions = np.zeros((8, 5), np.float32)
     actions[:, 0] = 1

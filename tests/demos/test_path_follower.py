@@ -110,7 +110,7 @@ def test_cli_writes_a_scripted_dataset_and_resumes(tmp_path, capsys):
 
 @pytest.mark.parametrize("value", ["inf", "nan", "-0.1"])
 def test_deadband_must_be_finite_and_not_negative(tmp_path, capsys, value):
-    """An infinite deadband never presses a key (issue 15, item 12)."""
+    """An infinite deadband never presses a key so it is refused."""
     assert run_cli("--count", "10", "--deadband", value, "--data-dir", str(tmp_path)) == 2
     err = capsys.readouterr().err
     assert "--deadband" in err and "finite" in err
@@ -131,7 +131,7 @@ def test_data_dir_that_is_a_file_or_too_small_a_disk_is_refused_first(tmp_path, 
     err = capsys.readouterr().err
     assert "--count" in err and "GB of disk" in err and "transitions fit" in err
     assert not (tmp_path / "d").exists()
-    # 10**11 layouts played at once cannot fit in memory (numpy used to try 745 GiB).
+    # 10**11 layouts played at once cannot fit in memory: refused before numpy allocates.
     assert run_cli("--count", "10", "--batch", str(10**11), "--data-dir", str(tmp_path / "d")) == 2
     err = capsys.readouterr().err
     assert "--batch" in err and "GB of memory" in err

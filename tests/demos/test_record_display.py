@@ -24,8 +24,8 @@ def post(kind, key):
 
 
 def test_record_without_a_display_refuses_fast_and_creates_nothing(tmp_path):
-    """`env -u DISPLAY -u SDL_VIDEODRIVER mixreplay record --operator t` used to wait
-    forever on an invisible (offscreen) window (issue 15, item 6)."""
+    """`env -u DISPLAY -u SDL_VIDEODRIVER mixreplay record --operator t` must refuse at
+    once, not wait forever on an invisible (offscreen) window."""
     env = {k: v for k, v in os.environ.items()
            if k not in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER", HEADLESS_ENV)}
     try:

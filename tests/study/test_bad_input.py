@@ -1,5 +1,5 @@
 """Bad study and explore input is refused before any stage runs, naming the option or
-file, and leaves no study.json behind (issue 15, items 2, 8, 9, 11, 12)."""
+file, and leaves no study.json behind."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Results do not depend on the caller's shell: a study run from an empty environment
 (no XLA_FLAGS, no thread limits) gives byte-identical cells on the local backend and
-on a local Ray instance (issue 15, item 1). The networks and batches are large enough
+on a local Ray instance. The networks and batches are large enough
 for XLA's CPU compiler to split work when a process may use several cores: a Ray task
 not pinned to one core, as local workers are, then trains to other numbers."""
 

@@ -1,5 +1,5 @@
 """Ctrl-C (a real SIGINT) ends `mixreplay explore` cleanly with status 130, every time,
-and the rerun resumes (issue 15, item 7: it used to segfault in 3 of 5 tries)."""
+and the rerun resumes (no crash at interpreter shutdown, however often it is tried)."""
 
 from __future__ import annotations
 

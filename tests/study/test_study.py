@@ -334,7 +334,7 @@ def test_metrics_recomputed_from_saved_per_layout_outcomes(tiny):
 
 
 def test_evaluation_layouts_carry_the_physics_planners_certified_verdicts(tiny):
-    """Issue 11 item 5: every physics-solvable evaluation layout has a plan whose keys
+    """Every physics-solvable evaluation layout has a plan whose keys
     replay to success in core.step within its steps; the report states the ceiling."""
     import numpy as np
 

@@ -197,7 +197,7 @@ def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
 
 def test_explore_rerun_after_its_last_chunk_records_the_same_hash(tmp_path):
     """Killed after the last chunk was saved, run again: the agent is restored from the
-    saved state, and its hash must be that of the uninterrupted run (issue 15, item 4)."""
+    saved state, and its hash must be that of the uninterrupted run."""
     from mixreplay.study.self_exploration import run_explore
 
     kw = dict(transitions=300, seed=5, train_cfg=TC, learner_cfg=LC, env_params=EP0,
