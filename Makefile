@@ -2,14 +2,15 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
-# One XLA thread per process and a persistent compilation cache (see README).
+# One XLA thread per process and a persistent compilation cache (docs/study.md, "What
+# makes a study fast").
 export XLA_FLAGS ?= --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1
 export OMP_NUM_THREADS ?= 1
 export OPENBLAS_NUM_THREADS ?= 1
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0
 
-.PHONY: test reproduce bench lint system-deps mutation docs docs-serve
+.PHONY: test reproduce bench lint system-deps mutation docs docs-serve docs-results
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -54,6 +55,16 @@ docs-serve: docs
 reproduce: $(STAMP)
 	$(VENV)/bin/mixreplay study --preset paper --out runs/paper
 
+# The documentation's results pages, written from run folders by `mixreplay report --docs`
+# (docs/results/NAME.md and its figures in docs/results/NAME/): `make reproduce` makes
+# runs/paper; runs/default is `--preset default`, runs/axes `--preset default --variants
+# quality,alignment,budget`.
+RESULTS ?= paper default axes
+docs-results: $(STAMP)
+	@for r in $(RESULTS); do \
+	  $(VENV)/bin/mixreplay report runs/$$r --docs docs/results/$$r.md || exit 1; \
+	done
+
 # The peers (mpe2, Stable-Baselines3) come with the bench extra; torch first, from
 # the local CPU wheel, so nothing pulls a CUDA build.
 bench: $(STAMP)
@@ -73,8 +84,8 @@ bench: $(STAMP)
 # verdict-deciding code: the report's statistics, claims (the cross-variant two too),
 # collect, its tables, text lines, figures and whole reports, the mixing (whole module),
 # the metrics, and ddpg's config, initialisation, targets, losses and acting.
-# MUTMUT_CHILDREN: parallel mutants (1 on a shared 2-core machine). Scores per module:
-# see the README.
+# MUTMUT_CHILDREN: parallel mutants (1 on a 2-core machine). Scores per module:
+# docs/development.md.
 MUTMUT_CHILDREN ?= 1
 MUTANTS ?= mixreplay.study.metrics.* mixreplay.data.mixing.* \
   $(foreach f,update td_target polyak q_values gumbel_softmax init_learner act _optimizer \
