@@ -47,7 +47,7 @@ test: $(STAMP) system-deps
 # tests/test_docs.py. docs-serve builds it, then serves it on localhost:$(DOCS_PORT).
 DOCS_PORT ?= 8000
 docs: $(STAMP)
-	$(VENV)/bin/sphinx-build -W --keep-going -b html docs docs/_build/html
+	$(VENV)/bin/sphinx-build -E -W --keep-going -b html docs docs/_build/html
 
 docs-serve: docs
 	$(PY) -m http.server $(DOCS_PORT) --bind 127.0.0.1 --directory docs/_build/html

@@ -86,6 +86,8 @@ def test_results_page_equals_what_the_report_computes(tiny_run, tmp_path, capsys
     assert text.startswith("# Results: tiny\n")
     assert "\n### Headline: deterministic policy" in text and "\n## Demonstration" in text
     assert str(tmp_path) not in text and "Run folder `tiny`" in text
+    assert ("Regenerate with `mixreplay report tiny --docs tiny.md --title 'Results: tiny'`."
+            in text)
 
     # The figures: copies of the report's, beside the page, and linked from it.
     linked = re.findall(r"!\[[^\]]*\]\(tiny/([^)]+)\)", text)

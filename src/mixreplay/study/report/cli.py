@@ -24,6 +24,7 @@ one's; the config's `eval_policy` names the headline one (first in report.md).
 
 from __future__ import annotations
 
+import shlex
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,16 @@ def add_arguments(parser: Any) -> None:
                              "name')")
 
 
+def _command(args: Any) -> str:
+    """The command that wrote a page, as the page states it: relative paths as given,
+    an absolute one by its last part only (a page carries no machine's paths)."""
+    def shown(path: str) -> str:
+        return Path(path).name if Path(path).is_absolute() else path
+
+    title = f" --title {shlex.quote(args.title)}" if args.title is not None else ""
+    return f"mixreplay report {shown(args.run_dir)} --docs {shown(args.docs)}{title}"
+
+
 def run(args: Any) -> int:
     """Write RUN_DIR/report from the saved results (and the --docs page)."""
     import sys
@@ -58,7 +69,8 @@ def run(args: Any) -> int:
         if args.docs is None:
             path = write_report(args.run_dir)
         else:
-            page = write_docs_page(args.run_dir, args.docs, title=args.title)
+            page = write_docs_page(args.run_dir, args.docs, title=args.title,
+                                   command=_command(args))
             path = Path(args.run_dir) / "report" / "report.md"
             print(f"documentation page: {page}")
     except ReportError as e:
