@@ -74,7 +74,8 @@ def _relink(body: str, report_dir: Path, run_dir: Path, assets: Path
             name = _asset_name(source, run_dir)
             copies[name] = source
             return f"{bang}[{text}]({assets.name}/{name})"
-        return f"{text} (`{inside.as_posix()}` in the run folder)"
+        where = f"`{inside.as_posix()}` in the run folder"
+        return where if text in (target, inside.as_posix()) else f"{text} ({where})"
 
     return _LINK.sub(one, body), copies
 
