@@ -82,6 +82,21 @@ def test_local_links_exist():
     local = [t for t in targets if not re.match(r"[a-z]+://", t)]
     assert "LICENSE" in local and "examples/mix_and_train.py" in local
     for target in local:
-        if target.startswith("docs/") and not target.endswith(".png"):
-            continue
         assert (ROOT / target).exists(), target
+
+
+def test_results_at_a_glance_are_the_generated_pages_numbers():
+    """Each line of 'Results at a glance' names its results page, and every decimal
+    number on the line is on that page (the pages are written by `mixreplay report
+    --docs`), so the front page cannot drift from the results."""
+    text = README.read_text()
+    section = text[text.index("## Results at a glance"):text.index("## The environment")]
+    bullets = [line for line in section.splitlines() if line.startswith("- ")]
+    assert len(bullets) >= 3
+    for line in bullets:
+        pages = set(re.findall(r"\]\((docs/results/[\w-]+\.md)\)", line))
+        assert pages, f"no results page named: {line}"
+        page_text = " ".join((ROOT / page).read_text() for page in pages)
+        for number in re.findall(r"(?<![\w.])\d+\.\d+", line):
+            assert re.search(rf"(?<![\w.]){re.escape(number)}(?![\d])", page_text), (
+                f"{number} of '{line[:60]}...' is not on {sorted(pages)}")
