@@ -289,3 +289,24 @@ def test_export_writes_the_dataset_record_writes(setup, tmp_path, monkeypatch):
         export_demos(engine, "mixreplay/web-z-v0", data_dir=data_dir,
                      params=EnvParams(max_steps=30))
     assert json.loads((data_dir / "mixreplay/web-all-v0/data/metadata.json").read_text())
+
+
+def test_json_nested_past_the_parser_depth_is_a_400(setup):
+    engine, game, client, clock = setup
+    alice = Player(client, "alice", clock)
+    ep = alice.new()
+    deep = b"[" * 1500 + b"]" * 1500  # under the 4 KiB limit, deeper than json can parse
+    assert len(deep) < Limits().max_body
+    r = client.post(f"/api/episodes/{ep['episode']}/keys", content=deep, headers=alice.h)
+    assert (r.status_code, r.json()["error"]) == (400, "bad_json"), r.text
+    assert client.get("/api/me", headers=alice.h).status_code == 200
+
+
+def test_episode_ids_past_the_id_column_are_404(setup):
+    engine, game, client, clock = setup
+    alice = Player(client, "alice", clock)
+    body = {"layout_seed": 0, "params_digest": "0" * 64, "start": 0, "keys": [0]}
+    for ep in (2**31, 2**40, 999_999_999_999):
+        for action in ("keys", "restart", "discard"):
+            r = client.post(f"/api/episodes/{ep}/{action}", json=body, headers=alice.h)
+            assert (r.status_code, r.json()["error"]) == (404, "unknown_episode"), r.text

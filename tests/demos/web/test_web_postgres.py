@@ -115,3 +115,17 @@ def test_play_discard_and_export_on_postgresql(pg_url, tmp_path):
     assert [i["db_episode"] for i in meta["episodes"]] == [played[0][0], played[2][0]]
     assert np.isfinite(np.asarray(tr.obs)).all()
     engine.dispose()
+
+
+def test_episode_ids_past_int32_are_404_on_postgresql(pg_url):
+    engine = db.make_engine(pg_url)
+    db.migrate(engine)
+    client = TestClient(create_app(Game(engine, fps=1000)))
+    tok = client.post("/api/join", json={"name": "big-ids", "consent": True}).json()["token"]
+    h = {"Authorization": f"Bearer {tok}"}
+    body = {"layout_seed": 0, "params_digest": "0" * 64, "start": 0, "keys": [0]}
+    for ep in (2**31 - 1, 2**31, 999_999_999_999):
+        for action in ("keys", "restart", "discard"):
+            r = client.post(f"/api/episodes/{ep}/{action}", json=body, headers=h)
+            assert (r.status_code, r.json()["error"]) == (404, "unknown_episode"), r.text
+    engine.dispose()

@@ -5,6 +5,9 @@ simulated players at once for a few seconds, nothing acknowledged is lost."""
 from __future__ import annotations
 
 import asyncio
+import socket
+import subprocess
+import sys
 
 import httpx
 import sqlalchemy as sa
@@ -73,3 +76,19 @@ def test_fifty_players_at_once_lose_nothing(tmp_path):
     assert out["episodes_acknowledged"] >= 50  # every player finished at least one
     assert out["lost"] == 0 and out["wrong_keys"] == 0
     assert out["episodes_in_database"] == out["episodes_acknowledged"]
+
+
+def test_a_port_in_use_is_one_error_line_and_nothing_served(tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        out = subprocess.run(
+            [sys.executable, "-m", "mixreplay.cli", "serve", "--db",
+             f"sqlite:///{tmp_path / 'demos.sqlite'}", "--port", str(port)],
+            capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0
+    assert "serving on" not in out.stdout + out.stderr
+    lines = (out.stdout + out.stderr).strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: --port"), lines
+    assert str(port) in lines[0]

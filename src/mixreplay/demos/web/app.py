@@ -116,6 +116,8 @@ async def _read_json(request: Request, max_body: int) -> Any:
         return json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError):
         raise WebError(400, "bad_json", "body: not valid UTF-8 JSON") from None
+    except RecursionError:  # a small body can nest deeper than the parser recurses
+        raise WebError(400, "bad_json", "body: JSON nested too deeply") from None
 
 
 def _client_key(request: Request) -> str:
@@ -135,9 +137,14 @@ def _authenticate(request: Request, game: Game, floods: _Floods):
     return game.operator(token)
 
 
+MAX_EPISODE_ID = 2**31 - 1
+"""The largest id the episodes table holds (a 32-bit integer column on PostgreSQL)."""
+
+
 def _episode_id(request: Request) -> int:
+    """The episode id of the URL; ids no row can have are a 404 before any query."""
     raw = request.path_params["episode"]
-    if not raw.isdigit() or len(raw) > 12:
+    if not raw.isascii() or not raw.isdigit() or len(raw) > 12 or int(raw) > MAX_EPISODE_ID:
         raise WebError(404, "unknown_episode", f"episode {raw!r} does not exist")
     return int(raw)
 

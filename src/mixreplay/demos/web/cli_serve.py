@@ -11,6 +11,7 @@ the next starts. `mixreplay export-demos` turns the database into a Minari datas
 from __future__ import annotations
 
 import argparse
+import socket
 import sys
 
 from mixreplay.demos.web.game import DEFAULT_CONSENT
@@ -63,16 +64,40 @@ def run(args: argparse.Namespace) -> int:
         print("error: --joins-per-second: must be > 0", file=sys.stderr)
         return 2
     try:
+        sock = bind(args.host, args.port)
+    except OSError as e:
+        print(f"error: --port {args.port}: cannot listen on {args.host}:{args.port} "
+              f"({e.strerror or e})", file=sys.stderr)
+        return 2
+    try:
         engine = db.make_engine(args.db)
         db.migrate(engine)
     except (sa.exc.SQLAlchemyError, sa.exc.ArgumentError, ImportError) as e:
         print(f"error: --db {args.db}: cannot open or migrate the database ({e})",
               file=sys.stderr)
+        sock.close()
         return 2
     game = Game(engine, fps=args.fps, target=args.target, consent=args.consent)
     game.warm_up()
     limits = Limits(ip_rate=args.joins_per_second, ip_burst=15 * args.joins_per_second)
-    print(f"serving on http://{args.host}:{args.port}/ (database {engine.url!r})", flush=True)
-    uvicorn.run(create_app(game, limits), host=args.host, port=args.port,
-                log_level="warning", access_log=False)
+    port = sock.getsockname()[1]
+    host = f"[{args.host}]" if ":" in args.host else args.host
+    print(f"serving on http://{host}:{port}/ (database {engine.url!r})", flush=True)
+    config = uvicorn.Config(create_app(game, limits), log_level="warning", access_log=False)
+    uvicorn.Server(config).run(sockets=[sock])
     return 0
+
+
+def bind(host: str, port: int) -> socket.socket:
+    """A TCP socket bound to `host`:`port` and listening (OSError if the port is taken),
+    so that nothing is announced as served before the port is ours."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+        sock.listen(2048)
+    except OSError:
+        sock.close()
+        raise
+    return sock
