@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import random
+import secrets
 import warnings
 
 import numpy as np
@@ -310,3 +311,23 @@ def test_episode_ids_past_the_id_column_are_404(setup):
         for action in ("keys", "restart", "discard"):
             r = client.post(f"/api/episodes/{ep}/{action}", json=body, headers=alice.h)
             assert (r.status_code, r.json()["error"]) == (404, "unknown_episode"), r.text
+
+
+def test_made_up_tokens_spend_the_address_allowance_before_any_lookup(setup):
+    engine, game, client, clock = setup
+    alice = Player(client, "alice", clock)  # joined: her token is known, no lookup needed
+    lookups = []
+
+    @sa.event.listens_for(engine, "before_cursor_execute")
+    def count(conn, cursor, statement, parameters, context, executemany):  # noqa: ANN001
+        if "token_sha256" in statement:
+            lookups.append(statement)
+
+    codes = [client.get("/api/me", headers={"Authorization":
+                                            f"Bearer {secrets.token_urlsafe(32)}"}).status_code
+             for _ in range(300)]
+    sa.event.remove(engine, "before_cursor_execute", count)
+    burst = 50 - 1  # the setup's address burst, less alice's join
+    assert codes[:burst] == [401] * burst and codes[burst:] == [429] * (300 - burst)
+    assert len(lookups) == burst  # one lookup per allowed request, none for the refused
+    assert client.get("/api/me", headers=alice.h).status_code == 200  # alice still served

@@ -12,7 +12,8 @@ API (JSON bodies, `Authorization: Bearer <token>` after joining):
 
 Bad input gets a 4xx with `{"error", "detail"}` and changes nothing: bodies over
 `max_body` bytes (413), malformed JSON (400), wrong fields (422), another operator's
-episode (403), finished episodes (409), floods (429, per token and per client address).
+episode (403), finished episodes (409), floods (429, per operator and per client address;
+unknown tokens spend the address's allowance before they are looked up).
 """
 
 from __future__ import annotations
@@ -86,7 +87,7 @@ def create_app(game: Game, limits: Limits | None = None, clock=time.monotonic) -
 
 @dataclass
 class _Floods:
-    """The token buckets of the flood limits: one per operator token, one per address."""
+    """The token buckets of the flood limits: one per operator, one per client address."""
 
     by_token: Bucket
     by_ip: Bucket
@@ -125,16 +126,23 @@ def _client_key(request: Request) -> str:
 
 
 def _authenticate(request: Request, game: Game, floods: _Floods):
-    """The operator of the request's bearer token (None without one), after its flood
-    limit: per token, or per client address when there is no token."""
+    """The operator of the request's bearer token, after the flood limits.
+
+    A token this server has seen is limited per operator. Any other request (no token,
+    or a token not seen yet, made up or not) first spends from its client address's
+    allowance, and only then is the token looked up in the database: made-up tokens
+    neither get an allowance of their own nor cost more lookups than the address may
+    make."""
     header = request.headers.get("authorization", "")
     token = header[7:].strip() if header.lower().startswith("bearer ") else None
-    if not token:
+    op = game.known_operator(token) if token else None
+    if op is None:
         if not floods.by_ip.allow(_client_key(request)):
             raise WebError(429, "flood", "too many requests from this address; slow down")
-    elif not floods.by_token.allow(token[:64]):
+        op = game.operator(token)
+    if not floods.by_token.allow(str(op.id)):
         raise WebError(429, "flood", "too many requests with this token; slow down")
-    return game.operator(token)
+    return op
 
 
 MAX_EPISODE_ID = 2**31 - 1

@@ -179,8 +179,12 @@ class Game:
         self._operators[token_digest(token)] = op
         return token, op
 
+    def known_operator(self, token: str) -> Operator | None:
+        """The operator owning `token` if this server has seen it (no database query)."""
+        return self._operators.get(token_digest(token))
+
     def operator(self, token: str | None) -> Operator:
-        """The operator owning `token`, or a 401."""
+        """The operator owning `token` (looked up in the database if not seen), or a 401."""
         if not token:
             raise WebError(401, "no_token", "Authorization: send 'Bearer <token>' from /api/join")
         digest = token_digest(token)
