@@ -8,6 +8,7 @@ import asyncio
 import socket
 import subprocess
 import sys
+import time
 
 import httpx
 import sqlalchemy as sa
@@ -92,3 +93,79 @@ def test_a_port_in_use_is_one_error_line_and_nothing_served(tmp_path):
     lines = (out.stdout + out.stderr).strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: --port"), lines
     assert str(port) in lines[0]
+
+
+def _open_slow(port: int) -> socket.socket:
+    s = socket.create_connection(("127.0.0.1", port), timeout=2)
+    s.settimeout(None)  # blocking, so that MSG_DONTWAIT probes without waiting
+    s.sendall(b"GET /api/config HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+    return s
+
+
+def _closed_by_server(s: socket.socket) -> bool:
+    try:
+        return s.recv(65536, socket.MSG_DONTWAIT) == b""
+    except BlockingIOError:
+        return False
+    except OSError:  # reset
+        return True
+
+
+def test_slow_clients_are_dropped_while_a_player_is_served(tmp_path):
+    """60 connections from one address each send a header line every second and never
+    finish their request: past 20 per address they are closed at once, the rest when
+    their 3 s to send a request run out (as is one sending its body a byte a second),
+    while a player on another address plays."""
+    server = Server(f"sqlite:///{tmp_path / 'slow.sqlite'}", "--fps", "240",
+                    "--request-timeout", "3", "--connections-per-address", "20")
+    slow: list[socket.socket] = []
+    try:
+        port = server.port
+        slow = [_open_slow(port) for _ in range(60)]
+        body_slow = socket.create_connection(("127.0.0.1", port), timeout=2,
+                                             source_address=("127.0.0.3", 0))
+        body_slow.settimeout(None)
+        body_slow.sendall(b"POST /api/join HTTP/1.1\r\nHost: x\r\nContent-Length: 100\r\n"
+                          b"Content-Type: application/json\r\n\r\n{")
+        slow.append(body_slow)  # its head is complete, its body comes a byte a second
+        player = httpx.Client(base_url=server.url, timeout=5,
+                              transport=httpx.HTTPTransport(local_address="127.0.0.2"))
+        digest = player.get("/api/config").json()["params_digest"]
+        tok = player.post("/api/join", json={"name": "pat", "consent": True}).json()["token"]
+        h = {"Authorization": f"Bearer {tok}"}
+        t0 = time.monotonic()
+        open_after: dict[float, int] = {}
+        answers, slowest = [], 0.0
+        while time.monotonic() - t0 < 6.0:
+            for s in slow:  # one more header line each, as a slow client does
+                if not _closed_by_server(s):
+                    try:
+                        s.sendall(b" " if s is body_slow else b"X-Slow: 1\r\n")
+                    except OSError:
+                        pass
+            open_after[round(time.monotonic() - t0, 1)] = sum(
+                not _closed_by_server(s) for s in slow)
+            for _ in range(5):  # the player meanwhile: an episode and its progress
+                t = time.perf_counter()
+                ep = player.post("/api/episodes", headers=h).json()
+                r = player.post(f"/api/episodes/{ep['episode']}/keys", headers=h, json={
+                    "layout_seed": ep["layout_seed"], "params_digest": digest, "start": 0,
+                    "keys": [2]})
+                answers += [r.status_code, player.get("/api/me", headers=h).status_code]
+                slowest = max(slowest, time.perf_counter() - t)
+            time.sleep(1.0)
+        player.close()
+        oversized = socket.create_connection(("127.0.0.1", port), timeout=5)
+        oversized.sendall(b"GET / HTTP/1.1\r\nHost: x\r\nX-Big: " + b"a" * 12000)
+        head = oversized.recv(100)
+        oversized.close()
+    finally:
+        for s in slow:
+            s.close()
+        server.stop()
+    assert answers and set(answers) == {200}, answers
+    assert slowest < 1.0, slowest
+    first = min(open_after)
+    assert open_after[first] <= 21, open_after  # past the per-address limit: closed at once
+    assert all(n == 0 for t, n in open_after.items() if t >= 4.5), open_after
+    assert head.startswith(b"HTTP/1.1 400"), head  # a request head past 8 KiB

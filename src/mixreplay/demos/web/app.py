@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from starlette.applications import Starlette
-from starlette.requests import Request
+from starlette.requests import ClientDisconnect, Request
 from starlette.responses import FileResponse, JSONResponse, Response
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
@@ -105,11 +105,15 @@ async def _read_json(request: Request, max_body: int) -> Any:
     if declared is not None and (not declared.isdigit() or int(declared) > max_body):
         raise WebError(413, "too_large", f"body: larger than {max_body} bytes")
     chunks, size = [], 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > max_body:
-            raise WebError(413, "too_large", f"body: larger than {max_body} bytes")
-        chunks.append(chunk)
+    try:
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size > max_body:
+                raise WebError(413, "too_large", f"body: larger than {max_body} bytes")
+            chunks.append(chunk)
+    except ClientDisconnect:  # e.g. closed for sending its body too slowly
+        raise WebError(400, "disconnected", "body: the connection closed before it "
+                       "arrived") from None
     raw = b"".join(chunks)
     if not raw:
         return {}

@@ -16,6 +16,11 @@ import sys
 
 from mixreplay.demos.web.game import DEFAULT_CONSENT
 
+KEEP_ALIVE = 5
+"""Seconds an idle keep-alive connection stays open between requests."""
+MAX_REQUEST_HEAD = 8192
+"""Bytes of request line and headers accepted (the page sends < 1 KiB); more is a 400."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `mixreplay serve`."""
@@ -35,6 +40,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--joins-per-second", type=float, default=2.0,
                         help="sustained joins (and unauthenticated requests) per client "
                         "address, with bursts of 15x (default: 2)")
+    parser.add_argument("--request-timeout", type=float, default=10.0,
+                        help="seconds a client has to send a whole request (head and body) "
+                        "from its first byte; slower connections are closed (default: 10)")
+    parser.add_argument("--connections-per-address", type=int, default=100,
+                        help="open connections one client address may hold; more are closed "
+                        "at once (default: 100; 0: no limit, for use behind a reverse "
+                        "proxy, where every connection comes from the proxy)")
+    parser.add_argument("--max-connections", type=int, default=1000,
+                        help="connections and requests in progress past which requests "
+                        "are answered 503 (uvicorn's limit_concurrency; default: 1000)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -49,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
 
     from mixreplay.demos.web import db
     from mixreplay.demos.web.app import Limits, create_app
+    from mixreplay.demos.web.connections import bounded_h11
     from mixreplay.demos.web.game import Game
 
     if not 0 < args.fps <= 240:
@@ -62,6 +78,18 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if not args.joins_per_second > 0:
         print("error: --joins-per-second: must be > 0", file=sys.stderr)
+        return 2
+    if not 0 < args.request_timeout <= 3600:
+        print(f"error: --request-timeout: must be in (0, 3600], got {args.request_timeout}",
+              file=sys.stderr)
+        return 2
+    if args.connections_per_address < 0:
+        print("error: --connections-per-address: must be >= 0 (0: no limit), got "
+              f"{args.connections_per_address}", file=sys.stderr)
+        return 2
+    if args.max_connections < 1:
+        print(f"error: --max-connections: must be >= 1, got {args.max_connections}",
+              file=sys.stderr)
         return 2
     try:
         sock = bind(args.host, args.port)
@@ -83,7 +111,11 @@ def run(args: argparse.Namespace) -> int:
     port = sock.getsockname()[1]
     host = f"[{args.host}]" if ":" in args.host else args.host
     print(f"serving on http://{host}:{port}/ (database {engine.url!r})", flush=True)
-    config = uvicorn.Config(create_app(game, limits), log_level="warning", access_log=False)
+    config = uvicorn.Config(
+        create_app(game, limits), log_level="warning", access_log=False,
+        http=bounded_h11(args.request_timeout, args.connections_per_address),
+        limit_concurrency=args.max_connections, timeout_keep_alive=KEEP_ALIVE,
+        h11_max_incomplete_event_size=MAX_REQUEST_HEAD)
     uvicorn.Server(config).run(sockets=[sock])
     return 0
 
