@@ -3,9 +3,11 @@ how to install it, except under CI (CI set), where it fails so no install step i
 
 from __future__ import annotations
 
+import queue
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -43,22 +45,39 @@ def free_port() -> int:
 
 
 class Server:
-    """`mixreplay serve` in a subprocess, on a free port."""
+    """`mixreplay serve` in a subprocess on a port it picks itself (`--port 0`; the port is
+    read from its "serving on" line, so two servers started at once never race for one)."""
 
     def __init__(self, db_url: str, *extra: str):
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "mixreplay.cli", "serve", "--db", db_url,
-             "--port", str(self.port), *extra],
+            [sys.executable, "-m", "mixreplay.cli", "serve", "--db", db_url, "--port", "0",
+             *extra],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         )
         import httpx
 
+        lines: queue.Queue[str] = queue.Queue()
+        threading.Thread(target=lambda: [lines.put(x) for x in self.proc.stdout],
+                         daemon=True).start()  # the output, line by line, until it closes
         deadline = time.monotonic() + 60
+        seen: list[str] = []
         while True:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"mixreplay serve exited: {self.proc.stdout.read()}")
+            try:
+                line = lines.get(timeout=0.5)
+            except queue.Empty:
+                line = None
+            if line is not None:
+                seen.append(line)
+                if line.startswith("serving on http://127.0.0.1:"):
+                    self.port = int(line.split(":")[2].split("/")[0])
+                    break
+            elif self.proc.poll() is not None:
+                raise RuntimeError(f"mixreplay serve exited: {''.join(seen)}")
+            if time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError("mixreplay serve did not start within 60 s")
+        self.url = f"http://127.0.0.1:{self.port}"
+        while True:
             try:
                 if httpx.get(self.url + "/api/config", timeout=1).status_code == 200:
                     break

@@ -115,7 +115,7 @@ def replay(layout_seed, codes, params=EnvParams()):  # noqa: B008 (immutable)
 
 def test_schema_of_the_migration_is_the_one_queries_use(setup):
     engine = setup[0]
-    assert db.current_revision(engine) == "0001"
+    assert db.current_revision(engine) == "0002"
     inspector = sa.inspect(engine)
     for table in db.TABLES:
         cols = {c["name"] for c in inspector.get_columns(table.name)}

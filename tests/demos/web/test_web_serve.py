@@ -1,6 +1,7 @@
-"""`mixreplay serve` as a process: a server killed with SIGKILL loses only the episode in
-play (tokens and finished episodes survive a restart), and a short load test: 50
-simulated players at once for a few seconds, nothing acknowledged is lost."""
+"""`mixreplay serve` as a process: a server killed with SIGKILL loses nothing it
+acknowledged (tokens, finished episodes and the steps of the episode in play survive a
+restart), a short load test (50 simulated players at once for a few seconds, nothing
+acknowledged is lost), a port in use, and slow clients."""
 
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ def play(url, h, digest, codes):
     return ep, r
 
 
-def test_sigkill_loses_only_the_episode_in_play(tmp_path):
+def test_sigkill_loses_nothing_acknowledged_and_the_episode_in_play_goes_on(tmp_path):
     url_db = f"sqlite:///{tmp_path / 'demos.sqlite'}"
     server = Server(url_db, "--fps", "240")
     try:
@@ -49,9 +50,14 @@ def test_sigkill_loses_only_the_episode_in_play(tmp_path):
     try:
         assert httpx.get(server.url + "/api/me", headers=h).json()["progress"]["episodes"] == 2
         body = {"layout_seed": ep["layout_seed"], "params_digest": digest, "start": 5,
-                "keys": [8]}
+                "keys": [8] * 20}
         r = httpx.post(f"{server.url}/api/episodes/{ep['episode']}/keys", headers=h, json=body)
-        assert r.status_code == 409 and r.json()["error"] == "not_in_play"
+        if r.status_code == 422 and r.json()["error"] == "too_long":
+            body["keys"] = body["keys"][: r.json()["ends_after"]]
+            r = httpx.post(f"{server.url}/api/episodes/{ep['episode']}/keys", headers=h,
+                           json=body)
+        assert r.status_code == 200 and r.json()["done"], r.text  # its 5 steps were kept
+        assert r.json()["steps"] == 5 + len(body["keys"])
         nxt, r = play(server.url, h, digest, [1] * 25)
         assert r.status_code == 200 and r.json()["done"]
         assert nxt["layout_index"] == 3  # the sequence goes on
@@ -61,7 +67,7 @@ def test_sigkill_loses_only_the_episode_in_play(tmp_path):
     with engine.connect() as conn:
         got = [(r.id, r.status) for r in conn.execute(
             sa.select(db.episodes.c.id, db.episodes.c.status).order_by(db.episodes.c.id))]
-    assert got == [(done[0], "finished"), (done[1], "finished"), (ep["episode"], "abandoned"),
+    assert got == [(done[0], "finished"), (done[1], "finished"), (ep["episode"], "finished"),
                    (nxt["episode"], "finished")]
 
 

@@ -29,7 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "SQLite file path (default: demos.sqlite)")
     parser.add_argument("--host", default="127.0.0.1",
                         help="address to listen on (default: 127.0.0.1; 0.0.0.0 for all)")
-    parser.add_argument("--port", type=int, default=8000, help="port (default: 8000)")
+    parser.add_argument("--port", type=int, default=8000,
+                        help="port (default: 8000; 0: a free one, printed at start)")
     parser.add_argument("--fps", type=float, default=10.0,
                         help="environment steps per second (default: 10)")
     parser.add_argument("--target", type=int, default=100_000,
@@ -38,8 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--consent", default=DEFAULT_CONSENT,
                         help="the consent line each player ticks before playing")
     parser.add_argument("--joins-per-second", type=float, default=2.0,
-                        help="sustained joins (and unauthenticated requests) per client "
-                        "address, with bursts of 15x (default: 2)")
+                        help="sustained joins (and requests without a token, or with one "
+                        "this server has not seen) per client address, with bursts of 15x "
+                        "(default: 2)")
     parser.add_argument("--request-timeout", type=float, default=10.0,
                         help="seconds a client has to send a whole request (head and body) "
                         "from its first byte; slower connections are closed (default: 10)")

@@ -34,7 +34,8 @@ episodes = sa.Table(
               index=True),
     sa.Column("layout_index", sa.Integer, nullable=False),
     sa.Column("layout_seed", sa.BigInteger, nullable=False),
-    # open -> finished -> (discarded); an open episode of a killed server stays open
+    # open -> finished -> (discarded); open -> abandoned when a second open episode of
+    # one operator is found (only concurrent starts leave one)
     sa.Column("status", sa.String(16), nullable=False, index=True),
     sa.Column("params_digest", sa.String(64), nullable=False),
     sa.Column("fps", sa.Float, nullable=False),
@@ -42,12 +43,16 @@ episodes = sa.Table(
     sa.Column("finished_at", sa.Float, nullable=True),
     sa.Column("steps", sa.Integer, nullable=True),
     sa.Column("success", sa.Boolean, nullable=True),
-    sa.Column("keys", sa.Text, nullable=True),  # comma-separated key codes, one per step
+    # comma-separated key codes, one per step (of an open episode: those accepted so far)
+    sa.Column("keys", sa.Text, nullable=True),
     sa.Column("obs", sa.LargeBinary, nullable=True),  # (T+1, obs_dim) float32
     sa.Column("actions", sa.LargeBinary, nullable=True),  # (T, 5) float32
     sa.Column("rewards", sa.LargeBinary, nullable=True),  # (T,) float32
     sa.Column("terminations", sa.LargeBinary, nullable=True),  # (T,) bool
     sa.Column("truncations", sa.LargeBinary, nullable=True),  # (T,) bool
+    # bumped by every change of an open episode: updates are conditional on it
+    sa.Column("revision", sa.Integer, nullable=False, server_default="0"),
+    sa.Column("first_batch_at", sa.Float, nullable=True),  # the game clock's time
 )
 
 TABLES = (operators, episodes)

@@ -5,14 +5,24 @@ The browser never sends observations or rewards: it sends key codes (one per ste
 the environment parameters. `Game` replays them through the jitted canonical
 `core.step` (the very call `mixreplay record` makes) and, when the episode ends,
 commits what it computed in one transaction before answering, so every finished episode
-is in the database before the browser asks for the next one. Episodes in play live in
-memory only: a killed server loses those and nothing else.
+is in the database before the browser asks for the next one.
+
+An episode in play is its database row: the keys accepted so far, the time of its first
+batch and a revision. Every request reads the row and replays its keys from the
+layout (kept in memory only as a cache of that replay, used while the row's keys are
+the ones it replayed), and writes back only if the row's revision is still the one it
+read. So the server holds no episode state the database does not confirm: several
+servers on one database (behind a proxy, SQLite or PostgreSQL) serve the same players,
+a change one makes is seen by the others, and a killed server loses nothing it
+acknowledged; its episodes in play continue after a restart.
 
 The server also keeps play at the fixed rate: an episode may not hold more steps than
 `fps` x the time since its first key batch arrived (plus a second of network jitter).
+The clock is the wall clock by default, so that servers sharing a database agree on it.
 
 All methods are synchronous and are called from the event loop one at a time, so no two
-requests interleave inside one.
+requests of one server interleave inside one; requests of different servers are kept
+apart by the conditional writes.
 """
 
 from __future__ import annotations
@@ -38,6 +48,8 @@ KEY_LEFT, KEY_RIGHT, KEY_DOWN, KEY_UP = 1, 2, 4, 8
 MAX_NAME = 64
 RATE_SLACK = 1.25
 """Steps may arrive up to this factor faster than fps (clock drift, bursts)."""
+MAX_CACHED = 10_000
+"""Replays of episodes in play kept in memory (beyond it the cache starts afresh)."""
 DEFAULT_CONSENT = ("I agree that my key presses and my operator name are stored and "
                    "published as part of a demonstration dataset.")
 
@@ -95,7 +107,8 @@ class Operator:
 
 @dataclass
 class InPlay:
-    """An episode being played: the server's own state and what it computed so far."""
+    """An episode in play as its row's keys leave it: the replayed state and what the
+    replay computed, per step."""
 
     episode_id: int
     operator_id: int
@@ -110,14 +123,23 @@ class InPlay:
     terminations: list = field(default_factory=list)
     truncations: list = field(default_factory=list)
     keys: list = field(default_factory=list)
-    first_batch_at: float | None = None
 
     def reset(self) -> None:
         self.state = self.start_state
         self.obs = [self.start_obs]
         self.actions, self.rewards, self.terminations, self.truncations = [], [], [], []
         self.keys = []
-        self.first_batch_at = None
+
+    def extend(self, computed: list, codes: list[int], state: Any) -> None:
+        """Append the steps `computed` from `codes`, ending in `state`."""
+        self.state = state
+        for (o, a, r, t, u), code in zip(computed, codes, strict=True):
+            self.obs.append(o)
+            self.actions.append(a)
+            self.rewards.append(r)
+            self.terminations.append(t)
+            self.truncations.append(u)
+            self.keys.append(int(code))
 
 
 class Game:
@@ -125,7 +147,7 @@ class Game:
 
     def __init__(self, engine: sa.Engine, *, params: EnvParams | None = None,
                  fps: float = 10.0, target: int = 100_000, consent: str = DEFAULT_CONSENT,
-                 clock=time.monotonic, sequence_seeds=None):
+                 clock=time.time, sequence_seeds=None):
         self.engine = engine
         self.params = params if params is not None else EnvParams()
         self.fps = float(fps)
@@ -138,9 +160,8 @@ class Game:
         hashable = EnvParams.from_dict(self.params.to_dict())
         self._reset = jax.jit(lambda s: core.reset_to_seed(s, hashable))
         self._step = jax.jit(lambda st, a: core.step(jax.random.PRNGKey(0), st, a, hashable))
-        self._operators: dict[str, Operator] = {}  # token digest -> operator
-        self._in_play: dict[int, InPlay] = {}  # episode id -> episode
-        self._by_operator: dict[int, int] = {}  # operator id -> its episode in play
+        self._operators: dict[str, Operator] = {}  # token digest -> operator (immutable)
+        self._in_play: dict[int, InPlay] = {}  # episode id -> replay of its row's keys
 
     def warm_up(self) -> None:
         """Compile the reset and the step once, before the first player arrives."""
@@ -219,35 +240,38 @@ class Game:
                 "successes": int(mine[2]), "all_transitions": int(total),
                 "target": self.target}
 
+
     # -- episodes
 
     def new_episode(self, op: Operator) -> InPlay:
-        """The operator's next layout (an episode already in play is started over)."""
-        current = self._by_operator.get(op.id)
-        if current is not None:
-            ep = self._in_play[current]
-            ep.reset()
-            return ep
+        """The operator's next layout; an episode of theirs in play (on any server sharing
+        the database) is started over instead."""
         e = db.episodes
         with self.engine.begin() as conn:
-            # open episodes of this operator not in memory belong to a killed server
-            conn.execute(e.update().where(e.c.operator_id == op.id, e.c.status == "open")
-                         .values(status="abandoned"))
+            open_ids = conn.execute(
+                sa.select(e.c.id).where(e.c.operator_id == op.id, e.c.status == "open")
+                .order_by(e.c.id.desc())).scalars().all()
+            if len(open_ids) > 1:  # only concurrent starts leave two: keep the newest
+                conn.execute(e.update().where(e.c.id.in_(open_ids[1:]), e.c.status == "open")
+                             .values(status="abandoned"))
+            if open_ids and self._start_over(conn, open_ids[0]):
+                return self._replay(self._row(conn, open_ids[0]))
             index = conn.execute(sa.select(db.operators.c.next_layout_index)
                                  .where(db.operators.c.id == op.id)).scalar_one()
-            conn.execute(db.operators.update().where(db.operators.c.id == op.id)
-                         .values(next_layout_index=index + 1))
+            taken = conn.execute(db.operators.update().where(
+                db.operators.c.id == op.id, db.operators.c.next_layout_index == index)
+                .values(next_layout_index=index + 1))
+            if taken.rowcount != 1:
+                raise WebError(409, "busy", "another request of this operator started an "
+                               "episode at the same time; ask again")
             lseed = int(layout_seeds(op.sequence_seed, int(index), 1)[0])
             ep_id = conn.execute(e.insert().values(
                 operator_id=op.id, layout_index=int(index), layout_seed=lseed, status="open",
-                params_digest=self.digest, fps=self.fps, started_at=time.time(),
+                params_digest=self.digest, fps=self.fps, started_at=time.time(), keys="",
+                steps=0, revision=0,
             )).inserted_primary_key[0]
-        obs, state = self._reset(np.int32(lseed))
-        ep = InPlay(int(ep_id), op.id, int(index), lseed, state, np.asarray(obs))
-        ep.reset()
-        self._in_play[ep.episode_id] = ep
-        self._by_operator[op.id] = ep.episode_id
-        return ep
+            row = self._row(conn, int(ep_id))
+        return self._replay(row)
 
     def episode_json(self, ep: InPlay) -> dict[str, Any]:
         """The episode as the page starts it."""
@@ -255,15 +279,17 @@ class Game:
                 "layout_index": ep.layout_index, "steps": len(ep.actions),
                 "max_steps": self.params.max_steps, "state": state_json(ep.state)}
 
-    def _own_episode(self, op: Operator, episode_id: int) -> InPlay:
-        ep = self._in_play.get(episode_id)
-        if ep is not None:
-            if ep.operator_id != op.id:
-                raise WebError(403, "not_yours", f"episode {episode_id} is another operator's")
-            return ep
-        with self.engine.connect() as conn:
-            row = conn.execute(sa.select(db.episodes.c.operator_id, db.episodes.c.status)
-                               .where(db.episodes.c.id == episode_id)).first()
+    @staticmethod
+    def _row(conn: sa.Connection, episode_id: int):
+        e = db.episodes
+        return conn.execute(sa.select(
+            e.c.id, e.c.operator_id, e.c.layout_index, e.c.layout_seed, e.c.status,
+            e.c["keys"], e.c.revision, e.c.first_batch_at,
+        ).where(e.c.id == episode_id)).first()
+
+    def _open_row(self, conn: sa.Connection, op: Operator, episode_id: int):
+        """The row of the operator's episode `episode_id`, which must be in play."""
+        row = self._row(conn, episode_id)
         if row is None:
             raise WebError(404, "unknown_episode", f"episode {episode_id} does not exist")
         if row.operator_id != op.id:
@@ -271,8 +297,54 @@ class Game:
         if row.status in ("finished", "discarded"):
             raise WebError(409, "episode_finished",
                            f"episode {episode_id} is {row.status}; it takes no more keys")
-        raise WebError(409, "not_in_play", f"episode {episode_id} is no longer in play "
-                       "(the server restarted); start a new episode")
+        if row.status != "open":
+            raise WebError(409, "not_in_play", f"episode {episode_id} is {row.status}; "
+                           "start a new episode")
+        return row
+
+    @staticmethod
+    def _start_over(conn: sa.Connection, episode_id: int) -> bool:
+        """Drop the steps of an open episode (False if it is no longer open)."""
+        e = db.episodes
+        res = conn.execute(e.update().where(e.c.id == episode_id, e.c.status == "open")
+                           .values(keys="", steps=0, first_batch_at=None,
+                                   revision=e.c.revision + 1))
+        return res.rowcount == 1
+
+    def _replay(self, row) -> InPlay:
+        """The episode of `row` as its keys leave it: the cached replay when its keys are
+        a prefix of the row's, stepped on to the row's; else a replay from the start."""
+        codes = [int(c) for c in row.keys.split(",")] if row.keys else []
+        ep = self._in_play.get(row.id)
+        if ep is not None and ep.layout_seed == row.layout_seed and (
+                ep.keys != codes[:len(ep.keys)]):
+            ep.reset()  # started over, or other keys: replay from the layout's start
+        if ep is None or ep.layout_seed != row.layout_seed:
+            obs, state = self._reset(np.int32(row.layout_seed))
+            ep = InPlay(int(row.id), int(row.operator_id), int(row.layout_index),
+                        int(row.layout_seed), state, np.asarray(obs))
+            ep.reset()
+            if len(self._in_play) >= MAX_CACHED:
+                self._in_play.clear()
+            self._in_play[ep.episode_id] = ep
+        rest = codes[len(ep.keys):]
+        if rest:
+            computed, state = self._steps(ep.state, rest)
+            ep.extend(computed, rest, state)
+        return ep
+
+    def _steps(self, state: Any, codes: list[int]) -> tuple[list, Any]:
+        """Step `codes` from `state`: (obs, action, reward, terminated, truncated) per
+        step and the final state; a 422 if the episode ends before the last code."""
+        computed = []
+        for i, code in enumerate(codes):
+            action = key_action(code)
+            obs, state, reward, term, trunc, _ = self._step(state, action)
+            computed.append((np.asarray(obs), action, float(reward), bool(term), bool(trunc)))
+            if (bool(term) or bool(trunc)) and i + 1 < len(codes):
+                raise WebError(422, "too_long", f"keys: the episode ends after {i + 1} of "
+                               f"these {len(codes)} keys", ends_after=i + 1)
+        return computed, state
 
     def submit_keys(self, op: Operator, episode_id: int, body: Any) -> dict[str, Any]:
         """Replay a batch of key codes; the episode is committed when it ends."""
@@ -286,13 +358,14 @@ class Game:
         for name in allowed:
             if name not in body:
                 raise WebError(422, "bad_body", f"{name}: missing")
-        ep = self._own_episode(op, episode_id)
+        with self.engine.connect() as conn:
+            row = self._open_row(conn, op, episode_id)
         if body["params_digest"] != self.digest:
             raise WebError(422, "wrong_digest",
                            "params_digest: the page plays other environment parameters "
                            "than the server; reload the page", expected=self.digest)
         seed = body["layout_seed"]
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed != ep.layout_seed:
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed != row.layout_seed:
             raise WebError(422, "unknown_seed",
                            f"layout_seed: {seed!r} is not the seed of episode {episode_id}")
         start, keys = body["start"], body["keys"]
@@ -301,6 +374,7 @@ class Game:
         if not isinstance(keys, list) or not keys or not all(
                 isinstance(k, int) and not isinstance(k, bool) and 0 <= k <= 15 for k in keys):
             raise WebError(422, "bad_keys", "keys: expected a non-empty list of key codes 0..15")
+        ep = self._replay(row)
         done_steps = len(ep.actions)
         if start != done_steps:
             raise WebError(409, "out_of_order",
@@ -311,62 +385,63 @@ class Game:
             raise WebError(422, "too_long", f"keys: {done_steps} + {len(keys)} steps exceed "
                            f"the episode length {max_steps}", ends_after=max_steps - done_steps)
         now = self.clock()
-        first = ep.first_batch_at if ep.first_batch_at is not None else now
+        first = row.first_batch_at if row.first_batch_at is not None else now
         allowed_steps = 1 + max(self.fps, 5) + self.fps * RATE_SLACK * (now - first)
         if done_steps + len(keys) > allowed_steps:
             raise WebError(429, "too_fast",
                            f"keys: {done_steps + len(keys)} steps after {now - first:.2f} s "
                            f"is faster than {self.fps:g} steps per second")
-        state = ep.state
-        computed = []
-        for i, code in enumerate(keys):
-            action = key_action(code)
-            obs, state, reward, term, trunc, _ = self._step(state, action)
-            computed.append((np.asarray(obs), action, float(reward), bool(term), bool(trunc)))
-            if (bool(term) or bool(trunc)) and i + 1 < len(keys):
-                raise WebError(422, "too_long", f"keys: the episode ends after {i + 1} of "
-                               f"these {len(keys)} keys", ends_after=i + 1)
-        ep.first_batch_at = first
-        ep.state = state
-        for (o, a, r, t, u), code in zip(computed, keys, strict=True):
-            ep.obs.append(o)
-            ep.actions.append(a)
-            ep.rewards.append(r)
-            ep.terminations.append(t)
-            ep.truncations.append(u)
-            ep.keys.append(int(code))
-        done = ep.terminations[-1] or ep.truncations[-1]
+        computed, state = self._steps(ep.state, keys)
+        done = computed[-1][3] or computed[-1][4]
+        self._write(op, row, ep, computed, keys, first, done)
+        ep.extend(computed, keys, state)
         out = {"episode": ep.episode_id, "steps": len(ep.actions), "done": bool(done),
                "success": bool(ep.terminations[-1]), "state": state_json(state)}
         if done:
-            self._finish(ep)
+            self._in_play.pop(ep.episode_id, None)
             out["progress"] = self.progress(op)
         return out
 
-    def _finish(self, ep: InPlay) -> None:
+    def _write(self, op: Operator, row, ep: InPlay, computed: list, codes: list[int],
+               first: float, done: bool) -> None:
+        """Store the batch: the keys so far, or the whole episode when it is `done`; only
+        if the row is still at the revision it was read at (else a 409)."""
         e = db.episodes
-        steps = len(ep.actions)
+        keys = ep.keys + [int(c) for c in codes]
+        values: dict[str, Any] = {"keys": ",".join(map(str, keys)), "steps": len(keys),
+                                  "first_batch_at": first, "revision": row.revision + 1}
+        if done:
+            obs = ep.obs + [c[0] for c in computed]
+            values.update(
+                status="finished", finished_at=time.time(), success=bool(computed[-1][3]),
+                obs=db.to_blob(np.stack(obs), np.float32),
+                actions=db.to_blob(np.stack(ep.actions + [c[1] for c in computed]),
+                                   np.float32),
+                rewards=db.to_blob(np.asarray(ep.rewards + [c[2] for c in computed]),
+                                   np.float32),
+                terminations=db.to_blob(np.asarray(ep.terminations + [c[3] for c in computed]),
+                                        np.bool_),
+                truncations=db.to_blob(np.asarray(ep.truncations + [c[4] for c in computed]),
+                                       np.bool_),
+            )
         with self.engine.begin() as conn:
-            res = conn.execute(e.update().where(e.c.id == ep.episode_id, e.c.status == "open")
-                               .values(
-                status="finished", finished_at=time.time(), steps=steps,
-                success=bool(ep.terminations[-1]), keys=",".join(map(str, ep.keys)),
-                obs=db.to_blob(np.stack(ep.obs), np.float32),
-                actions=db.to_blob(np.stack(ep.actions), np.float32),
-                rewards=db.to_blob(np.asarray(ep.rewards), np.float32),
-                terminations=db.to_blob(np.asarray(ep.terminations), np.bool_),
-                truncations=db.to_blob(np.asarray(ep.truncations), np.bool_),
-            ))
-            if res.rowcount != 1:
-                raise WebError(409, "episode_finished", f"episode {ep.episode_id} was closed")
-        del self._in_play[ep.episode_id]
-        self._by_operator.pop(ep.operator_id, None)
+            res = conn.execute(e.update().where(e.c.id == row.id, e.c.status == "open",
+                                                e.c.revision == row.revision).values(**values))
+            if res.rowcount == 1:
+                return
+            now = self._open_row(conn, op, row.id)  # raises if it was closed meanwhile
+        steps = len(now.keys.split(",")) if now.keys else 0
+        raise WebError(409, "out_of_order", f"episode {row.id} changed while this batch was "
+                       f"replayed; the server has {steps} steps", steps=steps)
 
     def restart(self, op: Operator, episode_id: int) -> InPlay:
         """Start the episode in play over on the same layout (its steps are dropped)."""
-        ep = self._own_episode(op, episode_id)
-        ep.reset()
-        return ep
+        with self.engine.begin() as conn:
+            self._open_row(conn, op, episode_id)
+            if not self._start_over(conn, episode_id):
+                self._open_row(conn, op, episode_id)  # closed meanwhile: its 409
+            row = self._row(conn, episode_id)
+        return self._replay(row)
 
     def discard(self, op: Operator, episode_id: int) -> dict[str, Any]:
         """Mark one of the operator's finished episodes discarded (kept out of exports)."""
