@@ -331,3 +331,31 @@ def test_made_up_tokens_spend_the_address_allowance_before_any_lookup(setup):
     assert codes[:burst] == [401] * burst and codes[burst:] == [429] * (300 - burst)
     assert len(lookups) == burst  # one lookup per allowed request, none for the refused
     assert client.get("/api/me", headers=alice.h).status_code == 200  # alice still served
+
+
+def test_a_batch_racing_another_servers_batch_gets_a_409_and_stores_one(setup):
+    """Two Games on one database stand for two servers: while one replays a batch, the
+    other stores a batch of the same episode; the first's write finds the row changed."""
+    engine, game, client, clock = setup
+    alice = Player(client, "alice", clock)
+    ep = alice.new()
+    other = Game(engine, fps=10, clock=clock)
+    op = other.operator(alice.token)
+    body = {"layout_seed": ep["layout_seed"], "params_digest": alice.digest, "start": 0}
+    replay_steps = game._steps
+
+    def steps_while_the_other_server_stores(state, codes):
+        out = replay_steps(state, codes)
+        assert other.submit_keys(op, ep["episode"], {**body, "keys": [8, 8]})["steps"] == 2
+        return out
+
+    game._steps = steps_while_the_other_server_stores
+    r = client.post(f"/api/episodes/{ep['episode']}/keys", headers=alice.h,
+                    json={**body, "keys": [2]})
+    game._steps = replay_steps
+    assert (r.status_code, r.json()["error"], r.json()["steps"]) == (409, "out_of_order", 2)
+    (row,) = rows(engine)
+    assert (row.status, row.keys, row.steps) == ("open", "8,8", 2)
+    r = alice.keys(ep, 2, [2])  # this server now replays the other's keys and goes on
+    assert r.status_code == 200 and r.json()["steps"] == 3
+    assert rows(engine)[0].keys == "8,8,2"
