@@ -46,9 +46,11 @@ class Limits:
     token_burst: float = 80.0
     """Requests one operator may send at once."""
     ip_rate: float = 2.0
-    """Joins and unauthenticated requests per second one client address may sustain."""
+    """Joins, and requests without a token or with a token this server has not seen, per
+    second one client address may sustain."""
     ip_burst: float = 30.0
-    """Joins and unauthenticated requests one client address may send at once."""
+    """Joins, and requests without a token or with a token this server has not seen, one
+    client address may send at once."""
 
 
 class Bucket:
