@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import random
+import secrets
 import warnings
 
 import numpy as np
@@ -114,7 +115,7 @@ def replay(layout_seed, codes, params=EnvParams()):  # noqa: B008 (immutable)
 
 def test_schema_of_the_migration_is_the_one_queries_use(setup):
     engine = setup[0]
-    assert db.current_revision(engine) == "0001"
+    assert db.current_revision(engine) == "0002"
     inspector = sa.inspect(engine)
     for table in db.TABLES:
         cols = {c["name"] for c in inspector.get_columns(table.name)}
@@ -289,3 +290,72 @@ def test_export_writes_the_dataset_record_writes(setup, tmp_path, monkeypatch):
         export_demos(engine, "mixreplay/web-z-v0", data_dir=data_dir,
                      params=EnvParams(max_steps=30))
     assert json.loads((data_dir / "mixreplay/web-all-v0/data/metadata.json").read_text())
+
+
+def test_json_nested_past_the_parser_depth_is_a_400(setup):
+    engine, game, client, clock = setup
+    alice = Player(client, "alice", clock)
+    ep = alice.new()
+    deep = b"[" * 1500 + b"]" * 1500  # under the 4 KiB limit, deeper than json can parse
+    assert len(deep) < Limits().max_body
+    r = client.post(f"/api/episodes/{ep['episode']}/keys", content=deep, headers=alice.h)
+    assert (r.status_code, r.json()["error"]) == (400, "bad_json"), r.text
+    assert client.get("/api/me", headers=alice.h).status_code == 200
+
+
+def test_episode_ids_past_the_id_column_are_404(setup):
+    engine, game, client, clock = setup
+    alice = Player(client, "alice", clock)
+    body = {"layout_seed": 0, "params_digest": "0" * 64, "start": 0, "keys": [0]}
+    for ep in (2**31, 2**40, 999_999_999_999):
+        for action in ("keys", "restart", "discard"):
+            r = client.post(f"/api/episodes/{ep}/{action}", json=body, headers=alice.h)
+            assert (r.status_code, r.json()["error"]) == (404, "unknown_episode"), r.text
+
+
+def test_made_up_tokens_spend_the_address_allowance_before_any_lookup(setup):
+    engine, game, client, clock = setup
+    alice = Player(client, "alice", clock)  # joined: her token is known, no lookup needed
+    lookups = []
+
+    @sa.event.listens_for(engine, "before_cursor_execute")
+    def count(conn, cursor, statement, parameters, context, executemany):  # noqa: ANN001
+        if "token_sha256" in statement:
+            lookups.append(statement)
+
+    codes = [client.get("/api/me", headers={"Authorization":
+                                            f"Bearer {secrets.token_urlsafe(32)}"}).status_code
+             for _ in range(300)]
+    sa.event.remove(engine, "before_cursor_execute", count)
+    burst = 50 - 1  # the setup's address burst, less alice's join
+    assert codes[:burst] == [401] * burst and codes[burst:] == [429] * (300 - burst)
+    assert len(lookups) == burst  # one lookup per allowed request, none for the refused
+    assert client.get("/api/me", headers=alice.h).status_code == 200  # alice still served
+
+
+def test_a_batch_racing_another_servers_batch_gets_a_409_and_stores_one(setup):
+    """Two Games on one database stand for two servers: while one replays a batch, the
+    other stores a batch of the same episode; the first's write finds the row changed."""
+    engine, game, client, clock = setup
+    alice = Player(client, "alice", clock)
+    ep = alice.new()
+    other = Game(engine, fps=10, clock=clock)
+    op = other.operator(alice.token)
+    body = {"layout_seed": ep["layout_seed"], "params_digest": alice.digest, "start": 0}
+    replay_steps = game._steps
+
+    def steps_while_the_other_server_stores(state, codes):
+        out = replay_steps(state, codes)
+        assert other.submit_keys(op, ep["episode"], {**body, "keys": [8, 8]})["steps"] == 2
+        return out
+
+    game._steps = steps_while_the_other_server_stores
+    r = client.post(f"/api/episodes/{ep['episode']}/keys", headers=alice.h,
+                    json={**body, "keys": [2]})
+    game._steps = replay_steps
+    assert (r.status_code, r.json()["error"], r.json()["steps"]) == (409, "out_of_order", 2)
+    (row,) = rows(engine)
+    assert (row.status, row.keys, row.steps) == ("open", "8,8", 2)
+    r = alice.keys(ep, 2, [2])  # this server now replays the other's keys and goes on
+    assert r.status_code == 200 and r.json()["steps"] == 3
+    assert rows(engine)[0].keys == "8,8,2"
