@@ -24,6 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
                 "Self-exploration: train online, save what it collected."),
     "study": ("mixreplay.study.cli", "The demonstration-ratio study, end to end."),
     "report": ("mixreplay.study.report.cli", "Figures, tables and claims from a study's results."),
+    "episodes": ("mixreplay.study.episodes_cli",
+                 "A checkpoint's evaluation episodes replayed, classified and drawn."),
 }
 
 
