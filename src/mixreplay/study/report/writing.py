@@ -14,6 +14,7 @@ import numpy as np
 from mixreplay.agent.ddpg import LearnerConfig
 from mixreplay.fileio import atomic_write_bytes, read_json, write_csv, write_json
 from mixreplay.study.report.claims import ClaimRecord, _fmt, check_claims
+from mixreplay.study.report.episodes_section import episodes_section
 from mixreplay.study.report.figures import plot_metric, plot_variants
 from mixreplay.study.report.loading import (
     FINAL_WINDOW,
@@ -138,6 +139,8 @@ def write_report(run_dir: str | Path) -> Path:
     for policy in policies:
         section, _ = _policy_section(data, policy, out, policy == headline)
         lines += section
+    # Where and how the agent fails: the final checkpoints' episodes replayed and drawn.
+    lines += episodes_section(run_dir, data, out, headline)
     atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
     return out / "report.md"
 
