@@ -166,15 +166,16 @@ def _kept_certificates(seeds: list[int], params: Any, folder: Path
 
 def episodes_section(run_dir: Path, data: dict[str, Any], out: Path, policy: str,
                      certificates: bool = True) -> list[str]:
-    """report.md lines of the section (module docstring); writes its files into `out`."""
+    """report.md lines of the section (module docstring), none when the run folder holds
+    no checkpoint of its finished cells; writes its files into `out`."""
     from mixreplay.agent.checkpoint import CheckpointError
     from mixreplay.study.episodes import eval_layouts
     from mixreplay.study.run_folder import StudyError
 
     checkpoints, hashes = _final_checkpoints(run_dir, data["results"])
+    if not any(c.checkpoint_file.exists() for c in checkpoints):
+        return []  # results without their checkpoints (copied without them): no section
     head = ["## Where and how the agent fails", ""]
-    if not checkpoints:
-        return head + ["No cell has a checkpoint to replay.", ""]
     try:
         layouts = eval_layouts(run_dir)
         reps = replayed_final(run_dir, checkpoints, hashes, policy, out / "episodes")
