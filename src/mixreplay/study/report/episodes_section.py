@@ -195,8 +195,8 @@ def episodes_section(run_dir: Path, data: dict[str, Any], out: Path, policy: str
         "(in contact with an obstacle most of the time), *near goal* (within 0.3 of the "
         "goal throughout, oscillating or hovering), *heading away*, *other*. Per p, "
         "episodes summed over seeds; any episode can be drawn with `mixreplay episodes "
-        f"{run_dir} --cell p{checkpoints[0].p:g}_s{checkpoints[0].seed} --checkpoint "
-        f"{episode} --out DIR`.", ""]
+        f"RUN --cell p{checkpoints[0].p:g}_s{checkpoints[0].seed} --checkpoint "
+        f"{episode} --out DIR` (RUN: this run folder).", ""]
     lines += _breakdown(reps, layouts)
     lines += _gallery(reps, layouts, out, certificates)
     return lines
