@@ -20,6 +20,7 @@ import os
 import shutil
 import stat
 import tempfile
+import weakref
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -65,12 +66,18 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, durable: bool = 
             os.fsync(f.fileno())
 
 
+_HELD_LOCKS: weakref.WeakSet[Any] = weakref.WeakSet()
+"""The open files holding this process's `hold_lock` locks."""
+
+
 def hold_lock(path: str | os.PathLike, refusal: str, *, error: type[Exception]) -> Any:
     """Take the exclusive lock of lock file `path` (created if missing) and return the
     open file that holds it; raise `error(refusal)` if another process holds it.
 
     The lock is `fcntl.flock`: closing the file releases it, and so does the OS when
-    the holding process dies, so a killed run leaves no stale lock.
+    the holding process dies, so a killed run leaves no stale lock. The worker
+    processes this process starts (`study.backends.pinned_workers.start_process`)
+    share the open file: the lock is free only once all of them have ended too.
     """
     fh = open(path, "a")  # noqa: SIM115 (held until the caller closes it)
     try:
@@ -78,7 +85,14 @@ def hold_lock(path: str | os.PathLike, refusal: str, *, error: type[Exception]) 
     except BlockingIOError:
         fh.close()
         raise error(refusal) from None
+    _HELD_LOCKS.add(fh)
     return fh
+
+
+def held_locks() -> list[Any]:
+    """The open files holding the locks this process took with `hold_lock` (and has
+    not released by closing them)."""
+    return [fh for fh in list(_HELD_LOCKS) if not fh.closed]
 
 
 @contextlib.contextmanager

@@ -18,7 +18,7 @@ import multiprocessing as mp
 from pathlib import Path
 from typing import Any
 
-from mixreplay.study.backends.pinned_workers import available_cores
+from mixreplay.study.backends.pinned_workers import available_cores, start_process
 
 
 def _side(config: dict[str, Any], out: str, compile_cells: bool) -> None:
@@ -61,6 +61,9 @@ class SideStages:
         if self.proc is not None and self.proc.is_alive():
             self.proc.terminate()
             self.proc.join(timeout=10)
+            if self.proc.is_alive():
+                self.proc.kill()
+                self.proc.join()
 
 
 def start_side_stages(cfg: Any, out: Path, backend: str) -> SideStages:
@@ -70,7 +73,7 @@ def start_side_stages(cfg: Any, out: Path, backend: str) -> SideStages:
     if len(available_cores()) < 2:
         return SideStages()
     ctx = mp.get_context("spawn")
-    proc = ctx.Process(target=_side, args=(cfg.to_dict(), str(out), backend == "local"),
-                       daemon=False, name="mixreplay-side-stages")
-    proc.start()
+    # It dies with this process and holds the run folder's lock while it runs.
+    proc = start_process(ctx, _side, (cfg.to_dict(), str(out), backend == "local"),
+                         daemon=False, name="mixreplay-side-stages")
     return SideStages(proc)

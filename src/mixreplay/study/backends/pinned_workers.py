@@ -7,19 +7,31 @@ multi-threaded XLA and vmapping seeds in one process, so sweeps go through
 by module and qualified name and imported in the worker after that. Messages and
 results travel over multiprocessing queues (plain dicts and numbers); nothing here
 loads data or checkpoints.
+
+Every process started here (`start_process`) ends with the process that started it:
+it asks Linux for SIGKILL when its parent dies (`prctl(PR_SET_PDEATHSIG)`; a thread
+watching the parent's id where that is unavailable), so a driver killed by SIGKILL
+leaves no worker training and writing into its run folder. It also inherits the
+lock files its parent holds (`fileio.held_locks`, the same open file), so a lock
+such as the run folder's is free only once the parent and all its workers have ended.
 """
 
 from __future__ import annotations
 
+import ctypes
 import importlib
 import multiprocessing as mp
 import os
 import queue
+import signal
+import threading
+import time
 import traceback
 from collections.abc import Callable, Iterable
 from typing import Any
 
 from mixreplay.errors import MixreplayError
+from mixreplay.fileio import held_locks
 
 XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 _THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -142,6 +154,67 @@ def _resolve(module: str, qualname: str) -> Callable:
     return obj
 
 
+_PR_SET_PDEATHSIG = 1
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(0.2)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Have this process killed (SIGKILL) as soon as process `parent_pid`, which started
+    it, dies; at once if it already has.
+
+    Linux's parent-death signal fires when the *thread* that started this process ends:
+    `start_process` is called by the thread that waits for its processes to end (as
+    `map_pinned` and the study's side stages do), so it outlives them."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl failed")
+    except (OSError, AttributeError):  # not Linux: watch the parent's id instead
+        threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True,
+                         name="mixreplay-parent-watch").start()
+    if os.getppid() != parent_pid:  # the parent died before the signal was asked for
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+class _InheritedFd:
+    """A file descriptor a spawned process receives: the same open file (and so the
+    same `flock` lock) as its parent's, kept open until the process ends."""
+
+    def __init__(self, fd: int):
+        self.fd = fd
+
+    def __reduce__(self) -> Any:
+        from multiprocessing import reduction
+
+        # While multiprocessing spawns a process, DupFd hands it the descriptor.
+        return (_inherited_fd, (reduction.DupFd(self.fd),))
+
+
+def _inherited_fd(dup: Any) -> int:
+    return dup.detach()
+
+
+def _process_main(parent_pid: int, locks: list[int], target: Callable, args: tuple) -> None:
+    del locks  # held open (not used) until this process ends
+    die_with_parent(parent_pid)
+    target(*args)
+
+
+def start_process(ctx: Any, target: Callable, args: tuple, **kwargs: Any) -> Any:
+    """Start `target(*args)` in a new process of multiprocessing context `ctx` (e.g.
+    'spawn'): it dies with this process (`die_with_parent`) and holds this process's
+    lock files (`fileio.held_locks`) until it ends. `kwargs` go to `ctx.Process`."""
+    locks = [_InheritedFd(fh.fileno()) for fh in held_locks()]
+    proc = ctx.Process(target=_process_main, args=(os.getpid(), locks, target, args), **kwargs)
+    proc.start()
+    return proc
+
+
 def _worker(core: int, fn_ref: tuple[str, str], tasks: Any, results: Any) -> None:
     # Before any import of jax: one XLA thread, pinned to one core.
     set_numerics_env()
@@ -204,21 +277,17 @@ def map_pinned(
         tasks.put(task)
     for _ in range(n_workers):
         tasks.put(None)
-    procs = [
-        ctx.Process(
-            target=_worker, args=(cores[(first + i) % len(cores)], ref, tasks, results),
-            daemon=True,
-        )
-        for i in range(n_workers)
-    ]
     # Spawned children inherit the environment at start: set the thread limits there too,
     # in case the parent's __main__ (re-imported by spawn) imports jax first.
     saved = {k: os.environ.get(k) for k in ("XLA_FLAGS", *_FIXED_ENV, *_UNSET_ENV,
                                             COMPILE_CACHE_VAR, *_CACHE_THRESHOLDS)}
     set_numerics_env()
+    procs = []
     try:
-        for proc in procs:
-            proc.start()
+        for i in range(n_workers):
+            procs.append(start_process(
+                ctx, _worker, (cores[(first + i) % len(cores)], ref, tasks, results),
+                daemon=True))
     finally:
         for k, v in saved.items():
             if v is None:
