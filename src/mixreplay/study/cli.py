@@ -68,6 +68,11 @@ def run_study_cmd(args: argparse.Namespace) -> int:
     except MixreplayError as e:  # study, dataset, mixing and checkpoint errors name their file
         print(f"mixreplay study: error: {e}", file=sys.stderr)
         return 1
+    except OSError as e:  # e.g. a full disk, in this process or a worker: names the file
+        from mixreplay.fileio import os_error_line
+
+        print(f"mixreplay study: error: {os_error_line(e)}", file=sys.stderr)
+        return 1
     print(f"study finished: {out}")
     if not args.no_report:
         print(f"report: {out / 'report' / 'report.md'}")

@@ -31,7 +31,6 @@ from collections.abc import Callable, Iterable
 from typing import Any
 
 from mixreplay.errors import MixreplayError
-from mixreplay.fileio import held_locks
 
 XLA_ONE_THREAD = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 _THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
@@ -209,6 +208,8 @@ def start_process(ctx: Any, target: Callable, args: tuple, **kwargs: Any) -> Any
     """Start `target(*args)` in a new process of multiprocessing context `ctx` (e.g.
     'spawn'): it dies with this process (`die_with_parent`) and holds this process's
     lock files (`fileio.held_locks`) until it ends. `kwargs` go to `ctx.Process`."""
+    from mixreplay.fileio import held_locks  # not at import: numpy after set_numerics_env
+
     locks = [_InheritedFd(fh.fileno()) for fh in held_locks()]
     proc = ctx.Process(target=_process_main, args=(os.getpid(), locks, target, args), **kwargs)
     proc.start()
@@ -238,6 +239,10 @@ def _worker(core: int, fn_ref: tuple[str, str], tasks: Any, results: Any) -> Non
         except MixreplayError as e:  # a refusal the job explains itself: its message only
             results.put(("refused", index, str(e)))
             continue
+        except OSError as e:  # e.g. a full disk: the error itself, naming its file
+            results.put(("oserror", index, (e.errno, e.strerror or str(e), e.filename,
+                                            e.filename2)))
+            continue
         except BaseException:
             results.put(("error", index, traceback.format_exc()))
             continue
@@ -260,7 +265,10 @@ def map_pinned(
     one). `report(msg)`
     inside `fn` sends a small message (a dict of plain types) to the parent, where
     `on_message(item_index, msg)` receives it. Results come back in the order of
-    `items`. If a job raises, the others are stopped and WorkerError names the item.
+    `items`. If a job raises, the others are stopped and WorkerError names the item;
+    a MixreplayError raised by a job is raised again as JobRefused (its message), an
+    OSError (a full disk, a folder that cannot be written) as an OSError of the same
+    errno and file names, so the caller reports it as one line.
     """
     items = list(items)
     if not items:
@@ -321,6 +329,9 @@ def map_pinned(
                 out[index] = payload
             elif kind == "refused":
                 raise JobRefused(payload)
+            elif kind == "oserror":
+                code, reason, filename, filename2 = payload
+                raise OSError(code, reason, filename, None, filename2)
             elif kind == "error":
                 raise WorkerError(f"job {index} (item {items[index]!r}) failed:\n{payload}")
             else:
