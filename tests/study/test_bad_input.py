@@ -4,6 +4,7 @@ file, and leaves no study.json behind (issue 15, items 2, 8, 9, 11, 12)."""
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -173,3 +174,42 @@ def test_lock_of_a_killed_study_does_not_block(tmp_path, data_dir):
     assert (out / ".lock").exists()  # the file stays; its lock died with the process
     with pytest.raises(StudyError, match="not found"):  # past the lock, to the inputs
         run_study(cfg, out, show_progress=False)
+
+
+@pytest.mark.parametrize(("option", "value"), [
+    ("--buffer-size", "1000000000000"),
+    ("--batch-size", "100000000000"),
+    ("--exploration-transitions", "1000000000000"),
+    ("--demo-transitions", "1000000000000"),
+])
+def test_sizes_that_cannot_be_allocated_are_refused_before_anything_runs(
+        tmp_path, capsys, option, value):
+    out = tmp_path / "run"
+    started = time.monotonic()
+    assert _study(out, option, value) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"mixreplay study: error: {option}: at most 2147483647"), err
+    assert value in err and err.count("\n") == 1, err
+    assert time.monotonic() - started < 5
+    assert not out.exists()
+
+
+def test_sizes_beyond_the_memory_are_refused_naming_what_they_need(tmp_path, capsys,
+                                                                    monkeypatch):
+    from mixreplay import fileio
+
+    monkeypatch.setattr(fileio, "available_memory", lambda: 2 * 10**9)  # 2 GB free
+    out = tmp_path / "run"
+    # 20M slots of 203 bytes each: 4.1 GB; the other sizes fit.
+    assert _study(out, "--buffer-size", "20000000") == 1
+    err = capsys.readouterr().err
+    assert err.startswith("mixreplay study: error: --buffer-size 20000000: needs about 4.1 GB "
+                          "of memory"), err
+    assert "2.0 GB is available" in err and err.count("\n") == 1, err
+    assert not out.exists()
+    for option, value in (("--batch-size", "10000000"), ("--demo-transitions", "20000000"),
+                          ("--exploration-transitions", "20000000")):
+        assert _study(out, option, value) == 1
+        err = capsys.readouterr().err
+        assert err.startswith(f"mixreplay study: error: {option} {value}: needs about "), err
+        assert not out.exists()

@@ -62,6 +62,11 @@ MAX_EVAL_SEEDS = 2**31 - 1
 """Most evaluation layouts (their seeds are the negative int32 values; study.evaluate)."""
 MAX_CELLS = 100_000
 """Most (p, seed) cells of one study (each is a folder and a process's work)."""
+MAX_SIZE = 2**31 - 1
+"""Largest replay buffer, batch and dataset size (their indices are int32)."""
+SIZE_FIELDS = ("buffer_size", "batch_size", "exploration_transitions", "demo_transitions")
+"""The fields that size what a study allocates (bounded by MAX_SIZE here, by the memory
+available in `study.preflight.check_memory`)."""
 
 
 def learner_param_bytes(learner: LearnerConfig) -> int:
@@ -211,6 +216,10 @@ class StudyConfig:
                      "learning_starts"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name}: must be at least 1, got {getattr(self, name)}")
+        for name in SIZE_FIELDS:
+            if getattr(self, name) > MAX_SIZE:
+                raise ConfigError(f"{name}: at most {MAX_SIZE} (replay and dataset indices "
+                                  f"are int32), got {getattr(self, name)}")
         for name in ("first_seed", "data_seed", "workers"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name}: must be 0 or more, got {getattr(self, name)}")

@@ -5,8 +5,10 @@ writable folder, a --demos / --exploration id that is malformed, escapes its dat
 folder, is missing or has unreadable metadata, and a dataset whose recorded `source`
 does not fit its role (unless --allow-source-mismatch), and a --demo-budget larger
 than the --demos dataset. Sizes the config can check
-alone (seed ranges, cell count, learner memory) are `StudyConfig.validate`'s.
-`check_output_dir(path, option)` is the folder check, shared with `mixreplay explore`.
+alone (seed ranges, cell count, size ranges, learner memory) are `StudyConfig.validate`'s;
+`check_memory(cfg)` refuses sizes whose arrays alone would not fit in the memory
+available now. `check_output_dir(path, option)` is the folder check, shared with
+`mixreplay explore`.
 """
 
 from __future__ import annotations
@@ -21,6 +23,51 @@ from mixreplay.study.run_folder import StudyError
 
 ROLE_SOURCES = {"demos": ("human", "scripted"), "exploration": ("self-exploration",)}
 """The dataset `source` values each role accepts (`mixed` datasets fit neither)."""
+
+
+def transition_bytes() -> int:
+    """Bytes of one stored transition (obs, action, reward, next_obs and three flags)."""
+    import numpy as np
+
+    from mixreplay.data.transition import FIELD_DTYPES
+    from mixreplay.env.core import ACTION_DIM, EnvParams
+
+    width = {"obs": EnvParams().obs_dim, "next_obs": EnvParams().obs_dim, "action": ACTION_DIM}
+    return sum(np.dtype(dtype).itemsize * width.get(k, 1) for k, dtype in FIELD_DTYPES.items())
+
+
+def size_needs(cfg: StudyConfig) -> dict[str, tuple[int, str]]:
+    """{size field: (bytes it allocates at least, what they are)}: low estimates, so that
+    only what surely cannot fit is refused."""
+    from mixreplay.env.core import EnvParams
+
+    per = transition_bytes()
+    room = cfg.episodes * EnvParams().max_steps if cfg.mode == "online" else 0
+    activations = 8 * sum(int(h) for h in cfg.learner.hidden)  # actor and critic, float32
+    needs = {"buffer_size": ((cfg.buffer_size + room) * per,
+                             f"{per} bytes per replay slot"),
+             "batch_size": (cfg.batch_size * (per + activations),
+                            f"{per + activations} bytes per sampled transition and its "
+                            "activations")}
+    if cfg.exploration is None:
+        needs["exploration_transitions"] = (cfg.exploration_transitions * per,
+                                            f"{per} bytes per transition collected")
+    if cfg.demos is None:
+        needs["demo_transitions"] = (cfg.demo_transitions * per,
+                                     f"{per} bytes per transition recorded")
+    return needs
+
+
+def check_memory(cfg: StudyConfig) -> None:
+    """Refuse (StudyError naming the option and its value) a size whose arrays alone
+    need more memory than is available now (`fileio.memory_problem`)."""
+    from mixreplay.fileio import memory_problem
+
+    for name, (need, unit) in size_needs(cfg).items():
+        problem = memory_problem(need)
+        if problem is not None:
+            raise StudyError(f"--{name.replace('_', '-')} {getattr(cfg, name)}: {problem} "
+                             f"({unit})")
 
 
 def check_output_dir(path: str | os.PathLike, option: str, *, error: type[Exception] = StudyError

@@ -25,7 +25,7 @@ from mixreplay.study.backends import Backend, make_backend
 from mixreplay.study.backends.pinned_workers import set_numerics_env
 from mixreplay.study.cell import train_cell
 from mixreplay.study.config import StudyConfig
-from mixreplay.study.preflight import check_output_dir, check_study_inputs
+from mixreplay.study.preflight import check_memory, check_output_dir, check_study_inputs
 from mixreplay.study.progress import SweepProgress
 from mixreplay.study.run_folder import (
     LOCK_FILE,
@@ -157,6 +157,8 @@ def run_study(cfg: StudyConfig, out: str | Path, *, console: Any = None,
     console = console or Console(stderr=True)
     out = Path(out)
     set_numerics_env()
+    for c in [cfg, *(v.cfg for v in variants or [])]:
+        check_memory(c)  # before the run folder is made
     check_output_dir(out, "--out")
     with locked(out / LOCK_FILE, f"--out {out}: the run folder is in use by another "
                 f"`mixreplay study` (wait for it to end, or use another --out)", error=StudyError):
