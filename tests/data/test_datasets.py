@@ -389,3 +389,39 @@ def test_sigkill_at_any_instant_leaves_earlier_episodes_readable(tmp_path):
             range(w.num_episodes))
         assert not [p for p in data.iterdir() if p.name.startswith((".staging", ".trash"))]
     assert os.path.exists(tmp_path / "mixreplay" / "kill-v0" / "data" / "metadata.json")
+
+
+def _flip_a_value_byte(file, value: np.ndarray) -> None:
+    """Flip one bit of `value`'s bytes where they sit in `file` (the file still parses)."""
+    raw = bytearray(file.read_bytes())
+    at = bytes(raw).find(value.tobytes())
+    assert at > 0
+    raw[at] ^= 0x01
+    file.write_bytes(bytes(raw))
+
+
+@pytest.mark.parametrize("fmt", ["arrow", "hdf5"])
+def test_a_flipped_byte_is_refused_naming_the_file(tmp_path, fmt):
+    tr = fake_transitions()
+    write_transitions("mixreplay/f-v0", tr, source="self-exploration", data_dir=tmp_path,
+                      data_format=fmt)
+    data = dataset_path("mixreplay/f-v0", tmp_path) / "data"
+    file = data / ("2/part-0.arrow" if fmt == "arrow" else "main_data.hdf5")
+    _flip_a_value_byte(file, tr.obs[16])  # episode 2, step 2: still a finite float
+    name = r"2/part-0\.arrow" if fmt == "arrow" else r"main_data\.hdf5"
+    with pytest.raises(DatasetError, match=name + r": \(whole file\): its content differs "
+                       r"from the sha256 recorded"):
+        load_transitions("mixreplay/f-v0", data_dir=tmp_path)
+
+
+def test_datasets_without_recorded_digests_still_load(tmp_path):
+    tr = fake_transitions()
+    write_transitions("mixreplay/o-v0", tr, source="self-exploration", data_dir=tmp_path)
+    data = dataset_path("mixreplay/o-v0", tmp_path) / "data"
+    for meta_file in data.glob("*/metadata.json"):  # as written before digests were recorded
+        meta = json.loads(meta_file.read_text())
+        meta.pop("sha256", None)
+        meta_file.write_text(json.dumps(meta))
+    loaded, meta = load_transitions("mixreplay/o-v0", data_dir=tmp_path)
+    assert_same(tr, loaded)
+    assert all("sha256" not in info for info in meta["episodes"])

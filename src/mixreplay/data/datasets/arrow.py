@@ -1,7 +1,12 @@
-"""Minari's arrow layout: one directory per episode (`part-0.arrow` + `metadata.json`)."""
+"""Minari's arrow layout: one directory per episode (`part-0.arrow` + `metadata.json`).
+
+The episode's `metadata.json` records the sha256 of its `part-0.arrow` (`DIGEST_KEY`),
+computed from the bytes written; loading compares it with the bytes read.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 from typing import Any
@@ -11,6 +16,9 @@ import numpy as np
 from mixreplay.data.datasets.metadata import _fsync_dir, _require_regular, _write_json
 from mixreplay.data.datasets.paths import EPISODE_FILE, METADATA_FILE, DatasetError
 from mixreplay.env.core import ACTION_DIM
+
+DIGEST_KEY = "sha256"
+"""Key of an episode's metadata.json: the sha256 (hex) of its part-0.arrow."""
 
 
 def _fixed_list(values: np.ndarray):
@@ -55,12 +63,16 @@ def _write_arrow_episode(
         src = np.concatenate([src, src[-1:]])
         columns["infos"] = pa.StructArray.from_arrays([pa.array(src)], names=["source"])
     batch = pa.RecordBatch.from_pydict(columns)
+    sink = pa.BufferOutputStream()
+    with ipc.new_file(sink, batch.schema) as writer:
+        writer.write_batch(batch)
+    payload = sink.getvalue()
+    ep_meta = {**ep_meta, DIGEST_KEY: hashlib.sha256(payload).hexdigest()}
     ep_dir.mkdir()
     file = ep_dir / EPISODE_FILE
     try:
         with open(file, "wb") as fh:
-            with ipc.new_file(fh, batch.schema) as writer:
-                writer.write_batch(batch)
+            fh.write(payload)
             if durable:
                 fh.flush()
                 os.fsync(fh.fileno())
@@ -118,11 +130,14 @@ def _read_arrow_episode(ep_dir: Path, obs_dim: int) -> dict[str, np.ndarray]:
     if not files:
         raise DatasetError(f"{ep_dir}: observations: episode directory has no .arrow file")
     tables = []
+    digest = None
     for file in files:
         _require_regular(file, "(whole file)")
         try:
-            with pa.OSFile(str(file), "rb") as src:  # read, not mmap: the arrays outlive it
-                tables.append(ipc.open_file(src).read_all())
+            with open(file, "rb") as src:  # read, not mmap: the arrays outlive it
+                raw = src.read()
+            digest = hashlib.sha256(raw).hexdigest()
+            tables.append(ipc.open_file(pa.py_buffer(raw)).read_all())
         except (pa.ArrowException, OSError) as e:
             raise DatasetError(
                 f"{file}: (whole file): not a readable Arrow file, truncated or corrupt ({e})"
@@ -144,6 +159,7 @@ def _read_arrow_episode(ep_dir: Path, obs_dim: int) -> dict[str, np.ndarray]:
             _column(table, "truncations", file), "truncations", "b", file
         )[:-1],
         "file": file,
+        "sha256": digest if len(files) == 1 else None,  # of the bytes read
     }
     infos = _column(table, "infos", file, required=False)
     if infos is not None and "source" in [f.name for f in infos.type]:

@@ -25,8 +25,10 @@ SOURCE_FLAGS = {"human": SOURCE_DEMO, "scripted": SOURCE_DEMO, "self-exploration
 DATA_FORMATS = ("arrow", "hdf5")
 """Minari storage formats we write and read."""
 META_KEY = "mixreplay"
+HDF5_DIGEST_KEY = "hdf5_sha256"
+"""Key of our metadata: the sha256 (hex) of an hdf5 dataset's main_data.hdf5."""
 _RESERVED = {"source", "operators", "env_params", "package_version", "created", "updated",
-             "episodes_written", "next_layout_index"}
+             "episodes_written", "next_layout_index", HDF5_DIGEST_KEY}
 
 
 def _fsync_dir(path: Path) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -9,10 +10,11 @@ from typing import Any
 
 import numpy as np
 
-from mixreplay.data.datasets.arrow import _read_arrow_episode
+from mixreplay.data.datasets.arrow import DIGEST_KEY, _read_arrow_episode
 from mixreplay.data.datasets.hdf5 import _read_hdf5_episodes
 from mixreplay.data.datasets.metadata import (
     DATA_FORMATS,
+    HDF5_DIGEST_KEY,
     META_KEY,
     SOURCE_FLAGS,
     SOURCES,
@@ -80,6 +82,10 @@ def load_transitions(
     self-exploration, per step for mixed data. A dataset made with parameters other than
     `env_params` is refused unless `allow_other_params` (None skips the check). The
     metadata has an `episodes` list (each episode's stored info).
+
+    Every file read is checked against the sha256 its dataset recorded when it was
+    written (each arrow episode's, the hdf5 file's): a file changed since is refused,
+    naming it. Datasets written before the digests were recorded load unchecked.
     """
     data, meta, ours = _read_dataset_meta(dataset_id, data_dir)
     meta_file = data / METADATA_FILE
@@ -101,6 +107,7 @@ def load_transitions(
                 ep_dir = data / str(i)
                 ep = _read_arrow_episode(ep_dir, obs_dim)
                 ep["meta"] = _read_json(ep_dir / METADATA_FILE, "episode metadata")
+                ep["meta_digest"] = ep["meta"].get(DIGEST_KEY)
                 yield ep
         eps: Iterator[dict[str, Any]] = episodes()
     else:
@@ -123,6 +130,10 @@ def load_transitions(
             src = src.astype(np.int8)
         else:
             src = np.full(n, SOURCE_FLAGS[source], np.int8)
+        if meta["data_format"] == "arrow":
+            ep["meta"] = {k: v for k, v in ep["meta"].items() if k != DIGEST_KEY}
+            _check_digest(ep["file"], ep.get("sha256"), ep["meta_digest"],
+                          ep["file"].parent / METADATA_FILE)
         parts["obs"].append(o[:-1])
         parts["next_obs"].append(o[1:])
         parts["action"].append(a)
@@ -131,6 +142,10 @@ def load_transitions(
         parts["truncated"].append(tu)
         parts["source"].append(src)
         infos.append(ep["meta"])
+    if meta["data_format"] == "hdf5" and ours.get(HDF5_DIGEST_KEY) is not None:
+        file = data / HDF5_FILE
+        _check_digest(file, hashlib.sha256(file.read_bytes()).hexdigest(),
+                      ours[HDF5_DIGEST_KEY], meta_file)
     tr = Transition(*(np.concatenate(parts[k]) for k in Transition._fields)).to_numpy()
     if tr.size != meta["total_steps"]:
         raise DatasetError(
@@ -139,3 +154,14 @@ def load_transitions(
     out = dataset_metadata(dataset_id, data_dir)
     out["episodes"] = infos
     return tr, out
+
+
+def _check_digest(file: Path, actual: str | None, recorded: Any, where: Path) -> None:
+    """Refuse `file` if the sha256 of its bytes is not the one recorded in `where`."""
+    if recorded is None or actual is None:
+        return  # written before digests were recorded (or not by mixreplay)
+    if actual != recorded:
+        raise DatasetError(
+            f"{file}: (whole file): its content differs from the sha256 recorded in {where} "
+            "when it was written (changed or corrupted since); restore the file or "
+            "record the data again")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
 import json
 import os
 import shutil
@@ -20,6 +21,7 @@ from mixreplay.data.datasets.hdf5 import _write_hdf5
 from mixreplay.data.datasets.metadata import (
     _RESERVED,
     DATA_FORMATS,
+    HDF5_DIGEST_KEY,
     META_KEY,
     SOURCE_FLAGS,
     _check_action_range,
@@ -150,6 +152,8 @@ def write_transitions(
         else:
             _write_hdf5(data / HDF5_FILE, episodes(), mixed=mixed)
             size = (data / HDF5_FILE).stat().st_size
+            meta[META_KEY][HDF5_DIGEST_KEY] = hashlib.sha256(
+                (data / HDF5_FILE).read_bytes()).hexdigest()
         meta["total_episodes"] = len(starts)
         meta["total_steps"] = tr.size
         meta["dataset_size"] = round(size / 1e6, 1)
