@@ -89,6 +89,15 @@ def hold_lock(path: str | os.PathLike, refusal: str, *, error: type[Exception]) 
     return fh
 
 
+def adopt_lock(fd: int) -> Any:
+    """The open file of lock file descriptor `fd`, inherited from the process that took
+    the lock, counted as held by this process too (`held_locks`: passed on to the
+    processes it starts). The lock lasts while the caller keeps the file open."""
+    fh = open(fd, "a")  # noqa: SIM115 (held until the caller closes it)
+    _HELD_LOCKS.add(fh)
+    return fh
+
+
 def held_locks() -> list[Any]:
     """The open files holding the locks this process took with `hold_lock` (and has
     not released by closing them)."""

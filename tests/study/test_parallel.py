@@ -44,3 +44,41 @@ def test_error_names_the_item_and_lambdas_are_refused():
     with pytest.raises(ValueError, match="module-level"):
         map_pinned(lambda item, report: item, [1])
     assert map_pinned(probe, []) == []
+
+
+def wait_for_file(path, report):
+    """A job: say it runs, then hold on until `path` exists."""
+    import time
+
+    report({"running": True})
+    while not os.path.exists(path):
+        time.sleep(0.01)
+    return path
+
+
+def test_workers_hold_the_locks_of_their_parent_until_they_end(tmp_path):
+    import fcntl
+    import threading
+
+    from mixreplay.fileio import hold_lock
+
+    def free() -> bool:
+        with open(tmp_path / ".lock", "a") as fh:
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return False
+            return True
+
+    lock = hold_lock(tmp_path / ".lock", "held", error=RuntimeError)
+    go = tmp_path / "go"
+    running = threading.Event()
+    done = threading.Thread(target=map_pinned, args=(wait_for_file, [str(go)]),
+                            kwargs={"on_message": lambda i, m: running.set()})
+    done.start()
+    assert running.wait(timeout=120)
+    lock.close()  # the worker, started while it was held, still holds it
+    assert not free()
+    go.touch()
+    done.join(timeout=120)
+    assert free()

@@ -198,9 +198,16 @@ def _inherited_fd(dup: Any) -> int:
     return dup.detach()
 
 
+_INHERITED_LOCKS: list[Any] = []
+"""The lock files this process inherited, open until it ends."""
+
+
 def _process_main(parent_pid: int, locks: list[int], target: Callable, args: tuple) -> None:
-    del locks  # held open (not used) until this process ends
+    from mixreplay.fileio import adopt_lock
+
     die_with_parent(parent_pid)
+    # Held (and passed on to the processes this one starts) until this process ends.
+    _INHERITED_LOCKS.extend(adopt_lock(fd) for fd in locks)
     target(*args)
 
 
