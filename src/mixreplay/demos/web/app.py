@@ -12,7 +12,8 @@ API (JSON bodies, `Authorization: Bearer <token>` after joining):
 
 Bad input gets a 4xx with `{"error", "detail"}` and changes nothing: bodies over
 `max_body` bytes (413), malformed JSON (400), wrong fields (422), another operator's
-episode (403), finished episodes (409), floods (429, per token and per client address).
+episode (403), finished episodes (409), floods (429, per operator and per client address;
+unknown tokens spend the address's allowance before they are looked up).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from starlette.applications import Starlette
-from starlette.requests import Request
+from starlette.requests import ClientDisconnect, Request
 from starlette.responses import FileResponse, JSONResponse, Response
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
@@ -45,9 +46,11 @@ class Limits:
     token_burst: float = 80.0
     """Requests one operator may send at once."""
     ip_rate: float = 2.0
-    """Joins and unauthenticated requests per second one client address may sustain."""
+    """Joins, and requests without a token or with a token this server has not seen, per
+    second one client address may sustain."""
     ip_burst: float = 30.0
-    """Joins and unauthenticated requests one client address may send at once."""
+    """Joins, and requests without a token or with a token this server has not seen, one
+    client address may send at once."""
 
 
 class Bucket:
@@ -86,7 +89,7 @@ def create_app(game: Game, limits: Limits | None = None, clock=time.monotonic) -
 
 @dataclass
 class _Floods:
-    """The token buckets of the flood limits: one per operator token, one per address."""
+    """The token buckets of the flood limits: one per operator, one per client address."""
 
     by_token: Bucket
     by_ip: Bucket
@@ -104,11 +107,15 @@ async def _read_json(request: Request, max_body: int) -> Any:
     if declared is not None and (not declared.isdigit() or int(declared) > max_body):
         raise WebError(413, "too_large", f"body: larger than {max_body} bytes")
     chunks, size = [], 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > max_body:
-            raise WebError(413, "too_large", f"body: larger than {max_body} bytes")
-        chunks.append(chunk)
+    try:
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size > max_body:
+                raise WebError(413, "too_large", f"body: larger than {max_body} bytes")
+            chunks.append(chunk)
+    except ClientDisconnect:  # e.g. closed for sending its body too slowly
+        raise WebError(400, "disconnected", "body: the connection closed before it "
+                       "arrived") from None
     raw = b"".join(chunks)
     if not raw:
         return {}
@@ -116,6 +123,8 @@ async def _read_json(request: Request, max_body: int) -> Any:
         return json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, ValueError):
         raise WebError(400, "bad_json", "body: not valid UTF-8 JSON") from None
+    except RecursionError:  # a small body can nest deeper than the parser recurses
+        raise WebError(400, "bad_json", "body: JSON nested too deeply") from None
 
 
 def _client_key(request: Request) -> str:
@@ -123,21 +132,33 @@ def _client_key(request: Request) -> str:
 
 
 def _authenticate(request: Request, game: Game, floods: _Floods):
-    """The operator of the request's bearer token (None without one), after its flood
-    limit: per token, or per client address when there is no token."""
+    """The operator of the request's bearer token, after the flood limits.
+
+    A token this server has seen is limited per operator. Any other request (no token,
+    or a token not seen yet, made up or not) first spends from its client address's
+    allowance, and only then is the token looked up in the database: made-up tokens
+    neither get an allowance of their own nor cost more lookups than the address may
+    make."""
     header = request.headers.get("authorization", "")
     token = header[7:].strip() if header.lower().startswith("bearer ") else None
-    if not token:
+    op = game.known_operator(token) if token else None
+    if op is None:
         if not floods.by_ip.allow(_client_key(request)):
             raise WebError(429, "flood", "too many requests from this address; slow down")
-    elif not floods.by_token.allow(token[:64]):
+        op = game.operator(token)
+    if not floods.by_token.allow(str(op.id)):
         raise WebError(429, "flood", "too many requests with this token; slow down")
-    return game.operator(token)
+    return op
+
+
+MAX_EPISODE_ID = 2**31 - 1
+"""The largest id the episodes table holds (a 32-bit integer column on PostgreSQL)."""
 
 
 def _episode_id(request: Request) -> int:
+    """The episode id of the URL; ids no row can have are a 404 before any query."""
     raw = request.path_params["episode"]
-    if not raw.isdigit() or len(raw) > 12:
+    if not raw.isascii() or not raw.isdigit() or len(raw) > 12 or int(raw) > MAX_EPISODE_ID:
         raise WebError(404, "unknown_episode", f"episode {raw!r} does not exist")
     return int(raw)
 
