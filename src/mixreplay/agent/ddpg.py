@@ -222,12 +222,17 @@ def polyak(target: Params, online: Params, tau: float) -> Params:
 
 
 def update(
-    state: LearnerState, batch: Transition, key: jax.Array
+    state: LearnerState, batch: Transition, key: jax.Array, weights: jax.Array | None = None
 ) -> tuple[LearnerState, dict[str, jax.Array]]:
     """One gradient update of the critic, then the actor, then the Polyak targets.
 
     `batch` is a Transition with a leading batch axis. Metrics: critic_loss, actor_loss,
     q_mean, critic_grad_norm, actor_grad_norm, demo_fraction (of this batch).
+
+    `weights` (B,), e.g. prioritised replay's importance weights, weight each sample's
+    squared TD error in the critic's loss (mean of weight x error^2); with them the
+    metrics also hold `td_abs` (B,), each sample's |Q(s, a) - target| before the update
+    (of the first critic).
     """
     cfg = state.cfg
     key_target, key_actor = jax.random.split(key)
@@ -242,9 +247,18 @@ def update(
         q = q_values(cfg, critic_params, batch.obs, batch.action)
         return jnp.mean(jnp.sum(jnp.square(q - target[None]), axis=0)), jnp.mean(q[0])
 
-    (critic_loss, q_mean), critic_grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
-        state.critic_params
-    )
+    def weighted_critic_loss_fn(critic_params):
+        q = q_values(cfg, critic_params, batch.obs, batch.action)
+        squared = jnp.sum(jnp.square(q - target[None]), axis=0)
+        return jnp.mean(weights * squared), (jnp.mean(q[0]), jnp.abs(q[0] - target))
+
+    td_abs = None
+    if weights is None:
+        (critic_loss, q_mean), critic_grads = jax.value_and_grad(
+            critic_loss_fn, has_aux=True)(state.critic_params)
+    else:
+        (critic_loss, (q_mean, td_abs)), critic_grads = jax.value_and_grad(
+            weighted_critic_loss_fn, has_aux=True)(state.critic_params)
     critic_updates, critic_opt_state = opt.update(
         critic_grads, state.critic_opt_state, state.critic_params
     )
@@ -317,6 +331,8 @@ def update(
         "actor_grad_norm": actor_gn,
         "demo_fraction": jnp.mean(is_demo),
     }
+    if td_abs is not None:
+        metrics["td_abs"] = jax.lax.stop_gradient(td_abs)
     return new_state, metrics
 
 

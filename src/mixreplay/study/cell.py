@@ -152,8 +152,8 @@ def compile_cell_programs(config: dict[str, Any], report: Report | None = None) 
     compilation cache (nothing runs). A cell's process started afterwards with the
     same settings (and, like this one, pinned to one core) loads them instead of
     compiling them. The programs depend on the settings and the array shapes only,
-    not on p, the seed or the data. Returns how many it compiled (0 with per-batch
-    mixing, whose buffer shapes are those of the datasets)."""
+    not on p, the seed or the data. Returns how many it compiled (0 unless mixing is
+    'buffer': the other mixings' buffer shapes are those of the datasets)."""
     import jax
 
     from mixreplay.data.replay import buffer_from_transitions
@@ -163,7 +163,7 @@ def compile_cell_programs(config: dict[str, Any], report: Report | None = None) 
     from mixreplay.study.training_loop import train_episodes
 
     cfg = StudyConfig.from_dict(config)
-    if cfg.batch_mixing != "none":
+    if not cfg.uses_mixed_buffer():
         return 0
     env_params = EnvParams()
     n, dim = cfg.buffer_size, env_params.obs_dim
@@ -199,7 +199,12 @@ def _buffers(cell: _Cell, data: CellData | None) -> tuple[Any, Any, float | None
     demos = data.demos if data is not None else loaded_source(job.demos)
     exploration = data.exploration if data is not None else loaded_source(job.exploration)
     demos = budgeted(demos, cfg.demo_budget)  # the study's axes (study.variants)
-    if cfg.batch_mixing != "none":
+    if cfg.mixing_mode() == "priority":
+        from mixreplay.data.priority import union_transitions
+
+        union = union_transitions(align(demos, cfg.alignment), align(exploration, cfg.alignment))
+        return buffer_from_transitions(union), None, None
+    if not cfg.uses_mixed_buffer():
         return (buffer_from_transitions(align(exploration, cfg.alignment)),
                 buffer_from_transitions(align(demos, cfg.alignment)), None)
     path = job.mixed_file
@@ -226,9 +231,11 @@ def _initial_state(cell: _Cell, buffer: Any, demo_buffer: Any) -> Any:
         update_every_steps=cfg.update_every_steps,
         learning_starts=cfg.learning_starts,
         mode=cfg.mode,
-        batch_mixing=cfg.batch_mixing,
+        batch_mixing=cfg.per_batch_mixing(),
         checkpoint_every=cfg.evaluation_interval(),
         buffer_capacity=buffer.capacity,
+        ratio_schedule=cfg.schedule if cfg.mixing_mode() == "schedule" else None,
+        priority=cfg.priority_config() if cfg.mixing_mode() == "priority" else None,
     )
     # Seed s gives the same initial networks at every ratio (common random numbers).
     key = jax.random.fold_in(jax.random.PRNGKey(cell.job.seed), 1)

@@ -25,6 +25,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 from mixreplay.agent.ddpg import LearnerConfig
+from mixreplay.data.priority import PriorityConfig
+from mixreplay.data.schedule import RatioSchedule
 from mixreplay.options import ConfigError, from_mapping
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -101,10 +103,17 @@ SWEEP_FIELDS = ("ratios", "seeds", "first_seed")
 DEMONSTRATORS = ("path", "expert", "noisy", "human-like", "random-keys")
 """The demonstrators the study's demonstration stage can record with (`demonstrator`)."""
 AXIS_DEFAULTS: dict[str, Any] = {"demonstrator": "path", "demo_budget": None,
-                                 "alignment": "as-recorded"}
+                                 "alignment": "as-recorded", "mixing": "buffer",
+                                 "schedule": None, "priority": None}
 """The fields of the study axes besides p and their defaults (today's study). At their
 defaults they are left out of fingerprints, so the results of a study without variants
 are those of the code before the axes existed, byte for byte."""
+
+
+MIXINGS = ("buffer", "batch-exact", "batch-bernoulli", "schedule", "priority")
+"""The values of `mixing`, the study's mixing axis."""
+P_FREE_MIXINGS = ("schedule", "priority")
+"""Mixings that do not use the cell's p (a schedule sets its own, priority finds its own)."""
 
 
 @dataclass(frozen=True)
@@ -159,7 +168,20 @@ class StudyConfig:
     """fixed: sample only the mixed buffer (the paper); online: also append own experience."""
     batch_mixing: Literal["none", "bernoulli", "exact"] = "none"
     """none: sample the mixed buffer uniformly (the paper); bernoulli / exact: per-batch
-    ratio p from the two source datasets instead of a mixed buffer."""
+    ratio p from the two source datasets instead of a mixed buffer (the same as mixing =
+    'batch-bernoulli' / 'batch-exact')."""
+    mixing: Literal["buffer", "batch-exact", "batch-bernoulli", "schedule", "priority"] = "buffer"
+    """How demonstrations and self-exploration meet in a batch: buffer = the paper's mixed
+    buffer at p; batch-exact / batch-bernoulli = per batch from the two datasets,
+    round(p x batch) of them or each sample with probability p (batch-exact at 0.5: RLPD's
+    symmetric sampling); schedule = per batch, p changing over training ([schedule]);
+    priority = prioritised replay over both datasets with a demonstration bonus
+    ([priority]). schedule and priority do not use the cell's p."""
+    schedule: RatioSchedule | None = field(default=None, metadata={"cli": False})
+    """mixing = 'schedule': p over training (TOML table [schedule], data.schedule)."""
+    priority: PriorityConfig | None = field(default=None, metadata={"cli": False})
+    """mixing = 'priority': alpha, beta, eps, eps_demo (TOML table [priority],
+    data.priority; default: PriorityConfig())."""
     batch_size: int = 1024
     """Transitions per gradient update (openai/maddpg's 1024)."""
     update_schedule: Literal["per_episode", "every_steps"] = "per_episode"
@@ -254,11 +276,70 @@ class StudyConfig:
                               f"names a dataset ({self.demos!r}); give one or the other")
         if self.batch_mixing != "none" and self.mode == "online":
             raise ConfigError("batch_mixing: per-batch mixing needs mode = 'fixed'")
+        self._validate_mixing()
         try:
             self.learner_config().validate()
         except ValueError as e:
             raise ConfigError(str(e).replace("LearnerConfig.", "learner.", 1)) from None
         check_learner_memory(self.learner_config(), "learner.hidden")
+
+    def _validate_mixing(self) -> None:
+        if self.mixing not in MIXINGS:
+            raise ConfigError(f"mixing: {self.mixing!r} is not one of {list(MIXINGS)}")
+        if self.batch_mixing != "none" and self.mixing not in ("buffer",
+                                                                f"batch-{self.batch_mixing}"):
+            raise ConfigError(f"batch_mixing: {self.batch_mixing!r} contradicts mixing = "
+                              f"{self.mixing!r}; set mixing alone (allowed: "
+                              f"{', '.join(MIXINGS)})")
+        if self.mixing != "buffer" and self.mode == "online":
+            raise ConfigError(f"mixing: {self.mixing!r} needs mode = 'fixed' (with mode "
+                              "'online' only 'buffer' is allowed)")
+        for name in ("schedule", "priority"):
+            if getattr(self, name) is not None and self.mixing != name:
+                raise ConfigError(f"{name}: only used with mixing = {name!r} (mixing is "
+                                  f"{self.mixing!r}); remove the [{name}] table")
+        if self.mixing == "schedule":
+            if self.schedule is None:
+                raise ConfigError("schedule: mixing = 'schedule' needs a [schedule] table: "
+                                  "kind = 'linear' with p0 and p1, or kind = 'steps' with "
+                                  "episodes and p")
+            try:
+                self.schedule.check(self.episodes)
+            except ValueError as e:
+                raise ConfigError(str(e)) from None
+        if self.mixing == "priority":
+            try:
+                self.priority_config().check()
+            except ValueError as e:
+                raise ConfigError(str(e)) from None
+            if self.learner.twin_critics:
+                raise ConfigError("learner.twin_critics: not supported with mixing = "
+                                  "'priority' (its priorities are one critic's TD errors; "
+                                  "allowed: false)")
+
+    def mixing_mode(self) -> str:
+        """The mixing in effect: `mixing`, or 'batch-...' when the older `batch_mixing`
+        field asks for per-batch mixing."""
+        if self.batch_mixing != "none":
+            return f"batch-{self.batch_mixing}"
+        return self.mixing
+
+    def uses_mixed_buffer(self) -> bool:
+        """True if the cells train on the stage's mixed buffers (mixing 'buffer')."""
+        return self.mixing_mode() == "buffer"
+
+    def per_batch_mixing(self) -> str:
+        """TrainConfig.batch_mixing of the cells: 'exact' / 'bernoulli' for per-batch
+        mixing (a schedule's sampling), 'none' otherwise."""
+        mode = self.mixing_mode()
+        if mode == "schedule":
+            assert self.schedule is not None
+            return self.schedule.sampling
+        return {"batch-exact": "exact", "batch-bernoulli": "bernoulli"}.get(mode, "none")
+
+    def priority_config(self) -> PriorityConfig:
+        """The prioritised replay's settings (the [priority] table, or the defaults)."""
+        return self.priority if self.priority is not None else PriorityConfig()
 
     def learner_config(self) -> LearnerConfig:
         """The learner's config with the study's batch size."""

@@ -110,7 +110,7 @@ def shared_data(cfg: StudyConfig, out: Path, jobs: list[CellJob], demos: SourceD
     from mixreplay.data.mixing import load_mixed
 
     data = CellData(demos=demos.load(), exploration=exploration.load())
-    if cfg.batch_mixing == "none":
+    if cfg.uses_mixed_buffer():
         source = budgeted_source(cfg, demos)
         for job in sorted({j.p: j for j in jobs}.values(), key=lambda j: j.p):
             data.mixed[job.p] = load_mixed(job.mixed_file, source, data.exploration)
@@ -390,7 +390,7 @@ def identical_cells(jobs: list[CellJob], sources: dict[str, SourceDataset],
     """{index of a job: index of an earlier job whose cell computes exactly the same}:
     the same settings and a replay buffer of the same content (e.g. p=0 under every
     demonstrator, or p=1 under alignments that leave keyboard demonstrations as they
-    are). Only for mixed-buffer cells (batch_mixing = 'none'). `sources`: the
+    are). Only for mixed-buffer cells (mixing 'buffer'). `sources`: the
     demonstrations by DatasetRef digest."""
     from mixreplay.data.alignment import align
     from mixreplay.data.mixing import budgeted, load_mixed, transitions_digest
@@ -401,7 +401,7 @@ def identical_cells(jobs: list[CellJob], sources: dict[str, SourceDataset],
     buffer_digests: dict[tuple[str, str], str] = {}  # (slot map, alignment) -> content
     for i, job in enumerate(jobs):
         cfg = StudyConfig.from_dict(job.config)
-        if cfg.batch_mixing != "none":
+        if not cfg.uses_mixed_buffer():
             continue
         which = (str(job.mixed_file), cfg.alignment)
         if which not in buffer_digests:

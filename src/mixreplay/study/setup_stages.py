@@ -387,8 +387,8 @@ def stage_mixing(cfg: StudyConfig, out: Path, demos: SourceDataset,
                  exploration: SourceDataset, data_seed: int | None = None,
                  folder: Path | None = None) -> None:
     """One mixed buffer (slot map) per ratio, drawn once with the data seed, in `folder`
-    (default: the run folder's own, `mixed_path`)."""
-    if cfg.batch_mixing != "none":
+    (default: the run folder's own, `mixed_path`); none unless mixing is 'buffer'."""
+    if not cfg.uses_mixed_buffer():
         return
     import jax
 

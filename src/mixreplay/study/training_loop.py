@@ -43,6 +43,13 @@ from flax import struct
 
 from mixreplay.agent.checkpoint import CheckpointError, atomic_write_bytes, sha256_bytes
 from mixreplay.agent.ddpg import LearnerConfig, LearnerState, act, init_learner, update
+from mixreplay.data.priority import (
+    PriorityConfig,
+    PriorityState,
+    priority_init,
+    priority_sample,
+    priority_update,
+)
 from mixreplay.data.replay import (
     ReplayBuffer,
     buffer_add,
@@ -50,7 +57,8 @@ from mixreplay.data.replay import (
     buffer_sample,
     sample_two_sources,
 )
-from mixreplay.data.transition import SOURCE_SELF, Transition
+from mixreplay.data.schedule import RatioSchedule, schedule_p
+from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
 from mixreplay.env.core import ACTION_DIM, EnvParams, reset, step
 
 
@@ -89,6 +97,14 @@ class TrainConfig:
     epsilon: float = 0.0
     """Probability of pressing one uniformly random key instead of the actor's action, per
     step (0 = MADDPG)."""
+    ratio_schedule: RatioSchedule | None = None
+    """Per-batch mixing with p changing over training (data.schedule): the updates after
+    episode e use p(e) instead of the state's p (needs batch_mixing 'exact' or
+    'bernoulli'); None: the constant p."""
+    priority: PriorityConfig | None = None
+    """Proportional prioritised replay over the given buffer (the union of both sources,
+    data.priority), with importance-weighted critic updates; None: uniform sampling.
+    Needs mode 'fixed' and batch_mixing 'none'."""
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
@@ -104,14 +120,26 @@ class TrainConfig:
             "checkpoint_every": self.checkpoint_every >= 1,
             "explore_noise": self.explore_noise in ("gumbel", "none"),
             "epsilon": 0.0 <= self.epsilon <= 1.0,
+            "ratio_schedule": self.ratio_schedule is None or self.batch_mixing != "none",
+            "priority": self.priority is None or (self.mode == "fixed"
+                                                  and self.batch_mixing == "none"),
         }
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"TrainConfig.{name}: invalid value {getattr(self, name)!r}")
+        if self.ratio_schedule is not None:
+            self.ratio_schedule.check(where="TrainConfig.ratio_schedule.")
+        if self.priority is not None:
+            self.priority.check(where="TrainConfig.priority.")
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-Python view (for metadata and JSON)."""
-        return dataclasses.asdict(self)
+        """Plain-Python view (for metadata and JSON); the schedule and the priorities
+        only when set."""
+        d = dataclasses.asdict(self)
+        for name in ("ratio_schedule", "priority"):
+            if d[name] is None:
+                d.pop(name)
+        return d
 
 
 @struct.dataclass
@@ -129,6 +157,7 @@ class TrainState:
     steps_since_update: jax.Array  # () int32, env steps since the last update slot
     train_cfg: TrainConfig = struct.field(pytree_node=False)
     env_params: EnvParams = struct.field(pytree_node=False)
+    priorities: PriorityState | None = None  # prioritised replay: q of every buffer slot
 
 
 class EpisodeLog(NamedTuple):
@@ -166,6 +195,9 @@ def init_train(
         raise ValueError(
             f"TrainConfig.batch_mixing {train_cfg.batch_mixing!r} needs a demonstration buffer"
         )
+    if train_cfg.priority is not None and learner_cfg.twin_critics:
+        raise ValueError("LearnerConfig.twin_critics: prioritised replay takes its TD errors "
+                         "from one critic (allowed: False)")
     if buffer is None:
         buffer = buffer_init(train_cfg.buffer_capacity, env_params.obs_dim)
     if train_cfg.batch_mixing == "none":
@@ -183,6 +215,7 @@ def init_train(
         steps_since_update=jnp.int32(0),
         train_cfg=train_cfg,
         env_params=env_params,
+        priorities=None if train_cfg.priority is None else priority_init(buffer.capacity),
     )
 
 
@@ -232,9 +265,13 @@ def rollout_episode(
 def _sample(key: jax.Array, state: TrainState, batch_size: int) -> Transition:
     if state.demo_buffer is None:
         return buffer_sample(key, state.buffer, batch_size)
-    return sample_two_sources(
-        key, state.buffer, state.demo_buffer, state.p, batch_size, state.train_cfg.batch_mixing
-    )
+    cfg = state.train_cfg
+    p = state.p
+    if cfg.ratio_schedule is not None:
+        # The updates after episode e (0-based; `episode` counts the episodes before it).
+        p = schedule_p(cfg.ratio_schedule, state.episode, cfg.episodes)
+    return sample_two_sources(key, state.buffer, state.demo_buffer, p, batch_size,
+                              cfg.batch_mixing)
 
 
 def _update_count(state: TrainState, steps: jax.Array) -> tuple[Any, int, jax.Array]:
@@ -260,37 +297,49 @@ def _learn(
     metric_names = ("critic_loss", "actor_loss", "q_mean", "demo_fraction")
     nan_metrics = {m: jnp.float32(jnp.nan) for m in metric_names}
 
-    def one_update(learner, k):
+    # The carry: the learner and, with prioritised replay, the slots' priorities.
+    def one_update(carry, k):
+        learner, priorities = carry
         key_sample, key_update = jax.random.split(k)
-        batch = _sample(key_sample, state, batch_size)
-        learner, metrics = update(learner, batch, key_update)
-        return learner, {m: metrics[m] for m in metric_names}
+        if priorities is None:
+            batch = _sample(key_sample, state, batch_size)
+            learner, metrics = update(learner, batch, key_update)
+        else:
+            idx, weights = priority_sample(key_sample, priorities, batch_size,
+                                           cfg.priority.beta)
+            batch = jax.tree.map(lambda a: a[idx], state.buffer.data)
+            learner, metrics = update(learner, batch, key_update, weights)
+            priorities = priority_update(priorities, idx, metrics["td_abs"],
+                                         batch.source == SOURCE_DEMO, cfg.priority)
+        return (learner, priorities), {m: metrics[m] for m in metric_names}
 
-    def masked_update(learner, x):
+    def masked_update(carry, x):
         i, k = x
-        return jax.lax.cond(i < count, one_update, lambda lr, _: (lr, nan_metrics), learner, k)
+        return jax.lax.cond(i < count, one_update, lambda c, _: (c, nan_metrics), carry, k)
 
-    def do_updates(learner):
+    def do_updates(carry):
         keys = jax.random.split(key, n)
         if isinstance(count, int):
-            learner, metrics = jax.lax.scan(one_update, learner, keys)
+            carry, metrics = jax.lax.scan(one_update, carry, keys)
         else:
-            learner, metrics = jax.lax.scan(masked_update, learner, (jnp.arange(n), keys))
+            carry, metrics = jax.lax.scan(masked_update, carry, (jnp.arange(n), keys))
         done = jnp.asarray(count, jnp.int32)
-        return learner, {m: jnp.nanmean(v) for m, v in metrics.items()}, done
+        return carry, {m: jnp.nanmean(v) for m, v in metrics.items()}, done
 
-    def skip(learner):
-        return learner, dict(nan_metrics), jnp.int32(0)
+    def skip(carry):
+        return carry, dict(nan_metrics), jnp.int32(0)
 
+    carry = (state.learner, state.priorities)
     if n == 0:
-        learner, metrics, done = skip(state.learner)
+        carry, metrics, done = skip(carry)
     elif cfg.mode == "fixed":
-        learner, metrics, done = do_updates(state.learner)
+        carry, metrics, done = do_updates(carry)
     else:
-        learner, metrics, done = jax.lax.cond(
-            state.buffer.size >= cfg.learning_starts, do_updates, skip, state.learner
+        carry, metrics, done = jax.lax.cond(
+            state.buffer.size >= cfg.learning_starts, do_updates, skip, carry
         )
-    state = state.replace(learner=learner, updates=state.updates + done)
+    learner, priorities = carry
+    state = state.replace(learner=learner, priorities=priorities, updates=state.updates + done)
     return state, {**metrics, "updates": done}
 
 

@@ -13,7 +13,7 @@ others (`study.runner`). Declared in the study's TOML file:
     use = ["expert", "canonical"]       # preset variants, combined
 
 or on the command line, `--variants ITEM,ITEM,...` where an item is an axis (all its
-preset variants: `quality`, `alignment`, `budget`), a variant's name (a preset one or
+preset variants: `quality`, `alignment`, `budget`, `mixing`), a variant's name (a preset one or
 one the TOML file declares), or names joined by `+` (one variant combining them, e.g.
 `expert+canonical`). Without `--variants` the TOML file's variants run.
 
@@ -58,6 +58,14 @@ AXES: dict[str, dict[str, dict[str, Any]]] = {
         "budget-1k": {"demo_budget": 1_000},
         "budget-10k": {"demo_budget": 10_000},
         "budget-100k": {"demo_budget": 100_000},
+    },
+    "mixing": {
+        "buffer": {"mixing": "buffer"},
+        "batch-exact": {"mixing": "batch-exact"},
+        "batch-bernoulli": {"mixing": "batch-bernoulli"},
+        "schedule": {"mixing": "schedule",
+                     "schedule": {"kind": "linear", "p0": 0.75, "p1": 0.25}},
+        "priority": {"mixing": "priority"},
     },
 }
 """The preset axes and their variants (name -> overrides)."""
