@@ -1,0 +1,130 @@
+"""The training loop under the mixing axis: schedules, prioritised replay, resume."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mixreplay.agent.ddpg import LearnerConfig, init_learner, update
+from mixreplay.data.priority import PriorityConfig, union_transitions
+from mixreplay.data.replay import buffer_from_transitions, buffer_sample
+from mixreplay.data.schedule import RatioSchedule
+from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
+from mixreplay.env.core import EnvParams
+from mixreplay.study.training_loop import (
+    TrainConfig,
+    init_train,
+    load_train_state,
+    save_train_state,
+    train_episodes,
+)
+
+EP = EnvParams()
+LC = LearnerConfig(hidden=(16, 16), batch_size=32)
+
+
+def _transitions(n: int, source: int, seed: int) -> Transition:
+    rng = np.random.default_rng(seed)
+    return Transition(
+        rng.normal(size=(n, EP.obs_dim)).astype(np.float32),
+        np.eye(5, dtype=np.float32)[rng.integers(0, 5, n)],
+        -rng.uniform(0, 1, n).astype(np.float32),
+        rng.normal(size=(n, EP.obs_dim)).astype(np.float32),
+        rng.uniform(size=n) < 0.1, np.zeros(n, bool), np.full(n, source, np.int8))
+
+
+DEMOS, OWN = _transitions(60, SOURCE_DEMO, 0), _transitions(140, SOURCE_SELF, 1)
+TC_PRIORITY = TrainConfig(episodes=6, mode="fixed", updates_per_episode=2, checkpoint_every=3,
+                          priority=PriorityConfig(alpha=0.6, beta=0.4, eps=1e-3,
+                                                  eps_demo=0.5))
+
+
+def _priority_state(tc=TC_PRIORITY, lc=LC):
+    return init_train(jax.random.PRNGKey(0), tc, lc, EP,
+                      buffer_from_transitions(union_transitions(DEMOS, OWN)))
+
+
+def _equal(a, b) -> bool:
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y),
+                                                     equal_nan=True) for x, y in zip(la, lb,
+                                                                                     strict=True))
+
+
+def test_weights_of_one_give_the_unweighted_update_and_the_td_errors():
+    learner = init_learner(jax.random.PRNGKey(0), EP.obs_dim, LC)
+    batch = buffer_sample(jax.random.PRNGKey(1), buffer_from_transitions(OWN), 32)
+    plain, m0 = update(learner, batch, jax.random.PRNGKey(2))
+    weighted, m1 = update(learner, batch, jax.random.PRNGKey(2), jnp.ones(32))
+    assert _equal(plain, weighted)
+    assert float(m0["critic_loss"]) == float(m1["critic_loss"])
+    assert "td_abs" not in m0
+    assert m1["td_abs"].shape == (32,) and float(jnp.min(m1["td_abs"])) >= 0
+    # the mean squared TD error is the unweighted critic loss
+    assert float(jnp.mean(m1["td_abs"] ** 2)) == pytest.approx(float(m0["critic_loss"]),
+                                                               rel=1e-5)
+    # weights scale each sample's share of the loss
+    w = jnp.zeros(32).at[0].set(1.0)
+    _, m2 = update(learner, batch, jax.random.PRNGKey(2), w)
+    assert float(m2["critic_loss"]) == pytest.approx(float(m1["td_abs"][0]) ** 2 / 32, rel=1e-5)
+
+
+def test_priority_moves_priorities_logs_the_realised_fraction_and_resumes_bit_for_bit(
+        tmp_path):
+    whole, log = train_episodes(_priority_state(), 6)
+    q = np.asarray(whole.priorities.q)[:200]
+    assert (q != 1.0).sum() > 0  # drawn slots took |TD| + eps (+ eps_demo)
+    frac = np.asarray(log.demo_fraction)
+    assert frac.shape == (6,) and np.all((0 <= frac) & (frac <= 1))
+    assert np.all(frac * 32 * 2 == np.round(frac * 32 * 2))  # fractions of 2 batches of 32
+    first, _ = train_episodes(_priority_state(), 3)
+    path = tmp_path / "state.msgpack"
+    save_train_state(path, first.replace(buffer=None))
+    template = _priority_state().replace(buffer=None)
+    restored = load_train_state(path, template).replace(buffer=_priority_state().buffer)
+    assert _equal(restored.priorities, first.priorities)
+    resumed, log2 = train_episodes(restored, 3)
+    assert _equal(resumed, whole)
+    np.testing.assert_array_equal(np.asarray(log2.demo_fraction), frac[3:])
+
+
+def test_demonstration_bonus_raises_the_demonstration_share():
+    def share(eps_demo):
+        tc = dataclasses.replace(TC_PRIORITY, episodes=20, updates_per_episode=4,
+                                 priority=PriorityConfig(alpha=1.0, beta=1.0, eps=1e-3,
+                                                         eps_demo=eps_demo))
+        _, log = train_episodes(_priority_state(tc), 20)
+        return float(np.mean(np.asarray(log.demo_fraction)[10:]))
+
+    assert share(5.0) > share(0.0) + 0.2
+
+
+def test_schedule_sets_p_per_episode_exactly():
+    sched = RatioSchedule("steps", episodes=(0, 2, 4), p=(1.0, 0.25, 0.0))
+    tc = TrainConfig(episodes=6, mode="fixed", batch_mixing="exact", updates_per_episode=1,
+                     checkpoint_every=3, ratio_schedule=sched)
+    state = init_train(jax.random.PRNGKey(0), tc, LC, EP, buffer_from_transitions(OWN),
+                       buffer_from_transitions(DEMOS), 0.5)
+    _, log = train_episodes(state, 6)
+    np.testing.assert_array_equal(np.asarray(log.demo_fraction), [1, 1, 0.25, 0.25, 0, 0])
+    lin = dataclasses.replace(tc, episodes=5, ratio_schedule=RatioSchedule(
+        "linear", p0=0.75, p1=0.25))
+    state = init_train(jax.random.PRNGKey(0), lin, LC, EP, buffer_from_transitions(OWN),
+                       buffer_from_transitions(DEMOS), 0.5)
+    _, log = train_episodes(state, 5)
+    # round(p x 32) demonstrations per batch: p = 0.75, 0.625, 0.5, 0.375, 0.25
+    np.testing.assert_array_equal(np.asarray(log.demo_fraction) * 32, [24, 20, 16, 12, 8])
+
+
+def test_train_config_refuses_what_the_mixings_do_not_support():
+    with pytest.raises(ValueError, match="TrainConfig.priority"):
+        TrainConfig(mode="online", priority=PriorityConfig()).validate()
+    with pytest.raises(ValueError, match="TrainConfig.ratio_schedule"):
+        TrainConfig(mode="fixed", ratio_schedule=RatioSchedule("linear", p0=1, p1=0)).validate()
+    with pytest.raises(ValueError, match="twin_critics"):
+        _priority_state(lc=dataclasses.replace(LC, twin_critics=True))
+    # unset, they stay out of the metadata written with datasets
+    assert "priority" not in TrainConfig().to_dict()
+    assert "ratio_schedule" not in TrainConfig().to_dict()
