@@ -27,7 +27,7 @@ def test_preset_axes_expand_to_their_variants():
     assert [v.cfg.alignment for v in align] == ["as-recorded", "nearest-key", "canonical"]
     budget = build_variants(base, selection="budget")
     assert [v.cfg.demo_budget for v in budget] == [1_000, 10_000, 100_000]
-    assert set(AXES) == {"quality", "alignment", "budget"}
+    assert set(AXES) == {"quality", "alignment", "budget", "mixing"}
     # no selection, no TOML: a study without variants
     assert build_variants(base) == []
 

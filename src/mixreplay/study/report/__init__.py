@@ -39,6 +39,15 @@ from mixreplay.study.report.loading import (
     collect,
     policy_view,
 )
+from mixreplay.study.report.mixing_claims import (
+    MIXING_CLAIMS,
+    PRIORITY_CLAIM,
+    SCHEDULE_CLAIM,
+    SYMMETRIC_CLAIM,
+    claim_priority_finds_best_p,
+    claim_schedule_beats_constant,
+    claim_symmetric_differs,
+)
 from mixreplay.study.report.statistics import (
     N_RESAMPLES,
     bootstrap_ci,
@@ -62,10 +71,12 @@ from mixreplay.study.report.writing import write_report, write_variants_report
 
 __all__ = [
     "ALIGNMENT_CLAIM", "ALPHA", "CLAIMS", "CLAIM_TESTS", "CROSS_COLUMNS", "FINAL_WINDOW",
-    "METRICS", "NO_SUCCESS_RULE", "N_RESAMPLES", "POLICIES", "QUALITY_CLAIM",
+    "METRICS", "MIXING_CLAIMS", "NO_SUCCESS_RULE", "PRIORITY_CLAIM", "SCHEDULE_CLAIM",
+    "SYMMETRIC_CLAIM", "N_RESAMPLES", "POLICIES", "QUALITY_CLAIM",
     "SIMILAR_MARGIN", "VARIANT_CLAIMS", "ClaimRecord", "ReportError", "axis_lines",
     "bootstrap_ci", "check_claims", "claim_alignment_dip", "claim_faster_convergence",
-    "claim_fewer_steps", "claim_half_most_volatile", "claim_quality_speedup",
+    "claim_fewer_steps", "claim_half_most_volatile", "claim_priority_finds_best_p",
+    "claim_quality_speedup", "claim_schedule_beats_constant", "claim_symmetric_differs",
     "claim_similar_success", "collect", "interpolated_episodes_to_threshold",
     "markdown_table", "plot_metric", "plot_variants", "policy_view", "summary_table",
     "variants_table", "write_report", "write_variants_report",

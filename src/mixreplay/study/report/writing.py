@@ -26,6 +26,7 @@ from mixreplay.study.report.loading import (
     collect,
     policy_view,
 )
+from mixreplay.study.report.mixing_claims import MIXING_CLAIMS
 from mixreplay.study.report.statistics import summary_table
 from mixreplay.study.report.tables import (
     _claim_rows,
@@ -228,8 +229,10 @@ def write_variants_report(run_dir: str | Path) -> Path:
         atomic_write_bytes(out / f"variants_table{suffix}.md", table_md.encode())
         per_variant = {v["name"]: check_claims(v["data"]) for v in views}
         cross = [claim(views) for claim in VARIANT_CLAIMS]
+        mixing = [claim(views) for claim in MIXING_CLAIMS]
         write_json(out / f"claims_variants{suffix}.json", {
             "cross_variant": [c.to_dict() for c in cross],
+            "mixing_axis": [c.to_dict() for c in mixing],
             "per_variant": {n: [c.to_dict() for c in cs] for n, cs in per_variant.items()}})
         figure = plot_variants(views, out / f"variants_success{suffix}.png")
         lines += [f"## {'Headline: ' if policy == headline else ''}{policy} policy", "",
@@ -238,7 +241,8 @@ def write_variants_report(run_dir: str | Path) -> Path:
                   "Learning curves per variant: "
                   + ", ".join(f"[{v['name']}](../{(v['source'] / 'report').relative_to(run_dir)}"
                               f"/success{suffix}.png)" for v in views), "",
-                  "### The two claims across variants", "", *_claim_rows(cross)]
+                  "### The two claims across variants", "", *_claim_rows(cross), "",
+                  "### The mixing axis's claims", "", *_claim_rows(mixing)]
         claim_names = [c.claim for c in next(iter(per_variant.values()))]
         lines += ["", "### The paper's four claims in each variant", "",
                   "| variant | " + " | ".join(claim_names) + " |",
