@@ -59,11 +59,12 @@ def _mixing_of(v: dict[str, Any]) -> str:
 
 def _mixing_group(variants: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """The largest set of variants equal outside the mixing fields (their own group)."""
-    from mixreplay.study.config import StudyConfig
+    from mixreplay.study.config import SWEEP_FIELDS, StudyConfig
 
     groups: dict[str, list[dict[str, Any]]] = {}
     for v in variants:
-        fp = StudyConfig.from_dict(v["config"]).fingerprint(exclude=_MIXING_FIELDS)
+        fp = StudyConfig.from_dict(v["config"]).fingerprint(exclude=(*_MIXING_FIELDS,
+                                                                     *SWEEP_FIELDS))
         groups.setdefault(repr(sorted(fp.items())), []).append(v)
     return max(groups.values(), key=len) if groups else []
 
