@@ -688,6 +688,7 @@ def test_variants_report_line_by_line(figures, tmp_path):
         views = [{"name": n, "data": policy_view(data[n], policy)} for n in ("expert", "noisy")]
         tables = {v["name"]: summary_table(v["data"]) for v in views}
         cross = [claim(views) for claim in report.VARIANT_CLAIMS]
+        mixing = [claim(views) for claim in report.MIXING_CLAIMS]
         per_variant = {v["name"]: check_claims(v["data"]) for v in views}
         want += [f"## {'Headline: ' if not suffix else ''}{policy} policy", "",
                  f"![success per variant](variants_success{suffix}.png)", "",
@@ -695,6 +696,7 @@ def test_variants_report_line_by_line(figures, tmp_path):
                  f"Learning curves per variant: [expert](../variants/expert/report/success"
                  f"{suffix}.png), [noisy](../variants/noisy/report/success{suffix}.png)", "",
                  "### The two claims across variants", "", *_claim_rows(cross), "",
+                 "### The mixing axis's claims", "", *_claim_rows(mixing), "",
                  "### The paper's four claims in each variant", "",
                  "| variant | " + " | ".join(c.claim for c in per_variant["expert"]) + " |",
                  "|---|---|---|---|---|"]
@@ -712,6 +714,7 @@ def test_variants_report_line_by_line(figures, tmp_path):
             tables["noisy"][1]["success_rate_auc"])
         claims = json.loads((out / f"claims_variants{suffix}.json").read_text())
         assert claims == {"cross_variant": [c.to_dict() for c in cross],
+                          "mixing_axis": [c.to_dict() for c in mixing],
                           "per_variant": {n: [c.to_dict() for c in cs]
                                           for n, cs in per_variant.items()}}
         fig, _ = figures.at(out / f"variants_success{suffix}.png")

@@ -72,7 +72,7 @@ lr = 0.001
 
 @pytest.mark.parametrize("selection, message", [
     ("quallity", r"--variants: 'quallity' is not an axis or a variant \(allowed: axes quality,"
-                 r" alignment, budget; variants expert, path"),
+                 r" alignment, budget, mixing; variants expert, path"),
     ("expert+noisy", r"variant 'expert\+noisy': demonstrator: set by both 'expert' and "
                      r"'noisy' \(conflicting axes"),
     ("quality,path", r"variant 'path' is chosen twice"),

@@ -63,6 +63,8 @@ def _mixing_group(variants: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
     groups: dict[str, list[dict[str, Any]]] = {}
     for v in variants:
+        if "config" not in v:
+            continue
         fp = StudyConfig.from_dict(v["config"]).fingerprint(exclude=(*_MIXING_FIELDS,
                                                                      *SWEEP_FIELDS))
         groups.setdefault(repr(sorted(fp.items())), []).append(v)
