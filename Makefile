@@ -54,7 +54,7 @@ docs-serve: docs
 reproduce: $(STAMP)
 	$(VENV)/bin/mixreplay study --preset paper --out runs/paper
 
-# The peers (mpe2, Stable-Baselines3) come with the bench extra; torch first, from
+# The peers (mpe2, Stable-Baselines3, flashbax) come with the bench extra; torch first, from
 # the local CPU wheel, so nothing pulls a CUDA build.
 bench: $(STAMP)
 	$(PY) -m pip install -q torch==2.13.0
@@ -62,6 +62,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/env_throughput.py
 	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/update_profile.py --xla-profile
+	$(PY) benchmarks/mixing_update.py
 	$(PY) benchmarks/study_wallclock.py
 	$(PY) benchmarks/study_stages.py --preset quick
 	$(PY) benchmarks/demos_throughput.py
