@@ -54,7 +54,7 @@ docs-serve: docs
 reproduce: $(STAMP)
 	$(VENV)/bin/mixreplay study --preset paper --out runs/paper
 
-# The peers (mpe2, Stable-Baselines3, flashbax) come with the bench extra; torch first, from
+# The peers (mpe2, Stable-Baselines3) come with the bench extra; torch first, from
 # the local CPU wheel, so nothing pulls a CUDA build.
 bench: $(STAMP)
 	$(PY) -m pip install -q torch==2.13.0

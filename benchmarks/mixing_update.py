@@ -109,7 +109,6 @@ def main(argv: list[str] | None = None) -> int:
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
 
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -190,7 +189,6 @@ def main(argv: list[str] | None = None) -> int:
         record["priority_rate_vs_flashbax"] = float(np.round(
             us["flashbax prioritised item buffer"] / us["priority"], 4))
     print(json.dumps(record))
-    _ = jnp
     return 0
 
 
