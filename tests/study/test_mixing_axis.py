@@ -217,3 +217,43 @@ def test_mixing_claims_are_not_testable_without_their_variants():
     # variants differing in more than the mixing are not compared
     other = _view("batch-exact", "batch-exact", {0.5: _curves(60)}, demonstrator="expert")
     assert claim_symmetric_differs([buffer, other]).verdict == "not testable"
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_an_interrupted_priority_cell_resumes_to_the_same_result(run, tmp_path):
+    """Killed after its first chunk (the priorities saved with the training state), the
+    cell ends with the result of an uninterrupted one."""
+    import dataclasses
+
+    from mixreplay.data.priority import PriorityConfig
+    from mixreplay.study.cell import train_cell
+    from mixreplay.study.run_folder import TRAIN_STATE_FILE, DatasetRef
+    from mixreplay.study.runner import cell_jobs
+
+    st = {n: json.loads((run / "stages" / f"{n}.json").read_text())
+          for n in ("exploration", "eval_layouts")}
+    demos_stage = next((run / "stages").glob("demos*.json"))
+    d = json.loads(demos_stage.read_text())
+    demos = DatasetRef(d["dataset_id"], d["data_dir"], d["digest"])
+    expl = DatasetRef(st["exploration"]["dataset_id"], st["exploration"]["data_dir"],
+                      st["exploration"]["digest"])
+    cfg = load_study_config("quick", _toml(tmp_path, TINY))
+    cfg = dataclasses.replace(cfg, mixing="priority", ratios=(0.5,), seeds=1,
+                              priority=PriorityConfig(alpha=1.0, beta=1.0, eps_demo=1.0))
+    whole = cell_jobs(cfg, tmp_path / "whole", demos, expl, st["eval_layouts"])[0]
+    cut = cell_jobs(cfg, tmp_path / "cut", demos, expl, st["eval_layouts"])[0]
+    train_cell(whole)
+
+    def stop_after_first_chunk(msg):
+        if msg.get("phase") == "train" and msg["episode"] == 2:
+            raise _Stop
+
+    with pytest.raises(_Stop):
+        train_cell(cut, stop_after_first_chunk)
+    assert (cut.cell_dir / TRAIN_STATE_FILE).exists()
+    train_cell(cut)
+    for name in ("result.json", "training.csv", "evaluation.csv"):
+        assert (cut.cell_dir / name).read_text() == (whole.cell_dir / name).read_text()
