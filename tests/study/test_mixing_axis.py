@@ -153,9 +153,14 @@ def test_every_mixing_trains_logs_its_fraction_and_is_reported(run):
     assert fractions("schedule", "p0.0000_s0") == [12 / 16, 9 / 16, 7 / 16, 4 / 16]
     prio = fractions("priority", "p0.0000_s0")
     assert len(prio) == 4 and all(0 <= f <= 1 for f in prio)
-    # schedule and priority do not use the cell's p
-    assert (result("priority", "p0.0000_s0")["evaluation"]
-            == result("priority", "p0.5000_s0")["evaluation"])
+    # schedule and priority do not use the cell's p: run once per seed, copied
+    for variant in ("schedule", "priority"):
+        copy = result(variant, "p0.5000_s0")
+        assert copy["evaluation"] == result(variant, "p0.0000_s0")["evaluation"]
+        assert (copy["p"], copy["cell"], copy["same_cell_as"]) == (0.5, "p0.5000_s0",
+                                                                  "../p0.0000_s0")
+        with open(run / "variants" / variant / "cells" / "p0.5000_s0" / "evaluation.csv") as fh:
+            assert {line.split(",")[0] for line in fh.read().splitlines()[1:]} == {"0.5"}
     assert result("buffer", "p0.5000_s0")["mixed_demo_fraction"] is not None
     assert result("priority", "p0.0000_s0")["mixed_demo_fraction"] is None
     claims = json.loads((run / "report" / "claims_variants.json").read_text())["mixing_axis"]

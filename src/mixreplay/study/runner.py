@@ -24,7 +24,7 @@ from mixreplay.fileio import locked, read_json, write_json
 from mixreplay.study.backends import Backend, make_backend
 from mixreplay.study.backends.pinned_workers import set_numerics_env
 from mixreplay.study.cell import train_cell
-from mixreplay.study.config import StudyConfig
+from mixreplay.study.config import P_FREE_MIXINGS, StudyConfig
 from mixreplay.study.preflight import check_output_dir, check_study_inputs
 from mixreplay.study.progress import SweepProgress
 from mixreplay.study.run_folder import (
@@ -321,9 +321,9 @@ def _run_variants_locked(cfg: StudyConfig, variants: list[Variant], out: Path, c
     for s in [*demo_cache.values(), *explorations.values()]:
         s.transitions = None  # local workers load their own copies
     if twins:
-        console.print(f"{len(twins)} cells compute exactly what a cell of another variant "
-                      "computes (the same settings and replay buffer content): run once, "
-                      "copied")
+        console.print(f"{len(twins)} cells compute exactly what another cell computes "
+                      "(the same settings and replay buffer content, or at another p with a "
+                      "mixing that does not use p): run once, copied")
     console.print(f"[bold]training[/]: {len(jobs)} cells ({len(jobs_of)} variants x "
                   f"{len(cfg.ratios)} ratios x {cfg.seeds} seeds) x {cfg.episodes} episodes, "
                   f"backend {backend.name}")
@@ -371,15 +371,18 @@ SAME_CELL_KEY = "same_cell_as"
 """result.json key of a variant's cell copied from an identical cell of another variant."""
 
 
-def _content_key(job: CellJob, cfg: StudyConfig, buffer_digest: str) -> str:
+def _content_key(job: CellJob, cfg: StudyConfig, buffer_digest: str,
+                 drop: tuple[str, ...] | None = None) -> str:
     """What decides a fixed-buffer cell's result: its settings except how the buffer was
-    made (datasets, demonstrator, budget, alignment), plus the buffer's content digest."""
+    made (datasets, demonstrator, budget, alignment), plus the buffer's content digest;
+    with `drop`, its settings except those keys."""
     import hashlib
     import json
 
     fp = dict(job.fingerprint())
-    for k in ("demos_digest", "exploration_digest", "demonstrator", "demo_budget",
-              "alignment", "exhausted", "buffer_size", "data_seed"):
+    for k in drop if drop is not None else (
+            "demos_digest", "exploration_digest", "demonstrator", "demo_budget",
+            "alignment", "exhausted", "buffer_size", "data_seed"):
         fp.pop(k, None)
     return hashlib.sha256(json.dumps([fp, buffer_digest], sort_keys=True).encode()
                           ).hexdigest()
@@ -401,6 +404,14 @@ def identical_cells(jobs: list[CellJob], sources: dict[str, SourceDataset],
     buffer_digests: dict[tuple[str, str], str] = {}  # (slot map, alignment) -> content
     for i, job in enumerate(jobs):
         cfg = StudyConfig.from_dict(job.config)
+        if cfg.mixing_mode() in P_FREE_MIXINGS:
+            # schedule and priority cells do not use their p: one run per seed
+            key = _content_key(job, cfg, "", drop=("p",))
+            if key in first:
+                twins[i] = first[key]
+            else:
+                first[key] = i
+            continue
         if not cfg.uses_mixed_buffer():
             continue
         which = (str(job.mixed_file), cfg.alignment)
@@ -429,4 +440,11 @@ def copy_identical_cell(job: CellJob, twin: CellJob) -> None:
     result = read_result(twin.cell_dir)
     result.update(fingerprint=job.fingerprint(),
                   **{SAME_CELL_KEY: os.path.relpath(twin.cell_dir, job.cell_dir)})
+    if job.p != twin.p:  # a cell whose mixing does not use p (P_FREE_MIXINGS)
+        from mixreplay.fileio import read_csv, write_csv
+        from mixreplay.study.run_folder import EVALUATION_CSV
+
+        result.update(cell=job.name, p=job.p)
+        rows = read_csv(job.cell_dir / EVALUATION_CSV)
+        write_csv(job.cell_dir / EVALUATION_CSV, [{**r, "p": job.p} for r in rows])
     write_json(job.cell_dir / RESULT_FILE, result)
