@@ -24,7 +24,7 @@ from mixreplay.fileio import locked, read_json, write_json
 from mixreplay.study.backends import Backend, make_backend
 from mixreplay.study.backends.pinned_workers import set_numerics_env
 from mixreplay.study.cell import train_cell
-from mixreplay.study.config import P_FREE_MIXINGS, StudyConfig
+from mixreplay.study.config import StudyConfig
 from mixreplay.study.preflight import check_output_dir, check_study_inputs
 from mixreplay.study.progress import SweepProgress
 from mixreplay.study.run_folder import (
@@ -397,6 +397,7 @@ def identical_cells(jobs: list[CellJob], sources: dict[str, SourceDataset],
     demonstrations by DatasetRef digest."""
     from mixreplay.data.alignment import align
     from mixreplay.data.mixing import budgeted, load_mixed, transitions_digest
+    from mixreplay.study.config import P_FREE_MIXINGS
 
     by_digest = {s.ref.digest: s for s in explorations.values()}
     first: dict[str, int] = {}
