@@ -73,6 +73,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/env_throughput.py
 	$(PY) benchmarks/train_throughput.py
 	$(PY) benchmarks/update_profile.py --xla-profile
+	$(PY) benchmarks/mixing_update.py
 	$(PY) benchmarks/study_wallclock.py
 	$(PY) benchmarks/study_stages.py --preset quick
 	$(PY) benchmarks/demos_throughput.py

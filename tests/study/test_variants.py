@@ -27,7 +27,7 @@ def test_preset_axes_expand_to_their_variants():
     assert [v.cfg.alignment for v in align] == ["as-recorded", "nearest-key", "canonical"]
     budget = build_variants(base, selection="budget")
     assert [v.cfg.demo_budget for v in budget] == [1_000, 10_000, 100_000]
-    assert set(AXES) == {"quality", "alignment", "budget"}
+    assert set(AXES) == {"quality", "alignment", "budget", "mixing"}
     # no selection, no TOML: a study without variants
     assert build_variants(base) == []
 
@@ -72,7 +72,7 @@ lr = 0.001
 
 @pytest.mark.parametrize("selection, message", [
     ("quallity", r"--variants: 'quallity' is not an axis or a variant \(allowed: axes quality,"
-                 r" alignment, budget; variants expert, path"),
+                 r" alignment, budget, mixing; variants expert, path"),
     ("expert+noisy", r"variant 'expert\+noisy': demonstrator: set by both 'expert' and "
                      r"'noisy' \(conflicting axes"),
     ("quality,path", r"variant 'path' is chosen twice"),

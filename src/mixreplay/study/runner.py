@@ -110,7 +110,7 @@ def shared_data(cfg: StudyConfig, out: Path, jobs: list[CellJob], demos: SourceD
     from mixreplay.data.mixing import load_mixed
 
     data = CellData(demos=demos.load(), exploration=exploration.load())
-    if cfg.batch_mixing == "none":
+    if cfg.uses_mixed_buffer():
         source = budgeted_source(cfg, demos)
         for job in sorted({j.p: j for j in jobs}.values(), key=lambda j: j.p):
             data.mixed[job.p] = load_mixed(job.mixed_file, source, data.exploration)
@@ -323,9 +323,9 @@ def _run_variants_locked(cfg: StudyConfig, variants: list[Variant], out: Path, c
     for s in [*demo_cache.values(), *explorations.values()]:
         s.transitions = None  # local workers load their own copies
     if twins:
-        console.print(f"{len(twins)} cells compute exactly what a cell of another variant "
-                      "computes (the same settings and replay buffer content): run once, "
-                      "copied")
+        console.print(f"{len(twins)} cells compute exactly what another cell computes "
+                      "(the same settings and replay buffer content, or at another p with a "
+                      "mixing that does not use p): run once, copied")
     console.print(f"[bold]training[/]: {len(jobs)} cells ({len(jobs_of)} variants x "
                   f"{len(cfg.ratios)} ratios x {cfg.seeds} seeds) x {cfg.episodes} episodes, "
                   f"backend {backend.name}")
@@ -373,15 +373,18 @@ SAME_CELL_KEY = "same_cell_as"
 """result.json key of a variant's cell copied from an identical cell of another variant."""
 
 
-def _content_key(job: CellJob, cfg: StudyConfig, buffer_digest: str) -> str:
+def _content_key(job: CellJob, cfg: StudyConfig, buffer_digest: str,
+                 drop: tuple[str, ...] | None = None) -> str:
     """What decides a fixed-buffer cell's result: its settings except how the buffer was
-    made (datasets, demonstrator, budget, alignment), plus the buffer's content digest."""
+    made (datasets, demonstrator, budget, alignment), plus the buffer's content digest;
+    with `drop`, its settings except those keys."""
     import hashlib
     import json
 
     fp = dict(job.fingerprint())
-    for k in ("demos_digest", "exploration_digest", "demonstrator", "demo_budget",
-              "alignment", "exhausted", "buffer_size", "data_seed"):
+    for k in drop if drop is not None else (
+            "demos_digest", "exploration_digest", "demonstrator", "demo_budget",
+            "alignment", "exhausted", "buffer_size", "data_seed"):
         fp.pop(k, None)
     return hashlib.sha256(json.dumps([fp, buffer_digest], sort_keys=True).encode()
                           ).hexdigest()
@@ -392,10 +395,11 @@ def identical_cells(jobs: list[CellJob], sources: dict[str, SourceDataset],
     """{index of a job: index of an earlier job whose cell computes exactly the same}:
     the same settings and a replay buffer of the same content (e.g. p=0 under every
     demonstrator, or p=1 under alignments that leave keyboard demonstrations as they
-    are). Only for mixed-buffer cells (batch_mixing = 'none'). `sources`: the
+    are). Only for mixed-buffer cells (mixing 'buffer'). `sources`: the
     demonstrations by DatasetRef digest."""
     from mixreplay.data.alignment import align
     from mixreplay.data.mixing import budgeted, load_mixed, transitions_digest
+    from mixreplay.study.config import P_FREE_MIXINGS
 
     by_digest = {s.ref.digest: s for s in explorations.values()}
     first: dict[str, int] = {}
@@ -403,7 +407,15 @@ def identical_cells(jobs: list[CellJob], sources: dict[str, SourceDataset],
     buffer_digests: dict[tuple[str, str], str] = {}  # (slot map, alignment) -> content
     for i, job in enumerate(jobs):
         cfg = StudyConfig.from_dict(job.config)
-        if cfg.batch_mixing != "none":
+        if cfg.mixing_mode() in P_FREE_MIXINGS:
+            # schedule and priority cells do not use their p: one run per seed
+            key = _content_key(job, cfg, "", drop=("p",))
+            if key in first:
+                twins[i] = first[key]
+            else:
+                first[key] = i
+            continue
+        if not cfg.uses_mixed_buffer():
             continue
         which = (str(job.mixed_file), cfg.alignment)
         if which not in buffer_digests:
@@ -431,4 +443,11 @@ def copy_identical_cell(job: CellJob, twin: CellJob) -> None:
     result = read_result(twin.cell_dir)
     result.update(fingerprint=job.fingerprint(),
                   **{SAME_CELL_KEY: os.path.relpath(twin.cell_dir, job.cell_dir)})
+    if job.p != twin.p:  # a cell whose mixing does not use p (P_FREE_MIXINGS)
+        from mixreplay.fileio import read_csv, write_csv
+        from mixreplay.study.run_folder import EVALUATION_CSV
+
+        result.update(cell=job.name, p=job.p)
+        rows = read_csv(job.cell_dir / EVALUATION_CSV)
+        write_csv(job.cell_dir / EVALUATION_CSV, [{**r, "p": job.p} for r in rows])
     write_json(job.cell_dir / RESULT_FILE, result)
