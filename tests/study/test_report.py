@@ -81,6 +81,15 @@ def test_claims_fail_when_the_data_disagree(tmp_path):
     assert not claims["p=0 and p=1 reach similar success"]["holds"]  # 25 points apart
     assert not claims["p=1 converges faster"]["holds"]
     assert claims["p=0.5 is the most volatile and the worst"]["verdict"] == "not testable"
+    # a claim the run cannot test reads "not testable" in report.md, never a verdict
+    rows = {line.split(" | ")[0][2:]: line.split(" | ")[1]
+            for line in (run / "report" / "report.md").read_text().split("\n")
+            if line.startswith("| ") and " | " in line}
+    for claim in ("p=0.5 is the most volatile and the worst",
+                  "demonstration quality drives the speed-up of p=1",
+                  "action mismatch explains the mixed-ratio dip"):
+        assert rows[claim] == "not testable", rows[claim]
+    assert rows["p=0 and p=1 reach similar success"] == "**does not hold**"
 
 
 def test_bootstrap_interval_and_errors(tmp_path):

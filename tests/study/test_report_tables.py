@@ -16,6 +16,7 @@ from mixreplay.fileio import write_json
 from mixreplay.study import report
 from mixreplay.study.report import ClaimRecord, markdown_table, summary_table, variants_table
 from mixreplay.study.report import cli as report_cli
+from mixreplay.study.report.claims import decided
 from mixreplay.study.report.loading import _source_mismatch
 from mixreplay.study.report.tables import _ci, _claim_rows, _layout_lines, _provenance_lines
 
@@ -109,14 +110,24 @@ def test_claims_table_verdict_column():
             ClaimRecord("b", False, "does not hold", "t2", {}, "d2"),
             ClaimRecord("c", False, "not testable", "", {}, "needs p=0.5"),
             ClaimRecord("d", False, "direction agrees, not significant (p = 0.060 >= 0.05)",
-                        "t4", {}, "d4")]
+                        "t4", {}, "d4"),
+            ClaimRecord("e", False, "direction agrees, not testable (too few seeds)", "t5", {},
+                        "d5"),
+            ClaimRecord("f", False, "not testable (no learning: final success is 0 for p=0 or "
+                        "p=1)", "t6", {}, "d6"),
+            ClaimRecord("g", False, "tested across variants", "", {}, "in ../../report")]
     assert _claim_rows(recs) == [
         "| claim | verdict | numbers | test |", "|---|---|---|---|",
         "| a | **HOLDS** | d1 | t1 |",
         "| b | **does not hold** | d2 | t2 |",
-        "| c | **does not hold** (not testable) | needs p=0.5 |  |",
+        "| c | not testable | needs p=0.5 |  |",
         "| d | **does not hold** (direction agrees, not significant (p = 0.060 >= 0.05)) | "
-        "d4 | t4 |"]
+        "d4 | t4 |",
+        "| e | direction agrees, not testable (too few seeds) | d5 | t5 |",
+        "| f | not testable (no learning: final success is 0 for p=0 or p=1) | d6 | t6 |",
+        "| g | tested across variants | in ../../report |  |"]
+    # a verdict is "does not hold" only where the test was made and failed
+    assert [decided(c) for c in recs] == [True, True, False, True, False, False, False]
 
 
 def test_layout_lines_count_the_solvable_layouts():

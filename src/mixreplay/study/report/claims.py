@@ -91,6 +91,14 @@ class ClaimRecord:
         return asdict(self)
 
 
+def decided(claim: ClaimRecord) -> bool:
+    """True if the claim was tested and the test gave a verdict (holds, or does not hold:
+    the wrong direction, or the right one without significance); False if it could not be
+    tested in this run (missing ratios, axes, seeds or learning), whatever `holds` says."""
+    return (claim.holds or claim.verdict == "does not hold"
+            or claim.verdict.startswith("direction agrees, not significant"))
+
+
 def _not_testable(title: str, need: list[float], have: set[float]) -> ClaimRecord:
     return ClaimRecord(title, False, "not testable", "", {},
                        f"needs ratios {need} in the sweep (have {sorted(have)})")

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from mixreplay.fileio import read_json
-from mixreplay.study.report.claims import ClaimRecord, _fmt
+from mixreplay.study.report.claims import ClaimRecord, _fmt, decided
 from mixreplay.study.report.loading import ReportError
 from mixreplay.study.run_folder import STUDY_FILE
 
@@ -63,13 +63,22 @@ def variants_table(tables: dict[str, list[dict[str, Any]]]) -> str:
 
 
 def _claim_rows(claims: list[ClaimRecord]) -> list[str]:
-    """The Markdown table of claims: header, then one row per claim."""
+    """The Markdown table of claims: header, then one row per claim. A claim the run
+    could not test shows why (e.g. "not testable"), never "does not hold"."""
     rows = ["| claim | verdict | numbers | test |", "|---|---|---|---|"]
     for c in claims:
-        note = "" if c.verdict in ("holds", "does not hold") else f" ({c.verdict})"
-        rows.append(f"| {c.claim} | **{'HOLDS' if c.holds else 'does not hold'}**"
-                    f"{note} | {c.detail} | {c.test} |")
+        rows.append(f"| {c.claim} | {verdict_words(c)} | {c.detail} | {c.test} |")
     return rows
+
+
+def verdict_words(c: ClaimRecord) -> str:
+    """The verdict as report.md shows it: **HOLDS**, **does not hold** (with the reason
+    when the direction agreed), or, for a claim not tested (`claims.decided`), its verdict
+    as it stands (e.g. "not testable", "tested across variants")."""
+    if not decided(c):
+        return c.verdict
+    note = "" if c.verdict in ("holds", "does not hold") else f" ({c.verdict})"
+    return f"**{'HOLDS' if c.holds else 'does not hold'}**{note}"
 
 
 def _layout_lines(layouts: dict[str, Any], headline: str) -> list[str]:
