@@ -89,6 +89,10 @@ def _parse(argv):
         (["--address", "127.0.0.1:6379"], "--address: only meaningful with backend = 'ray'"),
         (["--update-every-steps", "0"], "--update-every-steps: must be at least 1"),
         (["--eval-every", "7"], "--eval-every: 7 does not divide checkpoint_every=100"),
+        (["--ratios", "0.50001,0.50002", "--seeds", "1"],
+         "--ratios: 0.50001 and 0.50002 share the folder name p0.5000 (cells/p0.5000_s*, "
+         "mixed/p0.5000.*: a ratio's folders name it to 4 decimals); give ratios that "
+         "differ within 4 decimals"),
     ],
 )
 def test_bad_command_line_writes_nothing(tmp_path, capsys, argv, message):
@@ -103,3 +107,18 @@ def test_missing_config_file(tmp_path, capsys):
     assert study_cli.run(_parse(["--config", str(tmp_path / "nope.toml"), "--out", str(out)])) == 2
     assert "config file not found" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_ratios_that_name_the_same_folders_are_refused():
+    from mixreplay.study.run_folder import cell_name, mixed_path
+
+    with pytest.raises(ConfigError, match=r"^ratios: 0\.5 and 0\.50004 share the folder name "
+                       r"p0\.5000 "):
+        StudyConfig(ratios=(0.0, 0.5, 0.50004)).validate()
+    with pytest.raises(ConfigError, match=r"^ratios: 0\.33333 and 0\.33334 share .* p0\.3333 "):
+        StudyConfig(ratios=(0.33333, 1.0, 0.33334)).validate()
+    # ratios apart within 4 decimals keep their folder names (run folders stay valid)
+    StudyConfig(ratios=(0.0, 0.5, 0.5001, 0.25, 1.0)).validate()
+    assert [cell_name(p, 3) for p in (0.0, 0.25, 0.5001, 1.0)] == [
+        "p0.0000_s3", "p0.2500_s3", "p0.5001_s3", "p1.0000_s3"]
+    assert mixed_path("run", 0.25).as_posix() == "run/mixed/p0.2500.safetensors"

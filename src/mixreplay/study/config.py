@@ -62,6 +62,15 @@ MAX_EVAL_SEEDS = 2**31 - 1
 """Most evaluation layouts (their seeds are the negative int32 values; study.evaluate)."""
 MAX_CELLS = 100_000
 """Most (p, seed) cells of one study (each is a folder and a process's work)."""
+RATIO_DECIMALS = 4
+"""Decimals of p in the names of a ratio's folders and files (`ratio_tag`)."""
+
+
+def ratio_tag(p: float) -> str:
+    """The name of ratio p in the run folder's names, e.g. p0.2500 (cells/p0.2500_s3,
+    mixed/p0.2500.safetensors): p to RATIO_DECIMALS decimals. Ratios with the same tag
+    would share those folders, so a config holding two is refused (`validate`)."""
+    return f"p{p:.{RATIO_DECIMALS}f}"
 
 
 def learner_param_bytes(learner: LearnerConfig) -> int:
@@ -205,6 +214,16 @@ class StudyConfig:
                 raise ConfigError(f"ratios: {p} is outside [0, 1]")
         if len(set(self.ratios)) != len(self.ratios):
             raise ConfigError(f"ratios: {list(self.ratios)} repeats a value")
+        named: dict[str, float] = {}
+        for p in self.ratios:
+            tag = ratio_tag(p)
+            if tag in named:
+                raise ConfigError(
+                    f"ratios: {named[tag]:g} and {p:g} share the folder name {tag} "
+                    f"(cells/{tag}_s*, mixed/{tag}.*: a ratio's folders name it to "
+                    f"{RATIO_DECIMALS} decimals); give ratios that differ within "
+                    f"{RATIO_DECIMALS} decimals")
+            named[tag] = p
         for name in ("seeds", "episodes", "checkpoint_every", "buffer_size",
                      "exploration_transitions", "demo_transitions", "eval_layouts",
                      "batch_size", "updates_per_episode", "update_every_steps",

@@ -80,7 +80,7 @@ from typing import Any
 
 from mixreplay.errors import MixreplayError
 from mixreplay.fileio import read_json, to_json_safe
-from mixreplay.study.config import SWEEP_FIELDS, StudyConfig
+from mixreplay.study.config import SWEEP_FIELDS, StudyConfig, ratio_tag
 
 STUDY_FILE = "study.json"
 LOCK_FILE = ".lock"
@@ -102,8 +102,8 @@ class StudyError(MixreplayError, RuntimeError):
 
 
 def cell_name(p: float, seed: int) -> str:
-    """Folder name of a cell, e.g. p0.2500_s3."""
-    return f"p{p:.4f}_s{seed}"
+    """Folder name of a cell, e.g. p0.2500_s3 (`config.ratio_tag`)."""
+    return f"{ratio_tag(p)}_s{seed}"
 
 
 def cell_path(out: str | Path, p: float, seed: int) -> Path:
@@ -122,7 +122,7 @@ def mixed_path(out: str | Path, p: float, data_seed: int | None = None) -> Path:
 
 def mixed_file(folder: str | Path, p: float) -> Path:
     """The slot map of ratio p inside a folder of mixed buffers."""
-    return Path(folder) / f"p{p:.4f}.safetensors"
+    return Path(folder) / f"{ratio_tag(p)}.safetensors"
 
 
 def variant_path(out: str | Path, name: str) -> Path:
