@@ -379,3 +379,100 @@ def test_demonstration_layouts_are_never_evaluation_layouts(tiny):
     many = np.concatenate([layout_seeds(s, 0, 20_000) for s in (0, 1, 2**40, -5)])
     assert many.min() >= 0 and many.max() < MAX_LAYOUT_SEED
     assert eval_layout_seeds(10_000).max() < 0
+
+
+def _copy_run(tiny, tmp_path) -> Path:
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny.run, run, ignore=shutil.ignore_patterns(".lock"))
+    return run
+
+
+def _report_cli(run: Path, capsys) -> tuple[int, str]:
+    import argparse
+
+    from mixreplay.study.report import cli as report_cli
+
+    parser = argparse.ArgumentParser()
+    report_cli.add_arguments(parser)
+    code = report_cli.run(parser.parse_args([str(run)]))
+    return code, capsys.readouterr().err
+
+
+def _edit_json(path: Path, edit) -> None:
+    from mixreplay.fileio import write_json
+
+    data = json.loads(path.read_text())
+    edit(data)
+    write_json(path, data)
+
+
+def _files(run: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*"))
+            if p.is_file() and p.name != ".lock"}
+
+
+def test_untouched_run_folder_reports_the_same_numbers(tiny, tmp_path, capsys):
+    run = _copy_run(tiny, tmp_path)
+    assert _report_cli(run, capsys)[0] == 0
+    for name in ("table.csv", "table.md", "claims.json", "claims_sampled.json"):
+        assert (run / "report" / name).read_bytes() == (tiny.run / "report" / name).read_bytes()
+
+
+@pytest.mark.parametrize("where, edit, named", [
+    # the issue's edit: every evaluation's success rate of one finished cell set to 90
+    ("result.json", lambda r: [e.update(success_rate=90.0) for e in r["evaluation"]],
+     r"evaluation at episode 2: success_rate is 90\.0 in result\.json, [0-9.]+ from "
+     r"chunks/ep000002\.json's per-layout outcomes"),
+    ("result.json", lambda r: r.update(train_success_last_100=0.5),
+     r"train_success_last_100 is 0\.5 in result\.json, [0-9.]+ from the chunks' training "
+     r"logs"),
+    ("result.json", lambda r: r["evaluation"].pop(),
+     r"result\.json evaluates episodes \[2, .*, 22\], its settings \(episodes 24, every 2\) "
+     r"give \[2, .*, 24\]"),
+    ("chunks/ep000024.json", lambda c: c["eval_layouts"].update(
+        success=[not s for s in c["eval_layouts"]["success"]]),
+     r"evaluation at episode 24: success_rate is [0-9.]+ in result\.json, [0-9.]+ from "
+     r"chunks/ep000024\.json's per-layout outcomes"),
+    ("chunks/ep000010.json", lambda c: c["eval_sampled"].update(mean_steps=3.0),
+     r"chunks/ep000010\.json: eval_sampled mean_steps is 3\.0, ([0-9.]+|None) from its "
+     r"per-layout outcomes"),
+])
+def test_a_cell_whose_files_disagree_is_named_and_refused(tiny, tmp_path, capsys, where,
+                                                          edit, named):
+    """A hand-edited or corrupted result.json or chunk: the report and a rerun of the
+    study name the cell and what disagrees, and change nothing saved."""
+    run = _copy_run(tiny, tmp_path)
+    cell = run / "cells" / "p1.0000_s0"
+    _edit_json(cell / where, edit)
+    before = _files(run)
+    code, err = _report_cli(run, capsys)
+    assert code == 1, err
+    lines = err.strip().split("\n")
+    assert len(lines) == 1 and lines[0].startswith(f"mixreplay report: error: {cell}: "), err
+    import re
+
+    assert re.search(named, lines[0]), lines[0]
+    assert lines[0].endswith("(the cell's files were edited or corrupted: delete the cell "
+                             "folder to recompute it)"), lines[0]
+    assert _files(run) == before  # nothing written, nothing destroyed
+    with pytest.raises(StudyError) as e:
+        run_study(tiny.cfg, run, show_progress=False)
+    assert str(e.value) == lines[0].removeprefix("mixreplay report: error: ")
+    assert _files(run) == before  # refused before anything ran
+
+
+def test_an_edited_evaluation_csv_is_named(tiny, tmp_path, capsys):
+    run = _copy_run(tiny, tmp_path)
+    cell = run / "cells" / "p0.0000_s1"
+    text = (cell / "evaluation.csv").read_text().split("\n")
+    row = text[3].split(",")
+    header = text[0].split(",")
+    row[header.index("success_rate")] = "90.0"
+    text[3] = ",".join(row)
+    (cell / "evaluation.csv").write_text("\n".join(text))
+    code, err = _report_cli(run, capsys)
+    assert code == 1
+    assert (f"{cell}: evaluation.csv disagrees with result.json: row 3 (episode 6) "
+            "success_rate is '90.0' there, ") in err, err

@@ -194,6 +194,25 @@ def _fake_variant_run(root, variants):
     return root
 
 
+def test_a_variant_with_a_mismatched_cell_is_refused_not_left_out(tmp_path):
+    from mixreplay.study.report import MismatchedCellError
+
+    half = _rise(3.0)
+    run = _fake_variant_run(tmp_path, {
+        name: ({"demonstrator": name}, q, _curves({0.0: _rise(4.0), 0.5: half,
+                                                  1.0: _rise(1.0)}, seed=q))
+        for name, q in (("expert", 9), ("noisy", 5))})
+    # a cell folder of the study's (chunks/) whose result.json lost its fingerprint
+    cell = run / "variants" / "noisy" / "cells" / cell_name(0.5, 1)
+    (cell / "chunks").mkdir()
+    with pytest.raises(MismatchedCellError) as err:
+        write_report(run)
+    assert str(err.value) == (f"{cell}: result.json holds no fingerprint (the cell's files "
+                              "were edited or corrupted: delete the cell folder to recompute "
+                              "it)")
+    assert not (run / "report").exists()
+
+
 def test_cross_variant_report(tmp_path):
     half = _rise(3.0)
     run = _fake_variant_run(tmp_path, {

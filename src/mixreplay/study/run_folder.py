@@ -1,7 +1,9 @@
 """The study's run folder: its layout, file names, records, and reading its results.
 
 The leaf of `mixreplay.study`: every other study module reads and writes the run
-folder through these names; this module imports none of them.
+folder through these names; this module imports none of them but `study.config` and
+`study.metrics` (the one definition of the metrics, with which `check_cell` recomputes
+a finished cell's figures from its per-layout outcomes).
 
 Layout (everything is JSON, CSV, safetensors or flax msgpack, all written
 atomically through `mixreplay.fileio`, nothing pickled):
@@ -73,10 +75,14 @@ A metric with no value (e.g. mean steps when no layout was solved) is null.
 
 from __future__ import annotations
 
+import csv
+import math
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from mixreplay.errors import MixreplayError
 from mixreplay.fileio import read_json, to_json_safe
@@ -265,6 +271,211 @@ def read_result(cell_dir: Path) -> dict[str, Any]:
     return result
 
 
+class CellMismatchError(StudyError):
+    """A finished cell's files disagree with each other (one was edited or corrupted):
+    its results cannot be trusted; the message names the cell folder, file and field."""
+
+
+_REL_TOL = 1e-9
+"""Relative difference up to which two saved floats are the same value (JSON keeps
+floats exactly; the tolerance only absorbs summation order)."""
+
+
+def _same(a: Any, b: Any) -> bool:
+    if a is None or b is None:
+        return a is None and b is None
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b
+    if isinstance(a, int | float) and isinstance(b, int | float):
+        return math.isclose(a, b, rel_tol=_REL_TOL, abs_tol=_REL_TOL)
+    return a == b
+
+
+def _eval_layouts_record(run_dir: Path) -> dict[str, Any] | None:
+    """stages/eval_layouts.json if readable (None: the metrics are not recomputed)."""
+    try:
+        return read_stage(run_dir, "eval_layouts", ("seeds", "solvable", "min_steps"))
+    except StudyError:
+        return None
+
+
+def check_cell(cell_dir: Path, result: dict[str, Any]) -> None:
+    """Raise CellMismatchError unless a finished cell's result.json agrees with the files
+    it summarises: every evaluation's metrics recomputed (`study.metrics`) from its
+    chunk's per-layout outcomes and stages/eval_layouts.json, the chunk's own metrics,
+    its checkpoint and updates, the training figures from the chunks' training logs,
+    evaluation.csv, cell.json's fingerprint and the folder's name. A result.json in a
+    folder holding none of the files a cell writes (no fingerprint, cell.json, chunks/
+    or evaluation.csv: not written by the study) has nothing to be checked against."""
+    from mixreplay.study.metrics import eval_metrics
+
+    fp = result.get("fingerprint")
+    if not (isinstance(fp, dict) or (cell_dir / CELL_FILE).exists()
+            or (cell_dir / "chunks").exists() or (cell_dir / EVALUATION_CSV).exists()):
+        return
+
+    def fail(what: str) -> None:
+        raise CellMismatchError(f"{cell_dir}: {what} (the cell's files were edited or "
+                                "corrupted: delete the cell folder to recompute it)")
+
+    name = cell_name(result.get("p", math.nan), result.get("seed", -1)) \
+        if isinstance(result.get("p"), int | float) else None
+    if result.get("cell") != cell_dir.name or name != cell_dir.name:
+        fail(f"result.json names cell {result.get('cell')!r} (p {result.get('p')!r}, seed "
+             f"{result.get('seed')!r}), not the folder's")
+    if not isinstance(fp, dict):
+        fail("result.json holds no fingerprint")
+    for key in ("p", "seed"):
+        if not _same(fp.get(key), result.get(key)):
+            fail(f"result.json: {key} is {result.get(key)!r}, its fingerprint says "
+                 f"{fp.get(key)!r}")
+    if (cell_dir / CELL_FILE).exists():
+        started = read_json(cell_dir / CELL_FILE, "cell record", error=StudyError)
+        if not isinstance(started, dict) or started.get("fingerprint") != fp:
+            fail(f"result.json's fingerprint differs from {CELL_FILE}'s")
+    episodes = fp.get("episodes", result.get("episodes"))
+    every = fp.get("eval_every") or fp.get("checkpoint_every")
+    if result.get("episodes") != episodes:
+        fail(f"result.json: episodes is {result.get('episodes')!r}, its fingerprint says "
+             f"{episodes!r}")
+    evaluation = result["evaluation"]
+    got = [e.get("episode") if isinstance(e, dict) else None for e in evaluation]
+    if isinstance(episodes, int) and isinstance(every, int) and every > 0:
+        want = list(range(every, episodes + 1, every))
+        if got != want:
+            fail(f"result.json evaluates episodes {got}, its settings (episodes {episodes}, "
+                 f"every {every}) give {want}")
+    layouts = _eval_layouts_record(cell_dir.parent.parent)
+    if layouts is not None:
+        if "eval_seeds" in fp and fp["eval_seeds"] != layouts["seeds"]:
+            fail("the evaluation layouts of result.json's fingerprint are not those of "
+                 "stages/eval_layouts.json")
+        if "eval_layouts" in result and result["eval_layouts"] != len(layouts["seeds"]):
+            fail(f"result.json: eval_layouts is {result['eval_layouts']!r}, "
+                 f"stages/eval_layouts.json has {len(layouts['seeds'])}")
+    train_rows: list[dict[str, Any]] = []
+    for e in evaluation:
+        path = chunk_path(cell_dir, e["episode"])
+        rel = f"chunks/{path.name}"
+        if not path.exists():
+            fail(f"{rel} is missing (result.json's evaluation at episode {e['episode']})")
+        chunk = read_json(path, "chunk", error=CellMismatchError)
+        if not isinstance(chunk, dict):
+            fail(f"{rel}: not a chunk record")
+        for key in ("episode", "checkpoint", "checkpoint_sha256", "updates"):
+            if not _same(chunk.get(key), e.get(key)):
+                fail(f"evaluation at episode {e['episode']}: {key} is {e.get(key)!r} in "
+                     f"result.json, {chunk.get(key)!r} in {rel}")
+        for suffix in ("", "_sampled"):
+            stored = chunk.get(f"eval{suffix}")
+            outcomes = chunk.get(f"eval_layouts{suffix}")
+            in_result = {k.removesuffix(suffix): v for k, v in e.items()
+                         if k.endswith(suffix) and k not in (
+                             "episode", "checkpoint", "checkpoint_sha256", "updates")
+                         and (suffix or not k.endswith("_sampled"))}
+            if stored is None and outcomes is None and not in_result:
+                continue  # a policy this cell did not evaluate
+            if not isinstance(stored, dict) or not isinstance(outcomes, dict):
+                fail(f"{rel}: eval{suffix} or its per-layout outcomes are missing")
+            if set(stored) != set(in_result):
+                fail(f"evaluation at episode {e['episode']}: result.json's metrics{suffix} "
+                     f"{sorted(in_result)} are not {rel}'s {sorted(stored)}")
+            if layouts is not None:
+                n = len(layouts["seeds"])
+                ok, steps = outcomes.get("success"), outcomes.get("steps")
+                if not (isinstance(ok, list) and isinstance(steps, list)
+                        and len(ok) == len(steps) == n):
+                    fail(f"{rel}: eval_layouts{suffix} does not hold one outcome per "
+                         f"evaluation layout ({n})")
+                planned = layouts.get("physics_solved") is not None
+                metrics = to_json_safe(eval_metrics(
+                    np.asarray(ok, bool), np.asarray(steps, np.int64),
+                    np.asarray(layouts["solvable"], bool),
+                    np.asarray(layouts["min_steps"], np.int64),
+                    np.asarray(layouts["physics_solved"], bool) if planned else None,
+                    np.asarray(layouts["physics_steps"], np.int64) if planned else None,
+                ).to_dict())
+                for k, v in metrics.items():
+                    if k in in_result and not _same(in_result[k], v):
+                        fail(f"evaluation at episode {e['episode']}: {k}{suffix} is "
+                             f"{in_result[k]!r} in result.json, {v!r} from {rel}'s "
+                             "per-layout outcomes")
+                    if k in stored and not _same(stored[k], v):
+                        fail(f"{rel}: eval{suffix} {k} is {stored[k]!r}, {v!r} from its "
+                             "per-layout outcomes")
+            for k, v in in_result.items():
+                if not _same(stored.get(k), v):
+                    fail(f"evaluation at episode {e['episode']}: {k}{suffix} is {v!r} in "
+                         f"result.json, {stored.get(k)!r} in {rel}")
+        log = chunk.get("train_log")
+        if isinstance(log, dict) and log:
+            n = len(next(iter(log.values())))
+            train_rows += [{k: log[k][i] for k in log} for i in range(n)]
+    _check_train_figures(result, train_rows, fail)
+    _check_evaluation_csv(cell_dir, result, fail)
+
+
+def _check_train_figures(result: dict[str, Any], rows: list[dict[str, Any]], fail: Any) -> None:
+    """result.json's training figures against the chunks' training logs (as
+    `cell.finish_cell` computes them)."""
+    if not rows:
+        return
+    fractions = [r.get("demo_fraction") for r in rows if r.get("demo_fraction") is not None]
+    figures = {"train_success_last_100": float(np.mean([r.get("success", math.nan)
+                                                        for r in rows[-100:]])),
+               "train_demo_fraction": float(np.mean(fractions)) if fractions else None}
+    for key, value in to_json_safe(figures).items():
+        if key in result and not _same(result[key], value):
+            fail(f"{key} is {result[key]!r} in result.json, {value!r} from the chunks' "
+                 "training logs")
+
+
+def _check_evaluation_csv(cell_dir: Path, result: dict[str, Any], fail: Any) -> None:
+    """evaluation.csv against result.json's evaluation (as `fileio.write_csv` wrote it)."""
+    from mixreplay.fileio import read_csv
+
+    path = cell_dir / EVALUATION_CSV
+    if not path.exists():
+        fail(f"{EVALUATION_CSV} is missing")
+    try:
+        rows = read_csv(path)
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        fail(f"{EVALUATION_CSV}: cannot read ({e})")
+    want = [to_json_safe({"p": result["p"], "seed": result["seed"], **e})
+            for e in result["evaluation"]]
+    if len(rows) != len(want):
+        fail(f"{EVALUATION_CSV} has {len(rows)} rows, result.json {len(want)} evaluations")
+    for i, (row, e) in enumerate(zip(rows, want, strict=True), start=1):
+        if set(row) != set(e):
+            fail(f"{EVALUATION_CSV}'s columns are not result.json's evaluation fields")
+        for k, v in e.items():
+            if row[k] != ("" if v is None else str(v)):
+                fail(f"{EVALUATION_CSV} disagrees with result.json: row {i} (episode "
+                     f"{e.get('episode')}) {k} is {row[k]!r} there, {v!r} in result.json")
+
+
+def read_checked_result(cell_dir: Path) -> dict[str, Any]:
+    """The result.json of a finished cell, checked against its other files (`check_cell`)."""
+    result = read_result(cell_dir)
+    check_cell(cell_dir, result)
+    return result
+
+
+def check_finished_cells(cfg: StudyConfig, out: str | Path) -> None:
+    """Before a study runs on `out`: CellMismatchError naming the first cell of `cfg`
+    whose result.json disagrees with its files (an unreadable result.json is left to be
+    recomputed, as a cell not finished)."""
+    for p, seed in cfg.cells():
+        cell_dir = cell_path(out, p, seed)
+        if not (cell_dir / RESULT_FILE).exists():
+            continue
+        try:
+            result = read_result(cell_dir)
+        except StudyError:
+            continue
+        check_cell(cell_dir, result)
+
+
 def cell_finished(job: CellJob) -> bool:
     """True if the cell's result is on disk and was made with the same settings."""
     path = job.cell_dir / RESULT_FILE
@@ -277,9 +488,10 @@ def cell_finished(job: CellJob) -> bool:
 
 
 def load_results(out: str | Path) -> list[dict[str, Any]]:
-    """result.json of every finished cell of the study's config, ratio-major."""
+    """result.json of every finished cell of the study's config, ratio-major, each
+    checked against its other files (`check_cell`: CellMismatchError if they disagree)."""
     cfg = read_study_config(out)
-    return [read_result(cell_path(out, p, seed)) for p, seed in cfg.cells()
+    return [read_checked_result(cell_path(out, p, seed)) for p, seed in cfg.cells()
             if (cell_path(out, p, seed) / RESULT_FILE).exists()]
 
 

@@ -38,6 +38,7 @@ from mixreplay.study.run_folder import (
     DatasetRef,
     StudyError,
     cell_finished,
+    check_finished_cells,
     read_result,
     stage_path,
     variant_path,
@@ -174,6 +175,7 @@ def _run_study_locked(cfg: StudyConfig, out: Path, console: Any, make_report: bo
         raise StudyError(f"{out} holds a study with variants ({out / VARIANTS_DIR}); run it "
                          "with its --variants (or [[variant]] tables), or use another --out")
     check_run_folder(cfg, out)
+    check_finished_cells(cfg, out)
     mismatched = check_study_inputs(cfg, out)
     study_record = check_provenance(out, console, reuse_changed)
     backend = make_backend(cfg.backend, address=cfg.address, workers=cfg.workers)
@@ -236,6 +238,7 @@ def _check_variant_folders(out: Path, variants: list[Variant]) -> None:
             check_run_folder(v.cfg, variant_path(out, v.name))
         except StudyError as e:
             raise StudyError(f"variant {v.name!r}: {e}") from None
+        check_finished_cells(v.cfg, variant_path(out, v.name))
 
 
 def _copy_stage(out: Path, vdir: Path, name: str, as_name: str) -> None:

@@ -35,6 +35,7 @@ from mixreplay.study.report.loading import (
     METRICS,
     NO_SUCCESS_RULE,
     POLICIES,
+    MismatchedCellError,
     ReportError,
     collect,
     policy_view,
@@ -63,7 +64,8 @@ from mixreplay.study.report.writing import write_report, write_variants_report
 __all__ = [
     "ALIGNMENT_CLAIM", "ALPHA", "CLAIMS", "CLAIM_TESTS", "CROSS_COLUMNS", "FINAL_WINDOW",
     "METRICS", "NO_SUCCESS_RULE", "N_RESAMPLES", "POLICIES", "QUALITY_CLAIM",
-    "SIMILAR_MARGIN", "VARIANT_CLAIMS", "ClaimRecord", "ReportError", "axis_lines",
+    "SIMILAR_MARGIN", "VARIANT_CLAIMS", "ClaimRecord", "MismatchedCellError", "ReportError",
+    "axis_lines",
     "bootstrap_ci", "check_claims", "claim_alignment_dip", "claim_faster_convergence",
     "claim_fewer_steps", "claim_half_most_volatile", "claim_quality_speedup",
     "claim_similar_success", "collect", "interpolated_episodes_to_threshold",

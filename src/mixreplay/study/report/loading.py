@@ -1,8 +1,10 @@
 """Reading a run folder: every finished cell's metrics as arrays, and what study.json says.
 
 `collect(run_dir)` reads `study.json` and every finished cell's `result.json` (format:
-`study.run_folder`) into {p: {metric: (seeds, checkpoints)}}; `policy_view` picks one
-evaluation policy's metrics (POLICIES) under the plain metric names (METRICS).
+`study.run_folder`), each checked against the files it summarises
+(`run_folder.check_cell`: a cell whose files disagree is named and the report refuses,
+`MismatchedCellError`), into {p: {metric: (seeds, checkpoints)}}; `policy_view` picks
+one evaluation policy's metrics (POLICIES) under the plain metric names (METRICS).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 
 from mixreplay.errors import MixreplayError
 from mixreplay.fileio import read_json
-from mixreplay.study.run_folder import STUDY_FILE, StudyError, load_results
+from mixreplay.study.run_folder import STUDY_FILE, CellMismatchError, StudyError, load_results
 
 FINAL_WINDOW = 3
 """Checkpoints averaged for a seed's final value (the last 300 episodes by default)."""
@@ -43,11 +45,18 @@ class ReportError(MixreplayError, RuntimeError):
     """The run folder cannot be reported; the message says why."""
 
 
+class MismatchedCellError(ReportError):
+    """A finished cell's files disagree with each other (`run_folder.check_cell`): the
+    report refuses rather than show figures it cannot trust."""
+
+
 def collect(run_dir: str | Path) -> dict[str, Any]:
     """Arrays of every metric: {p: {metric: (seeds, checkpoints)}}, plus config and episodes."""
     run_dir = Path(run_dir)
     try:
         results = load_results(run_dir)
+    except CellMismatchError as e:
+        raise MismatchedCellError(str(e)) from None
     except StudyError as e:
         raise ReportError(str(e)) from None
     if not results:

@@ -20,6 +20,7 @@ from mixreplay.study.report.loading import (
     METRICS,
     NO_SUCCESS_RULE,
     POLICIES,
+    MismatchedCellError,
     ReportError,
     _source_mismatch,
     _study_variants,
@@ -157,6 +158,8 @@ def _variant_entries(run_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
             continue
         try:
             data = collect(source)
+        except MismatchedCellError:
+            raise  # never left out quietly: the report refuses
         except ReportError as e:
             notes.append(f"variant {name}: {e}")
             continue
