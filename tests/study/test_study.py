@@ -476,3 +476,36 @@ def test_an_edited_evaluation_csv_is_named(tiny, tmp_path, capsys):
     assert code == 1
     assert (f"{cell}: evaluation.csv disagrees with result.json: row 3 (episode 6) "
             "success_rate is '90.0' there, ") in err, err
+
+
+def test_report_describes_what_the_cells_ran_when_study_json_was_edited(tiny, tmp_path,
+                                                                       capsys):
+    """study.json edited while the cells ran (more episodes, a third seed): the report
+    describes the cells from their own fingerprints, says study.json disagrees, and its
+    numbers are those of the untouched folder."""
+    run = _copy_run(tiny, tmp_path)
+
+    def edit(study):
+        study["config"].update(episodes=48, seeds=3, batch_size=32)
+        study["config"]["learner"]["lr"] = 0.5
+
+    _edit_json(run / "study.json", edit)
+    assert _report_cli(run, capsys)[0] == 0
+    lines = (run / "report" / "report.md").read_text().split("\n")
+    assert lines[2] == f"Run folder `{run}`; 4 of 6 cells finished."
+    assert lines[4].startswith("- ratios p: 0, 1; seeds: 3 (from 0); 24 episodes per cell, a "
+                               "checkpoint every 2, an evaluation every 2"), lines[4]
+    assert lines[5].startswith("- mixed buffer: 200 slots; mode fixed; batch mixing none; "
+                               "batch 16, 2 updates per episode;"), lines[5]
+    warning = [line for line in lines if line.startswith("- **warning**: study.json")]
+    assert warning == [
+        "- **warning**: study.json does not describe what the finished cells ran (batch_size: "
+        "study.json 32, the cells 16; episodes: study.json 48, the cells 24; learner.lr: "
+        "study.json 0.5, the cells 0.01): this report describes the cells, from their "
+        "result.json fingerprints"]
+    for name in ("table.csv", "table.md", "claims.json", "claims_sampled.json"):
+        assert (run / "report" / name).read_bytes() == (tiny.run / "report" / name).read_bytes()
+    untouched = (tiny.run / "report" / "report.md").read_text().split("\n")
+    assert "- **warning**" not in "\n".join(untouched)
+    assert [line for line in lines if line not in warning][5:] == [
+        line.replace(str(tiny.run), str(run)) for line in untouched][5:]

@@ -62,6 +62,8 @@ def collect(run_dir: str | Path) -> dict[str, Any]:
     if not results:
         raise ReportError(f"{run_dir}: no finished cell yet (cells/*/result.json)")
     config = read_json(run_dir / STUDY_FILE, "study config", error=ReportError)["config"]
+    ran, disagree = cells_settings(config, results)
+    config = {**config, **ran}
     episodes = [e["episode"] for e in results[0]["evaluation"]]
     by_p: dict[float, dict[str, Any]] = {}
     for r in results:
@@ -86,8 +88,52 @@ def collect(run_dir: str | Path) -> dict[str, Any]:
                 if all(("success_rate" + suffix) in e for r in results for e in r["evaluation"])]
     return {"config": config, "episodes": np.asarray(episodes, float),
             "by_p": dict(sorted(by_p.items())), "results": results,
+            "cells_settings": ran, "study_json_disagrees": disagree,
             "eval_every": eval_every, "max_steps": max_steps, "policies": policies,
             "final_window": max(1, FINAL_WINDOW * config["checkpoint_every"] // eval_every)}
+
+
+_PER_CELL = ("p", "seed", "demos_digest", "exploration_digest", "eval_seeds")
+"""Fingerprint keys that name one cell or its data, not the study's settings."""
+
+
+def cells_settings(config: dict[str, Any], results: list[dict[str, Any]]
+                   ) -> tuple[dict[str, Any], list[tuple[str, Any, Any]]]:
+    """What the finished cells ran, from their result.json fingerprints (the settings
+    that decided their results), as study.json config fields: ({field: value}, [(field,
+    study.json's value, the cells' value)] where study.json says otherwise, e.g. edited
+    while the cells ran). Results without a fingerprint add nothing; ReportError if two
+    cells ran with different settings."""
+    from mixreplay.study.config import AXIS_DEFAULTS
+
+    ran: dict[str, Any] = {}
+    first = None
+    for r in results:
+        fp = r.get("fingerprint")
+        if not isinstance(fp, dict):
+            continue
+        settings = {k: v for k, v in fp.items() if k not in _PER_CELL}
+        for k, default in AXIS_DEFAULTS.items():  # left out of fingerprints at the default
+            settings.setdefault(k, default)
+        if first is None:
+            first, ran = r, settings
+        elif settings != ran:
+            differ = sorted(k for k in set(settings) | set(ran)
+                            if settings.get(k) != ran.get(k))
+            raise ReportError(f"cells {first['cell']} and {r['cell']} ran with different "
+                              f"settings ({', '.join(differ)}); a run folder holds one "
+                              "study's cells")
+    disagree = []
+    for k, v in sorted(ran.items()):
+        said = config.get(k, AXIS_DEFAULTS.get(k))
+        if isinstance(v, dict) and isinstance(said, dict):
+            disagree += [(f"{k}.{sub}", said.get(sub), v[sub]) for sub in sorted(v)
+                         if sub in said and said[sub] != v[sub]]
+            ran[k] = {**said, **v}
+        elif k in config or k in AXIS_DEFAULTS:
+            if said != v:
+                disagree.append((k, said, v))
+    return ran, disagree
 
 
 def _max_steps() -> int:

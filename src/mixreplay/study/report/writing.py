@@ -67,6 +67,10 @@ def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
     return lines, claims
 
 
+def _shown(value: Any) -> str:
+    return repr(value) if isinstance(value, str) else str(value)
+
+
 def write_report(run_dir: str | Path) -> Path:
     """Write run_dir/report/ (figures, tables, claims per policy, report.md); returns
     report.md. A study with variants gets the cross-variant report
@@ -127,6 +131,12 @@ def write_report(run_dir: str | Path) -> Path:
         lines += _layout_lines(stages["eval_layouts"], headline)
     lines += axis_lines(cfg, run_dir)
     lines += _provenance_lines(run_dir)
+    if data["study_json_disagrees"]:
+        lines.append("- **warning**: study.json does not describe what the finished cells ran ("
+                     + "; ".join(f"{k}: study.json {_shown(said)}, the cells {_shown(ran)}"
+                                 for k, said, ran in data["study_json_disagrees"])
+                     + "): this report describes the cells, from their result.json "
+                     "fingerprints")
     lines += ["", "How to read the tables: mean over seeds with 95% bootstrap intervals. "
               f"*Final*: mean of each seed's last {data['final_window']} evaluations (the "
               f"last {FINAL_WINDOW} checkpoint intervals). *AUC*: the curve's mean height over "
@@ -165,6 +175,7 @@ def _variant_entries(run_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
             continue
         demos = read_stage(own, "demos") if stage_path(own, "demos").exists() else None
         config = read_json(own / STUDY_FILE, "study config", error=ReportError)["config"]
+        config = {**config, **data["cells_settings"]}  # what its cells ran
         entries.append({"name": name, "dir": own, "source": source, "config": config,
                         "overrides": v.get("overrides", {}), "same_as": v.get("same_as"),
                         "quality": (demos or {}).get("quality"), "data": data})
