@@ -318,9 +318,9 @@ def check_cell(cell_dir: Path, result: dict[str, Any]) -> None:
         raise CellMismatchError(f"{cell_dir}: {what} (the cell's files were edited or "
                                 "corrupted: delete the cell folder to recompute it)")
 
-    name = cell_name(result.get("p", math.nan), result.get("seed", -1)) \
-        if isinstance(result.get("p"), int | float) else None
-    if result.get("cell") != cell_dir.name or name != cell_dir.name:
+    p, seed = result.get("p"), result.get("seed")
+    named = isinstance(p, int | float) and isinstance(seed, int)
+    if result.get("cell") != cell_dir.name or not named or cell_name(p, seed) != cell_dir.name:
         fail(f"result.json names cell {result.get('cell')!r} (p {result.get('p')!r}, seed "
              f"{result.get('seed')!r}), not the folder's")
     if not isinstance(fp, dict):
@@ -339,7 +339,9 @@ def check_cell(cell_dir: Path, result: dict[str, Any]) -> None:
         fail(f"result.json: episodes is {result.get('episodes')!r}, its fingerprint says "
              f"{episodes!r}")
     evaluation = result["evaluation"]
-    got = [e.get("episode") if isinstance(e, dict) else None for e in evaluation]
+    if not all(isinstance(e, dict) and isinstance(e.get("episode"), int) for e in evaluation):
+        fail("result.json: an evaluation without its episode")
+    got = [e["episode"] for e in evaluation]
     if isinstance(episodes, int) and isinstance(every, int) and every > 0:
         want = list(range(every, episodes + 1, every))
         if got != want:
