@@ -421,7 +421,7 @@ def test_untouched_run_folder_reports_the_same_numbers(tiny, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("where, edit, named", [
-    # the edit: every evaluation's success rate of one finished cell set to 90
+    # every evaluation's success rate of one finished cell set to 90
     ("result.json", lambda r: [e.update(success_rate=90.0) for e in r["evaluation"]],
      r"evaluation at episode 2: success_rate is 90\.0 in result\.json, [0-9.]+ from "
      r"chunks/ep000002\.json's per-layout outcomes"),
