@@ -7,14 +7,25 @@ multi-threaded XLA and vmapping seeds in one process, so sweeps go through
 by module and qualified name and imported in the worker after that. Messages and
 results travel over multiprocessing queues (plain dicts and numbers); nothing here
 loads data or checkpoints.
+
+Every process started here (`start_process`) ends with the process that started it:
+it asks Linux for SIGKILL when its parent dies (`prctl(PR_SET_PDEATHSIG)`; a thread
+watching the parent's id where that is unavailable), so a driver killed by SIGKILL
+leaves no worker training and writing into its run folder. It also inherits the
+lock files its parent holds (`fileio.held_locks`, the same open file), so a lock
+such as the run folder's is free only once the parent and all its workers have ended.
 """
 
 from __future__ import annotations
 
+import ctypes
 import importlib
 import multiprocessing as mp
 import os
 import queue
+import signal
+import threading
+import time
 import traceback
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -142,6 +153,76 @@ def _resolve(module: str, qualname: str) -> Callable:
     return obj
 
 
+_PR_SET_PDEATHSIG = 1
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(0.2)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Have this process killed (SIGKILL) as soon as process `parent_pid`, which started
+    it, dies; at once if it already has.
+
+    Linux's parent-death signal fires when the *thread* that started this process ends:
+    `start_process` is called by the thread that waits for its processes to end (as
+    `map_pinned` and the study's side stages do), so it outlives them."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl failed")
+    except (OSError, AttributeError):  # not Linux: watch the parent's id instead
+        threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True,
+                         name="mixreplay-parent-watch").start()
+    if os.getppid() != parent_pid:  # the parent died before the signal was asked for
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+class _InheritedFd:
+    """A file descriptor a spawned process receives: the same open file (and so the
+    same `flock` lock) as its parent's, kept open until the process ends."""
+
+    def __init__(self, fd: int):
+        self.fd = fd
+
+    def __reduce__(self) -> Any:
+        from multiprocessing import reduction
+
+        # While multiprocessing spawns a process, DupFd hands it the descriptor.
+        return (_inherited_fd, (reduction.DupFd(self.fd),))
+
+
+def _inherited_fd(dup: Any) -> int:
+    return dup.detach()
+
+
+_INHERITED_LOCKS: list[Any] = []
+"""The lock files this process inherited, open until it ends."""
+
+
+def _process_main(parent_pid: int, locks: list[int], target: Callable, args: tuple) -> None:
+    from mixreplay.fileio import adopt_lock
+
+    die_with_parent(parent_pid)
+    # Held (and passed on to the processes this one starts) until this process ends.
+    _INHERITED_LOCKS.extend(adopt_lock(fd) for fd in locks)
+    target(*args)
+
+
+def start_process(ctx: Any, target: Callable, args: tuple, **kwargs: Any) -> Any:
+    """Start `target(*args)` in a new process of multiprocessing context `ctx` (e.g.
+    'spawn'): it dies with this process (`die_with_parent`) and holds this process's
+    lock files (`fileio.held_locks`) until it ends. `kwargs` go to `ctx.Process`."""
+    from mixreplay.fileio import held_locks  # not at import: numpy after set_numerics_env
+
+    locks = [_InheritedFd(fh.fileno()) for fh in held_locks()]
+    proc = ctx.Process(target=_process_main, args=(os.getpid(), locks, target, args), **kwargs)
+    proc.start()
+    return proc
+
+
 def _worker(core: int, fn_ref: tuple[str, str], tasks: Any, results: Any) -> None:
     # Before any import of jax: one XLA thread, pinned to one core.
     set_numerics_env()
@@ -165,6 +246,10 @@ def _worker(core: int, fn_ref: tuple[str, str], tasks: Any, results: Any) -> Non
         except MixreplayError as e:  # a refusal the job explains itself: its message only
             results.put(("refused", index, str(e)))
             continue
+        except OSError as e:  # e.g. a full disk: the error itself, naming its file
+            results.put(("oserror", index, (e.errno, e.strerror or str(e), e.filename,
+                                            e.filename2)))
+            continue
         except BaseException:
             results.put(("error", index, traceback.format_exc()))
             continue
@@ -187,7 +272,10 @@ def map_pinned(
     one). `report(msg)`
     inside `fn` sends a small message (a dict of plain types) to the parent, where
     `on_message(item_index, msg)` receives it. Results come back in the order of
-    `items`. If a job raises, the others are stopped and WorkerError names the item.
+    `items`. If a job raises, the others are stopped and WorkerError names the item;
+    a MixreplayError raised by a job is raised again as JobRefused (its message), an
+    OSError (a full disk, a folder that cannot be written) as an OSError of the same
+    errno and file names, so the caller reports it as one line.
     """
     items = list(items)
     if not items:
@@ -204,21 +292,17 @@ def map_pinned(
         tasks.put(task)
     for _ in range(n_workers):
         tasks.put(None)
-    procs = [
-        ctx.Process(
-            target=_worker, args=(cores[(first + i) % len(cores)], ref, tasks, results),
-            daemon=True,
-        )
-        for i in range(n_workers)
-    ]
     # Spawned children inherit the environment at start: set the thread limits there too,
     # in case the parent's __main__ (re-imported by spawn) imports jax first.
     saved = {k: os.environ.get(k) for k in ("XLA_FLAGS", *_FIXED_ENV, *_UNSET_ENV,
                                             COMPILE_CACHE_VAR, *_CACHE_THRESHOLDS)}
     set_numerics_env()
+    procs = []
     try:
-        for proc in procs:
-            proc.start()
+        for i in range(n_workers):
+            procs.append(start_process(
+                ctx, _worker, (cores[(first + i) % len(cores)], ref, tasks, results),
+                daemon=True))
     finally:
         for k, v in saved.items():
             if v is None:
@@ -252,6 +336,9 @@ def map_pinned(
                 out[index] = payload
             elif kind == "refused":
                 raise JobRefused(payload)
+            elif kind == "oserror":
+                code, reason, filename, filename2 = payload
+                raise OSError(code, reason, filename, None, filename2)
             elif kind == "error":
                 raise WorkerError(f"job {index} (item {items[index]!r}) failed:\n{payload}")
             else:
