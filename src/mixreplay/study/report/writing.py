@@ -21,6 +21,7 @@ from mixreplay.study.report.loading import (
     METRICS,
     NO_SUCCESS_RULE,
     POLICIES,
+    MismatchedCellError,
     ReportError,
     _source_mismatch,
     _study_variants,
@@ -66,6 +67,10 @@ def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
               "### The paper's claims", "", *_claim_rows(claims), ""]
     write_json(out / f"claims{suffix}.json", [c.to_dict() for c in claims])
     return lines, claims
+
+
+def _shown(value: Any) -> str:
+    return repr(value) if isinstance(value, str) else str(value)
 
 
 def write_report(run_dir: str | Path) -> Path:
@@ -128,6 +133,12 @@ def write_report(run_dir: str | Path) -> Path:
         lines += _layout_lines(stages["eval_layouts"], headline)
     lines += axis_lines(cfg, run_dir)
     lines += _provenance_lines(run_dir)
+    if data["study_json_disagrees"]:
+        lines.append("- **warning**: study.json does not describe what the finished cells ran ("
+                     + "; ".join(f"{k}: study.json {_shown(said)}, the cells {_shown(ran)}"
+                                 for k, said, ran in data["study_json_disagrees"])
+                     + "): this report describes the cells, from their result.json "
+                     "fingerprints")
     lines += ["", "How to read the tables: mean over seeds with 95% bootstrap intervals. "
               f"*Final*: mean of each seed's last {data['final_window']} evaluations (the "
               f"last {FINAL_WINDOW} checkpoint intervals). *AUC*: the curve's mean height over "
@@ -161,11 +172,14 @@ def _variant_entries(run_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
             continue
         try:
             data = collect(source)
+        except MismatchedCellError:
+            raise  # never left out quietly: the report refuses
         except ReportError as e:
             notes.append(f"variant {name}: {e}")
             continue
         demos = read_stage(own, "demos") if stage_path(own, "demos").exists() else None
         config = read_json(own / STUDY_FILE, "study config", error=ReportError)["config"]
+        config = {**config, **data["cells_settings"]}  # what its cells ran
         entries.append({"name": name, "dir": own, "source": source, "config": config,
                         "overrides": v.get("overrides", {}), "same_as": v.get("same_as"),
                         "quality": (demos or {}).get("quality"), "data": data})
