@@ -211,8 +211,10 @@ def test_report_command_line_and_success(tmp_path, monkeypatch, capsys):
     parser = argparse.ArgumentParser(prog="mixreplay report")
     report_cli.add_arguments(parser)
     text = parser.format_help()
-    assert text.startswith("usage: mixreplay report [-h] RUN_DIR\n")
-    assert "  RUN_DIR     A study's run folder\n" in text
+    assert text.startswith("usage: mixreplay report [-h] [--docs PAGE.md] [--title TITLE] "
+                           "RUN_DIR\n")
+    assert "  RUN_DIR         A study's run folder\n" in text
+    assert "  --docs PAGE.md  Also write the report as a documentation page" in text
     md = tmp_path / "report" / "report.md"
     monkeypatch.setattr(report_cli, "write_report", lambda run_dir: md)
     assert report_cli.run(parser.parse_args([str(tmp_path)])) == 0

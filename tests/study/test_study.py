@@ -131,6 +131,26 @@ def test_mismatching_config_is_refused(tiny):
     assert before == sorted(str(p) for p in run.rglob("*"))
 
 
+def _wait_until_unlocked(run: Path, timeout: float = 30.0) -> None:
+    """Wait until no process holds the run folder's lock (killed workers may take a
+    moment to exit after their driver)."""
+    import fcntl
+
+    from mixreplay.study.run_folder import LOCK_FILE
+
+    deadline = time.time() + timeout
+    with open(run / LOCK_FILE, "a") as fh:
+        while True:
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                assert time.time() < deadline, "the killed study's lock was never released"
+                time.sleep(0.01)
+                continue
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+            return
+
+
 def test_killed_study_resumes_to_the_same_results(tiny):
     base = tiny.base
     toml = tiny.toml
@@ -154,6 +174,7 @@ def test_killed_study_resumes_to_the_same_results(tiny):
     assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
     os.killpg(proc.pid, signal.SIGKILL)  # the driver and its workers, mid-cell
     proc.wait()
+    _wait_until_unlocked(run2)  # the workers hold the folder's lock until they are gone
     assert not (run2 / "cells" / "p0.0000_s1" / "result.json").exists()
     assert (run2 / "cells" / "p0.0000_s0" / "result.json").exists()
     kept = (run2 / "cells" / "p0.0000_s0" / "result.json").stat().st_mtime_ns
