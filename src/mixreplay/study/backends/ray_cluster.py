@@ -100,6 +100,19 @@ def _store_cell_files(cell_dir: Path, files: dict[str, bytes], result_name: str)
         atomic_write_bytes(target, files[rel])
 
 
+def task_failure(error: Exception, cell: str) -> Exception:
+    """What the driver raises for a cell's failed Ray task: a refusal by its message
+    only, an OSError of the worker (a full disk, a folder it cannot write) as the same
+    OSError, naming its file (one line, as the local backend reports it), anything else
+    with the task's traceback."""
+    cause = getattr(error, "cause", None)
+    if isinstance(cause, MixreplayError):
+        return StudyError(str(cause))
+    if isinstance(cause, OSError):
+        return OSError(cause.errno, cause.strerror, cause.filename, None, cause.filename2)
+    return StudyError(f"cell {cell} failed on Ray: {error}")
+
+
 def _probe(address: str, timeout: float = 5.0) -> None:
     """Fail fast if nothing listens at HOST:PORT (Ray itself waits minutes)."""
     if "://" in address or address == "auto" or ":" not in address:
@@ -196,10 +209,7 @@ class RayBackend:
                     try:
                         result, files = ray.get(ref)
                     except Exception as e:  # a RayTaskError carries the remote traceback
-                        cause = getattr(e, "cause", None)
-                        if isinstance(cause, MixreplayError):  # a refusal: its message only
-                            raise StudyError(str(cause)) from None
-                        raise StudyError(f"cell {jobs[i].name} failed on Ray: {e}") from None
+                        raise task_failure(e, jobs[i].name) from None
                     _store_cell_files(jobs[i].cell_dir, files, RESULT_FILE)
                     results[i] = result
             drain()
