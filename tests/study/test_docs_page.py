@@ -9,6 +9,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from _tiny import tiny_toml
 
 from mixreplay.cli import main
 from mixreplay.study.config import load_study_config
@@ -25,21 +26,7 @@ from mixreplay.study.report.tables import _claim_rows
 from mixreplay.study.report.variant_claims import _cross_variant_claims_here
 from mixreplay.study.runner import run_study
 
-TINY = """
-ratios = [0.0, 0.5, 1.0]
-seeds = 3
-episodes = 8
-checkpoint_every = 2
-exploration_transitions = 200
-demo_transitions = 200
-buffer_size = 200
-eval_layouts = 4
-batch_size = 16
-updates_per_episode = 1
-workers = 1
-[learner]
-hidden = [16, 16]
-"""
+TINY = tiny_toml(ratios=(0.0, 0.5, 1.0), seeds=3, episodes=8, updates_per_episode=1)
 NUMBER = re.compile(r"(?<![\w.])-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _tiny import tiny_toml
 
 from mixreplay.cli import main
 from mixreplay.env.core import EnvParams
@@ -158,21 +159,7 @@ def test_gallery_takes_the_most_different_layouts_then_the_worst():
 
 # ------------------------------------------------------------------- a tiny run folder
 
-TINY = """
-ratios = [0.0, 1.0]
-seeds = 1
-episodes = 4
-checkpoint_every = 2
-exploration_transitions = 200
-demo_transitions = 200
-buffer_size = 200
-eval_layouts = 4
-batch_size = 16
-updates_per_episode = 2
-workers = 1
-[learner]
-hidden = [16, 16]
-"""
+TINY = tiny_toml(ratios=(0.0, 1.0), seeds=1, episodes=4, updates_per_episode=2)
 
 
 @pytest.fixture(scope="module")

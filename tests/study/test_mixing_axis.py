@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from _tiny import tiny_toml
 
 from mixreplay.cli import main
 from mixreplay.options import ConfigError
@@ -16,21 +17,7 @@ from mixreplay.study.report.mixing_claims import (
 )
 from mixreplay.study.variants import AXES, build_variants, load_study
 
-TINY = """
-ratios = [0.0, 0.5]
-seeds = 2
-episodes = 4
-checkpoint_every = 2
-exploration_transitions = 200
-demo_transitions = 200
-buffer_size = 200
-eval_layouts = 4
-batch_size = 16
-updates_per_episode = 2
-workers = 1
-[learner]
-hidden = [16, 16]
-"""
+TINY = tiny_toml(ratios=(0.0, 0.5), seeds=2, episodes=4, updates_per_episode=2)
 
 
 def _toml(tmp_path, text):
