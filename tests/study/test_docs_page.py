@@ -78,9 +78,12 @@ def test_results_page_equals_what_the_report_computes(tiny_run, tmp_path, capsys
 
     # The figures: copies of the report's, beside the page, and linked from it.
     linked = re.findall(r"!\[[^\]]*\]\(tiny/([^)]+)\)", text)
-    assert linked and sorted(linked) == sorted(p.name for p in (page.parent / "tiny").iterdir())
-    for name in linked:
-        assert (page.parent / "tiny" / name).read_bytes() == (run / "report" / name).read_bytes()
+    in_report = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report_md)
+    assert linked and len(linked) == len(in_report)
+    assert sorted(set(linked)) == sorted(p.name for p in (page.parent / "tiny").iterdir())
+    for name, source in zip(linked, in_report, strict=True):
+        assert ((page.parent / "tiny" / name).read_bytes()
+                == (run / "report" / source).read_bytes()), (name, source)
 
     # What made the results: the run folder's provenance, the commit included.
     prov = json.loads((run / "study.json").read_text())["provenance"]
