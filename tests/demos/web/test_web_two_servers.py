@@ -46,12 +46,14 @@ def test_two_servers_on_one_database_serve_the_same_operator(db_url):
                               json={"layout_seed": ep["layout_seed"], "params_digest": digest,
                                     "start": start, "keys": codes})
 
+        # No-op keys (code 0) until the episode is played out below: no layout's goal is
+        # reached without moving, so the step counts do not depend on the layout drawn.
         ep1 = new(a)
-        r = keys(a, ep1, 0, [2, 2, 2])
+        r = keys(a, ep1, 0, [0, 0, 0])
         assert r.status_code == 200, r.text
-        r = keys(b, ep1, 3, [2, 2])  # b continues what a accepted
+        r = keys(b, ep1, 3, [0, 0])  # b continues what a accepted
         assert r.status_code == 200 and r.json()["steps"] == 5, r.text
-        r = keys(a, ep1, 5, [8])  # a sees b's steps
+        r = keys(a, ep1, 5, [0])  # a sees b's steps
         assert r.status_code == 200 and r.json()["steps"] == 6, r.text
         again = new(b)  # the operator's episode in play starts over, on both servers
         assert (again["episode"], again["steps"]) == (ep1["episode"], 0)
@@ -75,10 +77,10 @@ def test_two_servers_on_one_database_serve_the_same_operator(db_url):
         assert ep2["episode"] != ep1["episode"] and ep2["layout_index"] == 1
         same = new(a)  # one episode in play per operator, whichever server is asked
         assert (same["episode"], same["layout_index"]) == (ep2["episode"], 1)
-        assert keys(b, ep2, 0, [1] * 3).status_code == 200
+        assert keys(b, ep2, 0, [0] * 3).status_code == 200
         r = httpx.post(f"{a.url}/api/episodes/{ep2['episode']}/restart", headers=h)
         assert r.status_code == 200 and r.json()["steps"] == 0
-        assert keys(b, ep2, 3, [1]).json()["error"] == "out_of_order"
+        assert keys(b, ep2, 3, [0]).json()["error"] == "out_of_order"
         r = httpx.post(f"{b.url}/api/episodes/{ep1['episode']}/discard", headers=h)
         assert r.status_code == 200
         r = httpx.post(f"{a.url}/api/episodes/{ep1['episode']}/discard", headers=h)
