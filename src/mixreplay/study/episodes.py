@@ -171,34 +171,17 @@ def outcome_counts(labels: list[str]) -> dict[str, int]:
 
 
 def _replay_one(actor_params, layout_seed, env_params, learner_cfg, sampled: bool):
-    """`study.evaluate._evaluate_one`, keeping each step's position and action."""
-    import jax
+    """`study.evaluate.rollout_one`: the episode's positions (start included), actions,
+    success, steps and the layout's goal and obstacles."""
     import jax.numpy as jnp
 
-    from mixreplay.agent.ddpg import act
-    from mixreplay.env.core import reset_to_seed, step
-    from mixreplay.study.evaluate import SAMPLED_EVAL_SEED
+    from mixreplay.study.evaluate import rollout_one
 
-    obs, state = reset_to_seed(layout_seed, env_params)
-    key_env = jax.random.PRNGKey(0)
-    noise = jax.random.fold_in(jax.random.PRNGKey(SAMPLED_EVAL_SEED), layout_seed)
-    step_keys = jax.random.split(noise, env_params.max_steps)
-    start = state
-
-    def body(carry, key_act):
-        obs, state, active, ret, steps, success = carry
-        action = act(actor_params, obs, key_act, sampled, learner_cfg)
-        obs, state, reward, terminated, truncated, _ = step(key_env, state, action, env_params)
-        ret = ret + jnp.where(active, reward, 0.0)
-        steps = steps + active.astype(jnp.int32)
-        success = success | (active & terminated)
-        active = active & ~(terminated | truncated)
-        return (obs, state, active, ret, steps, success), (state.agent_pos, action)
-
-    init = (obs, state, jnp.bool_(True), jnp.float32(0.0), jnp.int32(0), jnp.bool_(False))
-    (_, _, _, _, steps, success), (path, actions) = jax.lax.scan(body, init, step_keys)
+    result, start, path, actions = rollout_one(actor_params, layout_seed, env_params,
+                                               learner_cfg, sampled)
     positions = jnp.concatenate([start.agent_pos[None], path], axis=0)
-    return positions, actions, success, steps, start.goal_pos, start.obstacle_pos
+    return positions, actions, result.success, result.steps, start.goal_pos, \
+        start.obstacle_pos
 
 
 def _replay_many(stacked_params, layout_seeds, env_params, learner_cfg, sampled):

@@ -65,11 +65,15 @@ def eval_layout_seeds(n: int = 100, offset: int = 0) -> np.ndarray:
     return (-1 - offset - np.arange(n, dtype=np.int64)).astype(np.int32)
 
 
-def _evaluate_one(
+def rollout_one(
     actor_params: Any, layout_seed: jax.Array, env_params: EnvParams, learner_cfg: LearnerConfig,
     sampled: bool,
 ):
+    """One evaluation episode on one layout: its EvalResult, the start state, and each
+    step's agent position and action (`study.episodes` draws them; `evaluate` keeps the
+    result only, and under jit the unused trace is not computed)."""
     obs, state = reset_to_seed(layout_seed, env_params)
+    start = state
     # The env key is not consumed (deterministic dynamics); the call takes one.
     key_env = jax.random.PRNGKey(0)
     noise = jax.random.fold_in(jax.random.PRNGKey(SAMPLED_EVAL_SEED), layout_seed)
@@ -83,11 +87,17 @@ def _evaluate_one(
         steps = steps + active.astype(jnp.int32)
         success = success | (active & terminated)
         active = active & ~(terminated | truncated)
-        return (obs, state, active, ret, steps, success), None
+        return (obs, state, active, ret, steps, success), (state.agent_pos, action)
 
     init = (obs, state, jnp.bool_(True), jnp.float32(0.0), jnp.int32(0), jnp.bool_(False))
-    (_, _, _, ret, steps, success), _ = jax.lax.scan(body, init, step_keys)
-    return EvalResult(jnp.asarray(layout_seed, jnp.int32), success, steps, ret)
+    (_, _, _, ret, steps, success), (path, actions) = jax.lax.scan(body, init, step_keys)
+    return EvalResult(jnp.asarray(layout_seed, jnp.int32), success, steps, ret), start, path, \
+        actions
+
+
+def _evaluate_one(actor_params, layout_seed, env_params, learner_cfg, sampled):
+    return rollout_one(actor_params, layout_seed, env_params, learner_cfg, sampled)[0]
+
 
 
 def _evaluate(actor_params, layout_seeds, env_params, learner_cfg, sampled):
