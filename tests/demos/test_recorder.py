@@ -120,7 +120,7 @@ def test_pause_restart_discard_and_quit_saves(tmp_path, display):
     assert ep["layout_seed"] == int(layout_seeds(0, first_layout, 1)[0])
     assert ep["steps"] == tr.size and isinstance(ep["success"], bool)
     assert (tr.action[:, 2] == 1).all()  # RIGHT throughout
-    # A new session continues the layout sequence after the discarded one.
+    # A new recorder run continues the layout sequence after the discarded one.
     writer2, rec2 = make(tmp_path)
     assert rec2.episode.layout_index == first_layout + 2
     writer2.close()

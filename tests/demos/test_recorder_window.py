@@ -1,7 +1,7 @@
 """`mixreplay record` in a real X window (Xvfb), driven by xdotool key presses.
 
-One session holds LEFT and is killed with SIGKILL mid-episode: every finished episode
-must load. A second session holds UP, appends, continues the layout sequence and quits
+One recorder run holds LEFT and is killed with SIGKILL mid-episode: every finished episode
+must load. A second run holds UP, appends, continues the layout sequence and quits
 with Esc, printing where the data went. `make test` installs xvfb and xdotool; without
 them the test skips on a user's machine and fails in CI (`_require`).
 """
@@ -134,7 +134,7 @@ def test_real_window_kill_mid_episode_then_append(tmp_path, xdisplay):
     assert str(dataset_path(ID, tmp_path)) in out and "MINARI_DATASETS_PATH" in out
     tr2, meta2 = load_transitions(ID, data_dir=tmp_path)
     assert meta2["total_episodes"] >= first + 2
-    np.testing.assert_array_equal(tr2.obs[: tr.size], tr.obs)  # the first session is intact
+    np.testing.assert_array_equal(tr2.obs[: tr.size], tr.obs)  # the first run's episodes are intact
     new = tr2.take(np.arange(tr.size, tr2.size))
     assert (new.action[:, 4] == 1).any() and not new.action[:, 1].any()  # UP, never LEFT
     assert [e["layout_index"] for e in meta2["episodes"]] == list(range(meta2["total_episodes"]))

@@ -20,7 +20,7 @@ def _splitmix64(x: np.ndarray) -> np.ndarray:
 def layout_seeds(seed: int, start: int, count: int) -> np.ndarray:
     """Layout seeds number `start .. start+count-1` of the sequence named by `seed` (int32).
 
-    Each entry depends only on (seed, index), so a resumed session continues exactly
+    Each entry depends only on (seed, index), so a resumed recording continues exactly
     where the last one stopped, and different seeds give different sequences.
     """
     if count < 0 or start < 0:

@@ -6,7 +6,7 @@ episode starts with your first direction key and runs at a fixed step rate. Spac
 pauses, R restarts the episode (not saved), Backspace discards the last saved episode,
 Esc, Q or closing the window quits. Every finished episode is on disk before the next
 starts; running the command again appends to the same dataset and continues the layout
-sequence. It needs a display (a desktop session, DISPLAY or WAYLAND_DISPLAY, or a
+sequence. It needs a display (a desktop, DISPLAY or WAYLAND_DISPLAY, or a
 virtual X server such as `xvfb-run -a mixreplay record ...`): SDL's headless drivers,
 which show no window, are refused.
 """
@@ -70,11 +70,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"error: --data-dir: {os_error_line(e)}", file=sys.stderr)
         return 2
     title = f"mixreplay record: {operator}"
-    try:  # the window first: no dataset is created for a session nobody can see
+    try:  # the window first: no dataset is created for a window nobody can see
         screen = open_window(title, allow_headless=os.environ.get(HEADLESS_ENV) == "1")
     except NoDisplayError as e:
         print(f"error: record needs a display to show its window: {e}. Run it in a desktop "
-              "session, set DISPLAY (X11) or WAYLAND_DISPLAY to a running display, or start "
+              "desktop, set DISPLAY (X11) or WAYLAND_DISPLAY to a running display, or start "
               "it under a virtual X server: xvfb-run -a mixreplay record ...", file=sys.stderr)
         return 2
     try:

@@ -75,7 +75,7 @@ class _Episode:
 
 
 class Recorder:
-    """Game logic of one recording session over an EpisodeWriter."""
+    """Game logic of one run of the recorder over an EpisodeWriter."""
 
     def __init__(
         self,
@@ -100,9 +100,9 @@ class Recorder:
         self.quit_requested = False
         self.target_reached = writer.num_steps >= self.target
         self.message = START_PROMPT if wait_for_key else ""
-        self.session_episodes = 0
-        self.session_steps = 0
-        self.session_discarded = 0
+        self.episodes_saved = 0
+        self.steps_saved = 0
+        self.episodes_discarded = 0
         self.successes = sum(
             bool(e.get("success")) for e in _episode_infos(writer)
         )
@@ -115,7 +115,7 @@ class Recorder:
 
     @property
     def done(self) -> bool:
-        """The session is over (quit, or the target reached)."""
+        """The recording is over (quit, or the target reached)."""
         return self.quit_requested or self.target_reached
 
     @property
@@ -180,7 +180,7 @@ class Recorder:
             self.message = "nothing to discard"
             return False
         self.successes -= bool(info.get("success"))
-        self.session_discarded += 1
+        self.episodes_discarded += 1
         self.message = f"discarded episode {info.get('id', '?')} ({info.get('total_steps')} steps)"
         return True
 
@@ -219,8 +219,8 @@ class Recorder:
                   "fps": self.fps, "recorded_at": time.strftime("%Y-%m-%dT%H:%M:%S%z")},
         )
         self.successes += success
-        self.session_episodes += 1
-        self.session_steps += steps
+        self.episodes_saved += 1
+        self.steps_saved += steps
         self.message = f"saved: {'reached the goal' if success else 'time up'} in {steps} steps"
         if self.writer.num_steps >= self.target:
             self.target_reached = True
@@ -279,9 +279,9 @@ class Recorder:
         """What was recorded and where it is."""
         unsaved = len(self.episode.actions) if not self.target_reached else 0
         lines = [
-            f"operator {self.operator}: {self.session_episodes} episodes "
-            f"({self.session_steps} transitions) saved this session"
-            + (f", {self.session_discarded} discarded" if self.session_discarded else ""),
+            f"operator {self.operator}: {self.episodes_saved} episodes "
+            f"({self.steps_saved} transitions) saved since the window opened"
+            + (f", {self.episodes_discarded} discarded" if self.episodes_discarded else ""),
             f"dataset {self.writer.dataset_id}: {self.writer.num_episodes} episodes, "
             f"{self.writer.num_steps} / {self.target} transitions, {self.successes} successes",
             f"saved in {self.writer.path}",

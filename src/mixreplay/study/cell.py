@@ -140,7 +140,7 @@ def train_cell(job: CellJob, report: Report | None = None, *,
     state = _resume(cell, _initial_state(cell, buffer, demo_buffer))
     _train_chunks(cell, state)
     result = finish_cell(job, cfg, mixed_fraction)
-    write_json(cell.dir / TIMING_FILE, {"wall_seconds_last_session": time.time() - started})
+    write_json(cell.dir / TIMING_FILE, {"wall_seconds_last_run": time.time() - started})
     (cell.dir / TRAIN_STATE_FILE).unlink(missing_ok=True)
     cell.tell(cfg.episodes, "done")
     return result

@@ -11,10 +11,10 @@ atomically through `mixreplay.fileio`, nothing pickled):
     .lock                      locked (flock) while a `mixreplay study` runs on the folder
     study.json                 the StudyConfig (to_dict), package version, provenance (source
                                digest and files, library versions, machine: study.provenance)
-                               and the provenance of earlier sessions it differed from;
+                               and the provenance of earlier runs it differed from;
                                source_mismatch: {role: source} of datasets allowed by
                                --allow-source-mismatch (written once the inputs pass)
-    timing.json                per `mixreplay study` session: total, set-up (stages) and
+    timing.json                per `mixreplay study` run: total, set-up (stages) and
                                cells wall-clock seconds, cells run
     stages/exploration.json    dataset id, data_dir, digest, settings of the stage
     stages/demos.json          same for the demonstrations

@@ -119,7 +119,7 @@ def shared_data(cfg: StudyConfig, out: Path, jobs: list[CellJob], demos: SourceD
 
 
 def check_provenance(out: Path, console: Any, reuse_changed: bool) -> dict[str, Any]:
-    """The study.json record for this session: refuse (or, with `reuse_changed`, warn)
+    """The study.json record for this run: refuse (or, with `reuse_changed`, warn)
     if the folder was made by other code, libraries or CPU (`study.provenance`)."""
     from mixreplay.study import provenance
 

@@ -138,7 +138,7 @@ class RayBackend:
         self.max_retries = max_retries
 
     def _init(self) -> bool:
-        """Connect (or start a local instance); True if this call started the session."""
+        """Connect (or start a local instance); True if this call started Ray."""
         ray = self.ray
         if ray.is_initialized():
             return False
