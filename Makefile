@@ -15,7 +15,7 @@ export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 0
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[dev,ray,web,docs]"
+	$(PY) -m pip install -q -e ".[dev,ray,web,docs,tasks]"
 	touch $(STAMP)
 
 # Xvfb and xdotool drive the real recorder window in the tests; chromium and postgresql
