@@ -44,7 +44,7 @@ def make_buffer(n: int, seed: int = 0):
     episodes = n // params.max_steps + 200
     keys = jax.random.split(jax.random.PRNGKey(seed + 1), episodes)
     roll = jax.jit(jax.vmap(lambda k: rollout_episode(k, learner.actor_params, cfg, params, True)))
-    trs, active = roll(keys)
+    trs, active, _ = roll(keys)
     tr = flatten_collected(trs, active)
     return tr.take(np.arange(n))
 

@@ -1,10 +1,17 @@
-"""MADDPG-style DDPG for one agent: a Gumbel-softmax actor over 5 outputs and a Q critic.
+"""DDPG for one agent, with one actor per kind of action space (`tasks.spec.ActionSpec`).
 
-With one agent, openai/maddpg is DDPG whose actor emits logits and acts with a
-Gumbel-softmax sample of them. Every default here is openai/maddpg's
-(docs/specification.md §5). The paper's learner is `LearnerConfig()`; the other
-options (twin critics with delayed actor updates, LayerNorm critics, a Q-filtered
-behaviour-cloning loss on demonstrations) go beyond the paper and are off by default.
+- 'keys' (ObstacleNav's 5-vector): openai/maddpg's learner. With one agent it is DDPG
+  whose actor emits logits and acts with a Gumbel-softmax sample of them. Every default
+  here is openai/maddpg's (docs/specification.md §5); the paper's learner is
+  `LearnerConfig()`.
+- 'box' (a continuous `Box`): the DDPG/TD3 actor, tanh-squashed to the bounds, acting
+  with Gaussian exploration noise (`box_noise`) and, with `box_target_noise`, TD3's
+  target policy smoothing.
+
+The other options (twin critics with delayed actor updates, LayerNorm critics, a
+Q-filtered behaviour-cloning loss on demonstrations) serve both kinds; they go beyond
+the paper and are off by default. The action space is a static part of the learner's
+state (`LearnerState.action`), given to `init_learner`.
 
 Reading order, CleanRL style: `init_learner`, then `update` (critic step, actor step,
 Polyak targets), then `act`.
@@ -23,8 +30,8 @@ from flax import struct
 
 from mixreplay.agent.networks import Actor, Critic
 from mixreplay.data.transition import SOURCE_DEMO, Transition
-from mixreplay.env.core import ACTION_DIM
 from mixreplay.rng import fast_key
+from mixreplay.tasks.spec import KEYS_ACTION, ActionSpec
 
 Params = Any
 
@@ -62,6 +69,15 @@ class LearnerConfig:
     bc_weight: float = 0.0
     """Nair et al. 2018: weight of the Q-filtered behaviour-cloning loss on demonstration samples
     (0 = off, the paper)."""
+    box_noise: float = 0.1
+    """Box actions: std of the Gaussian exploration noise while training, as a fraction of
+    each component's half-range (TD3: 0.1)."""
+    box_target_noise: float = 0.0
+    """Box actions: TD3's target policy smoothing, std of the noise added to the target
+    actor's action, as a fraction of the half-range (0 = DDPG; TD3: 0.2)."""
+    box_target_noise_clip: float = 0.5
+    """Box actions: the smoothing noise is clipped to +- this fraction of the half-range
+    (TD3: 0.5)."""
 
     def __post_init__(self) -> None:
         # The CLI and TOML give lists of numbers; the networks need a tuple of ints.
@@ -89,16 +105,28 @@ class LearnerConfig:
             "temperature": self.temperature > 0,
             "policy_delay": self.policy_delay >= 1,
             "bc_weight": self.bc_weight >= 0,
+            "box_noise": self.box_noise >= 0,
+            "box_target_noise": self.box_target_noise >= 0,
+            "box_target_noise_clip": self.box_target_noise_clip >= 0,
         }
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"LearnerConfig.{name}: invalid value {getattr(self, name)!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-Python view (for metadata and JSON)."""
+        """Plain-Python view (for metadata and JSON). The Box actor's fields appear only
+        when one differs from its default, so a keys learner's view is the paper's."""
         d = dataclasses.asdict(self)
         d["hidden"] = [int(h) for h in self.hidden]
+        if all(d[k] == f.default for f in dataclasses.fields(self)
+               for k in (f.name,) if k in BOX_FIELDS):
+            for k in BOX_FIELDS:
+                d.pop(k)
         return d
+
+
+BOX_FIELDS = ("box_noise", "box_target_noise", "box_target_noise_clip")
+"""The LearnerConfig fields of the Box actor alone."""
 
 
 @struct.dataclass
@@ -113,10 +141,11 @@ class LearnerState:
     critic_opt_state: optax.OptState
     step: jax.Array  # () int32, updates done
     cfg: LearnerConfig = struct.field(pytree_node=False)
+    action: ActionSpec = struct.field(pytree_node=False, default=KEYS_ACTION)
 
 
-def _actor(cfg: LearnerConfig) -> Actor:
-    return Actor(tuple(cfg.hidden), ACTION_DIM)
+def _actor(cfg: LearnerConfig, action: ActionSpec = KEYS_ACTION) -> Actor:
+    return Actor(tuple(cfg.hidden), action.dim)
 
 
 def _critic(cfg: LearnerConfig) -> Critic:
@@ -151,9 +180,35 @@ def gumbel_softmax(key: jax.Array, logits: jax.Array, temperature: float = 1.0) 
     return jax.nn.softmax((logits + g) / temperature, axis=-1)
 
 
-def actor_logits(cfg: LearnerConfig, actor_params: Params, obs: jax.Array) -> jax.Array:
-    """The actor's logits for `obs` (..., obs_dim) -> (..., 5)."""
-    return _actor(cfg).apply(actor_params, obs)
+def actor_logits(cfg: LearnerConfig, actor_params: Params, obs: jax.Array,
+                 action: ActionSpec = KEYS_ACTION) -> jax.Array:
+    """The actor network's outputs for `obs` (..., obs_dim) -> (..., action.dim): the
+    logits of a keys actor, the pre-tanh values of a Box actor."""
+    return _actor(cfg, action).apply(actor_params, obs)
+
+
+def squash(action: ActionSpec, outputs: jax.Array) -> jax.Array:
+    """A Box actor's action: low + (tanh(outputs) + 1) / 2 * (high - low)."""
+    low = jnp.asarray(action.low, jnp.float32)
+    high = jnp.asarray(action.high, jnp.float32)
+    return low + (jnp.tanh(outputs) + 1.0) * 0.5 * (high - low)
+
+
+def _half_range(action: ActionSpec) -> jax.Array:
+    return 0.5 * (jnp.asarray(action.high, jnp.float32) - jnp.asarray(action.low, jnp.float32))
+
+
+def _clip_to_box(action: ActionSpec, a: jax.Array) -> jax.Array:
+    return jnp.clip(a, jnp.asarray(action.low, jnp.float32), jnp.asarray(action.high, jnp.float32))
+
+
+def policy_action(cfg: LearnerConfig, actor_params: Params, obs: jax.Array,
+                  action: ActionSpec = KEYS_ACTION) -> jax.Array:
+    """The deterministic action: softmax(logits) (keys) or the squashed output (box)."""
+    outputs = actor_logits(cfg, actor_params, obs, action)
+    if action.kind == "keys":
+        return jax.nn.softmax(outputs, axis=-1)
+    return squash(action, outputs)
 
 
 def q_values(cfg: LearnerConfig, critic_params: Params, obs: jax.Array, action: jax.Array):
@@ -164,21 +219,24 @@ def q_values(cfg: LearnerConfig, critic_params: Params, obs: jax.Array, action: 
     return critic.apply(critic_params, obs, action)[None]
 
 
-def init_learner(key: jax.Array, obs_dim: int, cfg: LearnerConfig | None = None) -> LearnerState:
-    """A fresh learner: random networks, targets equal to them, fresh Adam states."""
+def init_learner(key: jax.Array, obs_dim: int, cfg: LearnerConfig | None = None,
+                 action: ActionSpec = KEYS_ACTION) -> LearnerState:
+    """A fresh learner for actions `action`: random networks, targets equal to them,
+    fresh Adam states."""
     cfg = LearnerConfig() if cfg is None else cfg
     cfg.validate()
-    return _init_learner(key, obs_dim, cfg)
+    return _init_learner(key, obs_dim, cfg, action)
 
 
-@functools.partial(jax.jit, static_argnums=(1, 2))
-def _init_learner(key: jax.Array, obs_dim: int, cfg: LearnerConfig) -> LearnerState:
+@functools.partial(jax.jit, static_argnums=(1, 2, 3))
+def _init_learner(key: jax.Array, obs_dim: int, cfg: LearnerConfig,
+                  action_spec: ActionSpec = KEYS_ACTION) -> LearnerState:
     # One program instead of a few dozen small ones run one by one (each compiled on
     # its first use in a process); the same values bit for bit.
     key_actor, key_critic = jax.random.split(key)
     obs = jnp.zeros((1, obs_dim), jnp.float32)
-    action = jnp.zeros((1, ACTION_DIM), jnp.float32)
-    actor_params = _actor(cfg).init(key_actor, obs)
+    action = jnp.zeros((1, action_spec.dim), jnp.float32)
+    actor_params = _actor(cfg, action_spec).init(key_actor, obs)
     if cfg.twin_critics:
         critic_params = jax.vmap(lambda k: _critic(cfg).init(k, obs, action))(
             jax.random.split(key_critic, 2)
@@ -195,6 +253,7 @@ def _init_learner(key: jax.Array, obs_dim: int, cfg: LearnerConfig) -> LearnerSt
         critic_opt_state=opt.init(critic_params),
         step=jnp.int32(0),
         cfg=cfg,
+        action=action_spec,
     )
 
 
@@ -204,13 +263,24 @@ def td_target(
     target_critic_params: Params,
     batch: Transition,
     key: jax.Array,
+    action: ActionSpec = KEYS_ACTION,
 ) -> jax.Array:
-    """r + gamma * (1 - terminated) * Q'(s', a'), a' ~ Gumbel-softmax of the target actor.
+    """r + gamma * (1 - terminated) * Q'(s', a'), a' ~ Gumbel-softmax of the target actor
+    (keys), or the target actor's action with TD3's clipped smoothing noise (box).
 
-    Truncated transitions bootstrap as usual: only reaching the goal ends the return.
+    Truncated transitions bootstrap as usual: only a terminal step ends the return.
     """
-    next_logits = actor_logits(cfg, target_actor_params, batch.next_obs)
-    next_action = gumbel_softmax(key, next_logits, cfg.temperature)
+    next_outputs = actor_logits(cfg, target_actor_params, batch.next_obs, action)
+    if action.kind == "keys":
+        next_action = gumbel_softmax(key, next_outputs, cfg.temperature)
+    else:
+        next_action = squash(action, next_outputs)
+        if cfg.box_target_noise > 0:
+            half = _half_range(action)
+            noise = jax.random.normal(fast_key(key), next_action.shape) * (
+                cfg.box_target_noise * half)
+            clip = cfg.box_target_noise_clip * half
+            next_action = _clip_to_box(action, next_action + jnp.clip(noise, -clip, clip))
     next_q = jnp.min(q_values(cfg, target_critic_params, batch.next_obs, next_action), axis=0)
     not_done = 1.0 - batch.terminated.astype(jnp.float32)
     return batch.reward + cfg.gamma * not_done * next_q
@@ -240,7 +310,8 @@ def update(
 
     # Critic: mean squared TD error against the (stopped) target.
     target = jax.lax.stop_gradient(
-        td_target(cfg, state.target_actor_params, state.target_critic_params, batch, key_target)
+        td_target(cfg, state.target_actor_params, state.target_critic_params, batch, key_target,
+                  state.action)
     )
 
     def critic_loss_fn(critic_params):
@@ -267,14 +338,20 @@ def update(
     # Actor: -Q(s, gumbel_softmax(logits)) + logit penalty, with the updated critic.
     is_demo = (batch.source == SOURCE_DEMO).astype(jnp.float32)
 
+    space = state.action
+
     def actor_loss_fn(actor_params):
-        logits = actor_logits(cfg, actor_params, batch.obs)
-        action = gumbel_softmax(key_actor, logits, cfg.temperature)
+        logits = actor_logits(cfg, actor_params, batch.obs, space)
+        if space.kind == "keys":
+            action = gumbel_softmax(key_actor, logits, cfg.temperature)
+        else:
+            action = squash(space, logits)
         q = q_values(cfg, critic_params, batch.obs, action)[0]
         loss = -jnp.mean(q) + cfg.logit_penalty * jnp.mean(jnp.square(logits))
         if cfg.bc_weight > 0:
             # Q-filter: imitate a demonstration only where the critic prefers it.
-            policy_action = jax.nn.softmax(logits, axis=-1)
+            policy_action = (jax.nn.softmax(logits, axis=-1) if space.kind == "keys"
+                             else action)
             q_demo = q_values(cfg, critic_params, batch.obs, batch.action)[0]
             q_pi = q_values(cfg, critic_params, batch.obs, policy_action)[0]
             keep = is_demo * jax.lax.stop_gradient((q_demo > q_pi).astype(jnp.float32))
@@ -342,16 +419,25 @@ def act(
     key: jax.Array,
     explore: bool,
     cfg: LearnerConfig | None = None,
+    action: ActionSpec = KEYS_ACTION,
 ) -> jax.Array:
-    """The action vector the environment receives, shape (..., 5), components in [0, 1].
+    """The action vector the environment receives, shape (..., action.dim).
 
-    `params` are the actor's parameters. explore=True: a Gumbel-softmax sample of the
-    logits (how MADDPG acts while training); explore=False: softmax(logits), the
-    deterministic action (no noise; `key` is unused). The env takes this 5-vector as
-    is: force = sensitivity * (a_right - a_left, a_up - a_down).
+    `params` are the actor's parameters. Keys: explore=True gives a Gumbel-softmax sample
+    of the logits (how MADDPG acts while training), explore=False softmax(logits), the
+    deterministic action (no noise; `key` is unused); ObstacleNav takes this 5-vector as
+    is: force = sensitivity * (a_right - a_left, a_up - a_down). Box: the squashed
+    output, with explore=True plus Gaussian noise of std `box_noise` x the half-range,
+    clipped to the bounds.
     """
     cfg = LearnerConfig() if cfg is None else cfg
-    logits = actor_logits(cfg, params, obs)
+    logits = actor_logits(cfg, params, obs, action)
+    if action.kind == "box":
+        a = squash(action, logits)
+        if not explore:
+            return a
+        noise = jax.random.normal(fast_key(key), a.shape) * (cfg.box_noise * _half_range(action))
+        return _clip_to_box(action, a + noise)
     if explore:
         return gumbel_softmax(key, logits, cfg.temperature)
     return jax.nn.softmax(logits, axis=-1)

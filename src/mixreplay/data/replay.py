@@ -16,7 +16,6 @@ import numpy as np
 from flax import struct
 
 from mixreplay.data.transition import FIELD_DTYPES, SOURCE_DEMO, SOURCE_SELF, Transition
-from mixreplay.env.core import ACTION_DIM
 from mixreplay.rng import fast_key
 
 MixMode = Literal["bernoulli", "exact"]
@@ -37,10 +36,10 @@ class ReplayBuffer:
         return int(self.data.reward.shape[-1])
 
 
-def _empty(capacity: int, obs_dim: int) -> Transition:
+def _empty(capacity: int, obs_dim: int, action_dim: int) -> Transition:
     shapes = {
         "obs": (capacity, obs_dim),
-        "action": (capacity, ACTION_DIM),
+        "action": (capacity, action_dim),
         "reward": (capacity,),
         "next_obs": (capacity, obs_dim),
         "terminated": (capacity,),
@@ -50,11 +49,12 @@ def _empty(capacity: int, obs_dim: int) -> Transition:
     return Transition(*(jnp.zeros(shapes[k], FIELD_DTYPES[k]) for k in Transition._fields))
 
 
-def buffer_init(capacity: int, obs_dim: int) -> ReplayBuffer:
-    """An empty buffer of `capacity` slots for observations of width `obs_dim`."""
+def buffer_init(capacity: int, obs_dim: int, action_dim: int = 5) -> ReplayBuffer:
+    """An empty buffer of `capacity` slots for observations of width `obs_dim` and actions
+    of width `action_dim` (5: ObstacleNav's keys)."""
     if capacity < 1:
         raise ValueError(f"buffer capacity must be at least 1, got {capacity}")
-    return ReplayBuffer(_empty(capacity, obs_dim), jnp.int32(0), jnp.int32(0))
+    return ReplayBuffer(_empty(capacity, obs_dim, action_dim), jnp.int32(0), jnp.int32(0))
 
 
 def _as_jax(tr: Transition) -> Transition:
@@ -73,7 +73,7 @@ def buffer_from_transitions(tr: Transition, capacity: int | None = None) -> Repl
         raise ValueError(f"buffer capacity {capacity} is smaller than the {n} transitions given")
     data = _as_jax(tr)
     if capacity > n:
-        pad = _empty(capacity - n, int(np.shape(tr.obs)[1]))
+        pad = _empty(capacity - n, int(np.shape(tr.obs)[1]), int(np.shape(tr.action)[1]))
         data = Transition(*(jnp.concatenate([a, b]) for a, b in zip(data, pad, strict=True)))
     return ReplayBuffer(data, jnp.int32(n), jnp.int32(n % capacity))
 

@@ -25,8 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from mixreplay.agent.ddpg import LearnerConfig, act
-from mixreplay.env.core import EnvParams, reset_to_seed, step
+from mixreplay.env.core import EnvParams
 from mixreplay.study import metrics
+from mixreplay.tasks.jax_task import JaxTask
+from mixreplay.tasks.obstacle_nav import as_task
 
 MAX_EVAL_SEEDS = 2**31 - 1
 POLICIES = ("deterministic", "sampled")
@@ -39,8 +41,8 @@ class EvalResult(NamedTuple):
     """Per evaluation layout (leading axis: layouts)."""
 
     layout_seed: jax.Array  # int32
-    success: jax.Array  # bool, reached the goal within max_steps
-    steps: jax.Array  # int32, steps to the goal if success, else max_steps
+    success: jax.Array  # bool, a success by the task's rule (ObstacleNav: reached the goal)
+    steps: jax.Array  # int32, steps until the episode ended (at most max_steps)
     episode_return: jax.Array  # float32, sum of rewards until the episode ended
 
     def success_rate(self) -> float:
@@ -66,31 +68,39 @@ def eval_layout_seeds(n: int = 100, offset: int = 0) -> np.ndarray:
 
 
 def rollout_one(
-    actor_params: Any, layout_seed: jax.Array, env_params: EnvParams, learner_cfg: LearnerConfig,
-    sampled: bool,
+    actor_params: Any, layout_seed: jax.Array, env_params: JaxTask | EnvParams,
+    learner_cfg: LearnerConfig, sampled: bool,
 ):
-    """One evaluation episode on one layout: its EvalResult, the start state, and each
-    step's agent position and action (`study.episodes` draws them; `evaluate` keeps the
+    """One evaluation episode of a JAX task from one evaluation seed (ObstacleNav: a
+    layout): its EvalResult, the start state, and each step's trace (ObstacleNav: the
+    agent's position) and action (`study.episodes` draws them; `evaluate` keeps the
     result only, and under jit the unused trace is not computed)."""
-    obs, state = reset_to_seed(layout_seed, env_params)
+    task = as_task(env_params)
+    space = task.spec.action
+    obs, state = task.reset_to_seed(layout_seed)
     start = state
-    # The env key is not consumed (deterministic dynamics); the call takes one.
+    # The env key of ObstacleNav is not consumed (deterministic dynamics); every step
+    # gets the same one.
     key_env = jax.random.PRNGKey(0)
     noise = jax.random.fold_in(jax.random.PRNGKey(SAMPLED_EVAL_SEED), layout_seed)
-    step_keys = jax.random.split(noise, env_params.max_steps)
+    step_keys = jax.random.split(noise, task.max_steps)
 
     def body(carry, key_act):
-        obs, state, active, ret, steps, success = carry
-        action = act(actor_params, obs, key_act, sampled, learner_cfg)
-        obs, state, reward, terminated, truncated, _ = step(key_env, state, action, env_params)
+        obs, state, active, ret, steps, succeeded, ended = carry
+        action = act(actor_params, obs, key_act, sampled, learner_cfg, space)
+        obs, state, reward, terminated, truncated, success = task.step(key_env, state, action)
         ret = ret + jnp.where(active, reward, 0.0)
         steps = steps + active.astype(jnp.int32)
-        success = success | (active & terminated)
+        succeeded = succeeded | (active & success)
+        ended = ended | (active & terminated)
         active = active & ~(terminated | truncated)
-        return (obs, state, active, ret, steps, success), (state.agent_pos, action)
+        return (obs, state, active, ret, steps, succeeded, ended), (task.trace(state), action)
 
-    init = (obs, state, jnp.bool_(True), jnp.float32(0.0), jnp.int32(0), jnp.bool_(False))
-    (_, _, _, ret, steps, success), (path, actions) = jax.lax.scan(body, init, step_keys)
+    init = (obs, state, jnp.bool_(True), jnp.float32(0.0), jnp.int32(0), jnp.bool_(False),
+            jnp.bool_(False))
+    (_, _, _, ret, steps, succeeded, ended), (path, actions) = jax.lax.scan(
+        body, init, step_keys)
+    success = task.spec.success.decide_episode(succeeded, ended, ret)
     return EvalResult(jnp.asarray(layout_seed, jnp.int32), success, steps, ret), start, path, \
         actions
 
@@ -112,7 +122,7 @@ _evaluate_jit = jax.jit(_evaluate, static_argnums=(2, 3, 4))
 def evaluate(
     actor_params: Any,
     layout_seeds: jax.Array | np.ndarray,
-    env_params: EnvParams,
+    env_params: JaxTask | EnvParams,
     learner_cfg: LearnerConfig | None = None,
     policy: str = "deterministic",
 ) -> EvalResult:

@@ -1,6 +1,7 @@
-"""The one training loop: episodes in the JAX env, a JAX replay buffer, learner updates.
+"""The one training loop: episodes in a JAX task, a JAX replay buffer, learner updates.
 
-Each episode is a `lax.scan` over `env_params.max_steps` steps with an `active` mask
+The task is any `tasks.jax_task.JaxTask` (ObstacleNav's `EnvParams` stand for ObstacleNav).
+Each episode is a `lax.scan` over the task's `max_steps` steps with an `active` mask
 after the episode ends (so "1,000 episodes" is exact), followed by its learner
 updates: `updates_per_episode` of them (schedule 'per_episode'), or one per
 `update_every_steps` environment steps (schedule 'every_steps', openai/maddpg's one
@@ -59,7 +60,9 @@ from mixreplay.data.replay import (
 )
 from mixreplay.data.schedule import RatioSchedule, schedule_p
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
-from mixreplay.env.core import ACTION_DIM, EnvParams, reset, step
+from mixreplay.env.core import EnvParams
+from mixreplay.tasks.jax_task import JaxTask
+from mixreplay.tasks.obstacle_nav import as_task
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,7 +159,7 @@ class TrainState:
     updates: jax.Array  # () int32, learner updates done
     steps_since_update: jax.Array  # () int32, env steps since the last update slot
     train_cfg: TrainConfig = struct.field(pytree_node=False)
-    env_params: EnvParams = struct.field(pytree_node=False)
+    task: JaxTask = struct.field(pytree_node=False)
     priorities: PriorityState | None = None  # prioritised replay: q of every buffer slot
 
 
@@ -164,7 +167,7 @@ class EpisodeLog(NamedTuple):
     """One entry per episode (leading axis: episodes of the chunk)."""
 
     episode_return: jax.Array  # float32, sum of rewards of the episode
-    success: jax.Array  # bool, reached the goal
+    success: jax.Array  # bool, a success by the task's rule (ObstacleNav: reached the goal)
     steps: jax.Array  # int32, environment steps of the episode
     updates: jax.Array  # int32, learner updates done after it (0 before learning starts)
     critic_loss: jax.Array  # float32, mean over those updates (NaN if none)
@@ -177,12 +180,13 @@ def init_train(
     key: jax.Array,
     train_cfg: TrainConfig,
     learner_cfg: LearnerConfig,
-    env_params: EnvParams,
+    task: JaxTask | EnvParams,
     buffer: ReplayBuffer | None = None,
     demo_buffer: ReplayBuffer | None = None,
     p: float | jax.Array = 0.0,
 ) -> TrainState:
-    """A fresh run. Online mode starts from `buffer` or an empty one; fixed mode needs it.
+    """A fresh run on `task`. Online mode starts from `buffer` or an empty one; fixed mode
+    needs it.
 
     `demo_buffer` and `p` are used only with `batch_mixing` 'bernoulli' or 'exact'.
     Pure and vmappable over `key`, `p` and the buffers.
@@ -198,13 +202,15 @@ def init_train(
     if train_cfg.priority is not None and learner_cfg.twin_critics:
         raise ValueError("LearnerConfig.twin_critics: prioritised replay takes its TD errors "
                          "from one critic (allowed: False)")
+    task = as_task(task)
+    action = task.spec.action
     if buffer is None:
-        buffer = buffer_init(train_cfg.buffer_capacity, env_params.obs_dim)
+        buffer = buffer_init(train_cfg.buffer_capacity, task.obs_dim, action.dim)
     if train_cfg.batch_mixing == "none":
         demo_buffer = None
     key_learner, key_run = jax.random.split(key)
     return TrainState(
-        learner=init_learner(key_learner, env_params.obs_dim, learner_cfg),
+        learner=init_learner(key_learner, task.obs_dim, learner_cfg, action),
         buffer=buffer,
         demo_buffer=demo_buffer,
         p=jnp.asarray(p, jnp.float32),
@@ -214,7 +220,7 @@ def init_train(
         updates=jnp.int32(0),
         steps_since_update=jnp.int32(0),
         train_cfg=train_cfg,
-        env_params=env_params,
+        task=task,
         priorities=None if train_cfg.priority is None else priority_init(buffer.capacity),
     )
 
@@ -223,26 +229,29 @@ def rollout_episode(
     key: jax.Array,
     actor_params: Any,
     learner_cfg: LearnerConfig,
-    env_params: EnvParams,
+    task: JaxTask | EnvParams,
     explore: bool,
     epsilon: float = 0.0,
-) -> tuple[Transition, jax.Array]:
-    """One episode on a layout drawn from `key`: (transitions (T, ...), active (T,)).
+) -> tuple[Transition, jax.Array, jax.Array]:
+    """One episode from a start drawn from `key`: (transitions (T, ...), active (T,),
+    success (T,): the steps the task's rule counts as a success).
 
-    T = env_params.max_steps; steps after the episode ended are padding (active False).
+    T = the task's max_steps; steps after the episode ended are padding (active False).
     """
+    task = as_task(task)
+    space = task.spec.action
     key_reset, key_steps = jax.random.split(key)
-    obs, env_state = reset(key_reset, env_params)
+    obs, env_state = task.reset(key_reset)
 
     def body(carry, step_key):
         obs, env_state, active = carry
         key_act, key_eps, key_key, key_env = jax.random.split(step_key, 4)
-        action = act(actor_params, obs, key_act, explore, learner_cfg)
+        action = act(actor_params, obs, key_act, explore, learner_cfg, space)
         if epsilon > 0:
-            random_key = jax.nn.one_hot(jax.random.randint(key_key, (), 0, ACTION_DIM), ACTION_DIM)
-            action = jnp.where(jax.random.uniform(key_eps) < epsilon, random_key, action)
-        next_obs, next_state, reward, terminated, truncated, _ = step(
-            key_env, env_state, action, env_params
+            action = jnp.where(jax.random.uniform(key_eps) < epsilon,
+                               _random_action(key_key, space), action)
+        next_obs, next_state, reward, terminated, truncated, success = task.step(
+            key_env, env_state, action
         )
         tr = Transition(
             obs=obs,
@@ -254,12 +263,20 @@ def rollout_episode(
             source=jnp.int8(SOURCE_SELF),
         )
         still = active & ~(terminated | truncated)
-        return (next_obs, next_state, still), (tr, active)
+        return (next_obs, next_state, still), (tr, active, success)
 
-    _, (trs, active) = jax.lax.scan(
-        body, (obs, env_state, jnp.bool_(True)), jax.random.split(key_steps, env_params.max_steps)
+    _, (trs, active, success) = jax.lax.scan(
+        body, (obs, env_state, jnp.bool_(True)), jax.random.split(key_steps, task.max_steps)
     )
-    return trs, active
+    return trs, active, success
+
+
+def _random_action(key: jax.Array, space: Any) -> jax.Array:
+    """Epsilon's random action: one key pressed (keys), uniform in the bounds (box)."""
+    if space.kind == "keys":
+        return jax.nn.one_hot(jax.random.randint(key, (), 0, space.dim), space.dim)
+    return jax.random.uniform(key, (space.dim,), jnp.float32, jnp.asarray(space.low),
+                              jnp.asarray(space.high))
 
 
 def _sample(key: jax.Array, state: TrainState, batch_size: int) -> Transition:
@@ -284,7 +301,7 @@ def _update_count(state: TrainState, steps: jax.Array) -> tuple[Any, int, jax.Ar
         return cfg.updates_per_episode, cfg.updates_per_episode, state.steps_since_update
     k = cfg.update_every_steps
     since = state.steps_since_update + steps
-    return since // k, (k - 1 + state.env_params.max_steps) // k, since % k
+    return since // k, (k - 1 + state.task.max_steps) // k, since % k
 
 
 def _learn(
@@ -346,11 +363,11 @@ def _learn(
 def _episode(state: TrainState, _: Any, collect: bool):
     cfg = state.train_cfg
     key_next, key_roll, key_learn = jax.random.split(state.key, 3)
-    trs, active = rollout_episode(
+    trs, active, success = rollout_episode(
         key_roll,
         state.learner.actor_params,
         state.learner.cfg,
-        state.env_params,
+        state.task,
         explore=cfg.explore_noise == "gumbel",
         epsilon=cfg.epsilon,
     )
@@ -361,9 +378,11 @@ def _episode(state: TrainState, _: Any, collect: bool):
                           steps_since_update=since)
     state, metrics = _learn(state, key_learn, count, n_max)
     state = state.replace(episode=state.episode + 1)
+    episode_return = jnp.sum(jnp.where(active, trs.reward, 0.0))
     log = EpisodeLog(
-        episode_return=jnp.sum(jnp.where(active, trs.reward, 0.0)),
-        success=jnp.any(active & trs.terminated),
+        episode_return=episode_return,
+        success=state.task.spec.success.decide_episode(
+            jnp.any(active & success), jnp.any(active & trs.terminated), episode_return),
         steps=steps,
         updates=metrics["updates"],
         critic_loss=metrics["critic_loss"],
@@ -414,7 +433,7 @@ def run_cell(
     p: float | jax.Array,
     train_cfg: TrainConfig,
     learner_cfg: LearnerConfig,
-    env_params: EnvParams,
+    task: JaxTask | EnvParams,
     buffer: ReplayBuffer | None = None,
     demo_buffer: ReplayBuffer | None = None,
     num_episodes: int | None = None,
@@ -423,7 +442,7 @@ def run_cell(
 
     Example: `jax.vmap(lambda k, p, b: run_cell(k, p, tc, lc, ep, b))(keys, ps, bufs)`.
     """
-    state = init_train(key, train_cfg, learner_cfg, env_params, buffer, demo_buffer, p)
+    state = init_train(key, train_cfg, learner_cfg, task, buffer, demo_buffer, p)
     return train_episodes(state, train_cfg.episodes if num_episodes is None else num_episodes)
 
 

@@ -88,6 +88,17 @@ class SuccessRule:
             return episode_return >= self.threshold
         return bool(terminated) and episode_return >= self.threshold
 
+    def decide_episode(self, step_success: Any, terminated: Any, episode_return: Any) -> Any:
+        """`decide` on arrays (JAX or NumPy, traced or not): whether the task's own success
+        flag was true at a step, whether the episode terminated, and its return."""
+        if self.kind == "info":
+            return step_success
+        if self.kind == "terminated":
+            return terminated
+        if self.kind == "return-at-least":
+            return episode_return >= self.threshold
+        return terminated & (episode_return >= self.threshold)
+
     def describe(self) -> str:
         """One line for reports: what counts as a success."""
         return {"info": f"info[{self.key!r}] is true",
