@@ -11,7 +11,7 @@ call, no hidden randomness) with what the study needs on top:
 
 Tasks are frozen dataclasses (hashable), so a task is a static argument of the jitted
 functions and two equal tasks share compiled programs. Adding one: subclass `JaxTask`,
-give it a `spec` and the four methods, and name it in `tasks.TASKS`.
+give it a `spec` and the four methods, and name it in `tasks.registry.TASKS`.
 """
 
 from __future__ import annotations

@@ -13,6 +13,14 @@ import dataclasses
 import math
 from typing import Any, Literal
 
+from mixreplay.errors import MixreplayError
+
+
+class TaskError(MixreplayError, ValueError):
+    """A task id, success rule or episode limit the study refuses; the message says why
+    and what to do (a close id, the extra to install, how to give a rule)."""
+
+
 ActionKind = Literal["keys", "box"]
 ACTION_KINDS = ("keys", "box")
 SuccessKind = Literal["info", "terminated", "return-at-least", "terminated-return-at-least"]
