@@ -8,7 +8,7 @@ records the agent's position per step.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 
@@ -28,6 +28,10 @@ class ObstacleNavTask(JaxTask):
 
     params: EnvParams = dataclasses.field(default_factory=EnvParams)
     """The environment's numbers (the specification's defaults)."""
+
+    gymnasium_id: ClassVar[str] = "mixreplay/ObstacleNav-v0"
+    """The Gymnasium id of the same environment (Minari datasets recorded on it serve
+    this task)."""
 
     @property
     def spec(self) -> TaskSpec:

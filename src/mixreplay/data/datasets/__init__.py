@@ -18,7 +18,8 @@ the full environment parameters, the package version and whatever the caller add
 Modules, each importing only those before it: `paths` (where a dataset lives, the error),
 `metadata` (metadata and validation), `arrow` and `hdf5` (the two Minari formats),
 `writer` (`write_transitions`, `EpisodeWriter`) and `reading` (`dataset_metadata`,
-`load_transitions`).
+`load_transitions`). `minari_source` (`load_minari_transitions`, `describe`) reads any
+local Minari dataset of a task as demonstrations or self-exploration.
 """
 
 from mixreplay.data.datasets.metadata import DATA_FORMATS, META_KEY, SOURCE_FLAGS, SOURCES
