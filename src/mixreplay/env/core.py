@@ -38,7 +38,7 @@ class EnvParams:
     obstacle_spawn: float = 0.9
     """Obstacle centres uniform in [-obstacle_spawn, obstacle_spawn]^2."""
     sensitivity: float = 5.0
-    """Force per unit of action: u = sensitivity * (right - left, up - down)."""
+    """Force per unit of action (u = sensitivity * (right - left, up - down))."""
     contact_force: float = 100.0
     """Contact stiffness (MPE's contact_force)."""
     contact_margin: float = 0.001

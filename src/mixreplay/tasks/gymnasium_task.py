@@ -145,9 +145,9 @@ class GymnasiumTask:
     env_id: str
     """The Gymnasium id (`gymnasium.make`'s first argument)."""
     success: SuccessRule | None = None
-    """The success rule; None: the one of `KNOWN_SUCCESS` (refused if there is none)."""
+    """The success rule (None takes the one of `KNOWN_SUCCESS`, refused if there is none)."""
     max_steps: int | None = None
-    """The episode limit; None: the environment's `max_episode_steps`."""
+    """The episode limit (None takes the environment's `max_episode_steps`)."""
     make_kwargs: tuple[tuple[str, Any], ...] = ()
     """Further keyword arguments of `gymnasium.make`, as (name, value) pairs."""
 

@@ -31,8 +31,8 @@ TASKS: dict[str, tuple[str, str, str | None]] = {
                                         "MountainCarContinuousTask", "gymnax"),
     "gymnax/Pendulum-v1": ("mixreplay.tasks.gymnax_tasks", "PendulumTask", "gymnax"),
 }
-"""The JAX-native tasks: id -> (module, class, the extra it needs or None). Adding one:
-write its `JaxTask` subclass and name it here."""
+"""The JAX-native tasks, id to (module, class, the extra it needs or None). Adding one
+is writing its `JaxTask` subclass and naming it here."""
 
 
 def _jax_task(task_id: str, success: SuccessRule | None, max_steps: int | None) -> Any:
