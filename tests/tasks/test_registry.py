@@ -85,17 +85,19 @@ def test_missing_box2d_names_the_extra():
     assert "pip install 'mixreplay[box2d]'" in out.stdout
 
 
-def test_missing_robotics_names_the_extra():
-    out = _run_without("gymnasium_robotics", """
+@pytest.mark.parametrize("module", ["gymnasium_robotics", "mujoco"])
+def test_missing_robotics_names_the_extra(module):
+    out = _run_without(module, """
         from mixreplay.tasks.registry import get_task
         from mixreplay.tasks.spec import TaskError
-        for task_id in ("PointMaze_UMaze-v3", "AntMaze_UMaze-v5"):
+        for task_id in ("PointMaze_UMaze-v3", "AntMaze_UMaze-v5", "HalfCheetah-v5"):
             try:
-                get_task(task_id)
+                get_task(task_id, success="return>=1000")
             except TaskError as e:
                 print("ERR", e)
     """)
     assert out.returncode == 0, out.stderr
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("ERR")]
-    assert len(lines) == 2
+    # gymnasium's own MuJoCo tasks need MuJoCo only
+    assert len(lines) == (2 if module == "gymnasium_robotics" else 3)
     assert all("pip install 'mixreplay[robotics]'" in ln for ln in lines)

@@ -84,10 +84,11 @@ def ensure_registered(env_id: str) -> None:
         return
     try:
         import gymnasium_robotics
-    except ImportError as e:
+    except (ImportError, gym.error.DependencyNotInstalled) as e:
         if is_robotics_id(env_id):
-            raise TaskError(f"task {env_id!r} is a Gymnasium-Robotics environment, which is "
-                            f"not installed ({e}): {EXTRA_HINTS['robotics']}") from None
+            raise TaskError(f"task {env_id!r} is a Gymnasium-Robotics environment, and "
+                            f"Gymnasium-Robotics or MuJoCo cannot be imported ({e}): "
+                            f"{EXTRA_HINTS['robotics']}") from None
         return
     gym.register_envs(gymnasium_robotics)
 
@@ -176,9 +177,7 @@ class GymnasiumTask:
             kwargs["max_episode_steps"] = int(self.max_steps)
         try:
             env = gym.make(self.env_id, render_mode=render_mode, **kwargs)
-        except gym.error.DependencyNotInstalled as e:
-            raise self._missing(e) from None
-        except ImportError as e:
+        except (ImportError, gym.error.DependencyNotInstalled) as e:
             raise self._missing(e) from None
         if self.max_steps is None and (env.spec is None or env.spec.max_episode_steps is None):
             env.close()
