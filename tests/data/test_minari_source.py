@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import pickle
 from types import SimpleNamespace
 
 import gymnasium as gym
@@ -49,10 +50,11 @@ def crash(obs: np.ndarray) -> np.ndarray:
     return np.array([-1.0, 0.0], np.float32)
 
 
-def record(env: gym.Env, dataset_id: str, policies, *, flatten=None, record_infos=False):
+def record(env: gym.Env, dataset_id: str, policies, *, flatten=None, record_infos=False,
+           data_format="arrow"):
     """Run one episode per (seed, policy) in a DataCollector; return the dataset and what
     each step looked like from outside (flattened with `flatten`)."""
-    collector = DataCollector(env, record_infos=record_infos)
+    collector = DataCollector(env, record_infos=record_infos, data_format=data_format)
     seen = []
     for seed, policy in policies:
         obs, _ = collector.reset(seed=seed)
@@ -74,11 +76,20 @@ def record(env: gym.Env, dataset_id: str, policies, *, flatten=None, record_info
     return dataset, seen
 
 
-def test_lander_episodes_in_order_with_terminated_and_truncated_apart():
+@pytest.mark.parametrize("data_format", ["arrow", "hdf5"])
+def test_lander_episodes_in_order_with_terminated_and_truncated_apart(data_format,
+                                                                      monkeypatch):
     task = GymnasiumTask(LANDER, max_steps=150)
     _, seen = record(task.make(), "test/lander-v0",
-                     [(0, crash), (1, lander_heuristic), (2, crash)])
+                     [(0, crash), (1, lander_heuristic), (2, crash)], data_format=data_format)
+
+    def no_pickle(*args, **kwargs):
+        raise AssertionError("a dataset was unpickled")
+
+    for name in ("load", "loads", "Unpickler"):
+        monkeypatch.setattr(pickle, name, no_pickle)
     tr, info = load_minari_transitions("test/lander-v0", task, source="demos")
+    assert describe("test/lander-v0")["episodes"] == 3
     assert info["episodes"] == 3 and info["env_id"] == LANDER
     assert info["steps"] == tr.size == sum(len(s["reward"]) for s in seen)
     assert isinstance(tr, Transition)

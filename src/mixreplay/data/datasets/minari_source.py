@@ -119,7 +119,8 @@ def _same_box(a: gym.Space, b: gym.Space) -> bool:
 
 
 def _open_checked(dataset_id: str, task: Any, data_dir: str | os.PathLike | None):
-    """The opened dataset after the metadata checks (spaces, env id, actions)."""
+    """(dataset, its data directory, its env id, the space to flatten with) after the
+    metadata checks (spaces, env id, actions)."""
     from minari import MinariDataset
 
     data = _data_path(dataset_id, data_dir)
@@ -151,7 +152,9 @@ def _open_checked(dataset_id: str, task: Any, data_dir: str | os.PathLike | None
     if not same_action:
         raise DatasetError(f"{where}: action_space: {dataset.action_space}, expected the "
                            f"task's {act_space}")
-    return dataset, data, env_id
+    # flattened in the task's own key order (Dict spaces compare equal in any order)
+    return dataset, data, env_id, (obs_space if obs_space is not None
+                                   else dataset.observation_space)
 
 
 def _actions_of(episode: Any, space: gym.Space, n: int) -> np.ndarray | None:
@@ -182,9 +185,8 @@ def load_minari_transitions(
     if source not in MINARI_SOURCES:
         raise DatasetError(f"Minari dataset {dataset_id!r}: source: {source!r}, expected "
                            f"one of {', '.join(MINARI_SOURCES)}")
-    dataset, data, env_id = _open_checked(dataset_id, task, data_dir)
+    dataset, data, env_id, obs_space = _open_checked(dataset_id, task, data_dir)
     where = f"Minari dataset {dataset_id!r}"
-    obs_space = dataset.observation_space
     parts: list[Transition] = []
     flag = MINARI_SOURCES[source]
     for episode in dataset.iterate_episodes():
