@@ -68,6 +68,10 @@ def test_given_rule_and_episode_limit_win():
     env = task.make()
     assert env.spec.max_episode_steps == 40
     env.close()
+    env = task.make(render_mode="rgb_array")
+    env.reset(seed=0)
+    assert env.render().shape == (400, 600, 3)
+    env.close()
     # frozen and hashable: a static argument of jitted functions
     assert hash(task) == hash(GymnasiumTask(LANDER, success=SuccessRule("terminated"),
                                             max_steps=40))
@@ -78,6 +82,42 @@ def test_non_box_and_unbounded_actions_are_refused():
         GymnasiumTask("CartPole-v1").spec  # noqa: B018
     with pytest.raises(TaskError, match=r"Discrete\(4\).*Box actions"):
         GymnasiumTask("LunarLander-v3").spec  # noqa: B018
+
+
+class _ActionSpaceEnv(gym.Env):
+    """A one-step environment with the action space it is given."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+
+    def __init__(self, action_space):  # no render_mode: make() must not pass None
+        self.action_space = action_space
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(3, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(3, np.float32), 0.0, True, False, {}
+
+
+@pytest.mark.parametrize("name, space", [
+    ("Unbounded", gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)),
+    ("HalfBounded", gym.spaces.Box(np.array([-1.0, 0.0]), np.array([1.0, np.inf]))),
+    ("MultiBinary", gym.spaces.MultiBinary(3)),
+])
+def test_unbounded_and_other_action_spaces_are_refused(name, space):
+    env_id = f"mixreplay-test/{name}Action-v0"
+    if env_id not in gym.registry:
+        gym.register(env_id, entry_point=lambda space=space: _ActionSpaceEnv(space),
+                     max_episode_steps=5)
+    with pytest.raises(TaskError, match=rf"{env_id}.*action space .*Box actions"):
+        GymnasiumTask(env_id, success=SuccessRule("terminated")).spec  # noqa: B018
+    bounded = "mixreplay-test/BoundedAction-v0"
+    if bounded not in gym.registry:
+        gym.register(bounded, entry_point=lambda: _ActionSpaceEnv(
+            gym.spaces.Box(-2.0, 3.0, (2, 2), np.float32)), max_episode_steps=5)
+    spec = GymnasiumTask(bounded, success=SuccessRule("terminated")).spec
+    assert (spec.action.dim, spec.action.low, spec.action.high) == (4, (-2.0,) * 4, (3.0,) * 4)
 
 
 def test_no_success_rule_says_how_to_give_one():

@@ -173,10 +173,12 @@ class GymnasiumTask:
         """The Gymnasium environment, with the task's episode limit as its time limit."""
         ensure_registered(self.env_id)
         kwargs = dict(self.make_kwargs)
+        if render_mode is not None:  # an environment may not take the argument at all
+            kwargs["render_mode"] = render_mode
         if self.max_steps is not None:
             kwargs["max_episode_steps"] = int(self.max_steps)
         try:
-            env = gym.make(self.env_id, render_mode=render_mode, **kwargs)
+            env = gym.make(self.env_id, **kwargs)
         except (ImportError, gym.error.DependencyNotInstalled) as e:
             raise self._missing(e) from None
         if self.max_steps is None and (env.spec is None or env.spec.max_episode_steps is None):
