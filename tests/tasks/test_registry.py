@@ -64,14 +64,15 @@ def test_refusals_before_anything_runs():
     assert issubclass(TaskError, ValueError) and issubclass(TaskError, MixreplayError)
 
 
-def _run_without(module: str, code: str) -> subprocess.CompletedProcess:
-    """`code` in a fresh interpreter in which `import module` fails."""
+def _run_without(module: str, code: str, cwd) -> subprocess.CompletedProcess:
+    """`code` in a fresh interpreter in which `import module` fails (in `cwd`: MuJoCo
+    writes its warnings to MUJOCO_LOG.TXT in the working directory)."""
     script = f"import sys\nsys.modules[{module!r}] = None\n" + textwrap.dedent(code)
     return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                          timeout=300)
+                          timeout=300, cwd=cwd)
 
 
-def test_missing_box2d_names_the_extra():
+def test_missing_box2d_names_the_extra(tmp_path):
     out = _run_without("Box2D", """
         from mixreplay.tasks.registry import get_task
         from mixreplay.tasks.spec import TaskError
@@ -79,14 +80,14 @@ def test_missing_box2d_names_the_extra():
             get_task("LunarLanderContinuous-v3")
         except TaskError as e:
             print("ERR", e)
-    """)
+    """, tmp_path)
     assert out.returncode == 0, out.stderr
     assert "ERR task 'LunarLanderContinuous-v3' needs a dependency" in out.stdout
     assert "pip install 'mixreplay[box2d]'" in out.stdout
 
 
 @pytest.mark.parametrize("module", ["gymnasium_robotics", "mujoco"])
-def test_missing_robotics_names_the_extra(module):
+def test_missing_robotics_names_the_extra(module, tmp_path):
     out = _run_without(module, """
         from mixreplay.tasks.registry import get_task
         from mixreplay.tasks.spec import TaskError
@@ -95,7 +96,7 @@ def test_missing_robotics_names_the_extra(module):
                 get_task(task_id, success="return>=1000")
             except TaskError as e:
                 print("ERR", e)
-    """)
+    """, tmp_path)
     assert out.returncode == 0, out.stderr
     lines = [ln for ln in out.stdout.splitlines() if ln.startswith("ERR")]
     # gymnasium's own MuJoCo tasks need MuJoCo only
