@@ -150,7 +150,8 @@ class GymnasiumTask:
     max_steps: int | None = None
     """The episode limit (None takes the environment's `max_episode_steps`)."""
     make_kwargs: tuple[tuple[str, Any], ...] = ()
-    """Further keyword arguments of `gymnasium.make`, as (name, value) pairs."""
+    """Further keyword arguments of `gymnasium.make`, as (name, value) pairs (hashable
+    values, so that the task stays a static argument of jitted functions)."""
 
     def __post_init__(self) -> None:
         if self.max_steps is not None and (isinstance(self.max_steps, bool)
