@@ -19,6 +19,7 @@ import dataclasses
 import functools
 from typing import Any
 
+import gymnax  # the gymnax extra: `tasks.registry` names it when missing
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,19 +28,12 @@ from mixreplay.tasks.jax_task import JaxTask, StepOut
 from mixreplay.tasks.spec import ActionSpec, SuccessRule, TaskSpec
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _gymnax_env(name: str) -> tuple[Any, Any]:
-    try:
-        import gymnax
-    except ImportError as e:
-        from mixreplay.tasks.registry import TaskError
-
-        raise TaskError(f"task gymnax/{name} needs gymnax: pip install 'mixreplay[gymnax]' "
-                        f"({e})") from None
     return gymnax.make(name)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _spec(name: str, success: SuccessRule) -> TaskSpec:
     env, params = _gymnax_env(name)
     box = env.action_space(params)
@@ -57,15 +51,15 @@ class GymnaxTask(JaxTask):
 
     name: str
     """gymnax's id, e.g. 'MountainCarContinuous-v0'."""
-    success_rule: SuccessRule
-    """How an episode's success is decided."""
+    success: SuccessRule
+    """How an episode's success is decided (`--success` overrides the task's own)."""
 
     def _env(self) -> tuple[Any, Any]:
         return _gymnax_env(self.name)
 
     @property
     def spec(self) -> TaskSpec:
-        return _spec(self.name, self.success_rule)
+        return _spec(self.name, self.success)
 
     def reset(self, key: jax.Array) -> tuple[jax.Array, Any]:
         env, params = self._env()
@@ -97,7 +91,7 @@ class MountainCarContinuousTask(GymnaxTask):
     """gymnax's MountainCarContinuous-v0 (999 steps; success: reaching the flag)."""
 
     name: str = "MountainCarContinuous-v0"
-    success_rule: SuccessRule = SuccessRule("terminated")
+    success: SuccessRule = SuccessRule("terminated")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,7 +99,7 @@ class PendulumTask(GymnaxTask):
     """gymnax's Pendulum-v1 (200 steps; success: a return of at least -200)."""
 
     name: str = "Pendulum-v1"
-    success_rule: SuccessRule = SuccessRule("return-at-least", threshold=-200.0)
+    success: SuccessRule = SuccessRule("return-at-least", threshold=-200.0)
 
     def _action(self, action: jax.Array) -> jax.Array:
         # gymnax's Pendulum takes the torque as a scalar-like array of shape (1,).
