@@ -11,6 +11,13 @@ The dataset's metadata records which (`demonstrator_kind`).
 Episodes are saved batch by batch: interrupt it and run the same command again to
 resume; a run with other settings on the same dataset is refused (use --dataset or
 --overwrite).
+
+With `--env ID` it records a Gymnasium task instead, as a Minari dataset: one of the
+task's own demonstrators (`mixreplay.tasks.demonstrators`: Gymnasium's LunarLander and
+BipedalWalker heuristics, a PointMaze waypoint controller, MountainCar energy pumping),
+episode i reset with seed --seed + i. The dataset is built in a hidden folder and
+renamed into place when complete: an interrupted run leaves none, the same command
+again finds it complete, other settings are refused (use --dataset or --overwrite).
 """
 
 from __future__ import annotations
@@ -41,6 +48,7 @@ from mixreplay.env.physics_planner import PlannerSettings
 from mixreplay.fileio import check_dir_writable, disk_problem, memory_problem, os_error_line
 from mixreplay.options import ConfigError, cli_overrides
 from mixreplay.options import add_arguments as add_config_arguments
+from mixreplay.tasks import demonstrators as task_demonstrators
 
 DEFAULT_DATASET = "mixreplay/scripted-v0"
 DEFAULT_DATASETS = {"path": DEFAULT_DATASET, "expert": "mixreplay/expert-v0"}
@@ -51,6 +59,9 @@ PREFIX = {"human-like": "human_", "random-keys": "random_"}
 """Option prefix of each demonstrator's own settings (--human-delay-min, ...)."""
 OTHER_DEMONSTRATORS = tuple(n for n in demonstrators.DEMONSTRATORS if n != "path")
 """The `--demonstrator` values `_run_named_demonstrator` runs."""
+TASK_DEMONSTRATORS = tuple(sorted({name for names in task_demonstrators.DEMONSTRATORS.values()
+                                   for name in names}))
+"""The `--demonstrator` values of the Gymnasium tasks (with --env)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,16 +69,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--count", type=int, default=100_000,
                         help="transitions to reach; whole episodes are kept (default: 100000)")
     parser.add_argument("--seed", type=int, default=0,
-                        help="seed of the layout sequence and of the slips (default: 0)")
+                        help="seed of the layout sequence and of the slips; with --env, episode "
+                        "i is reset with seed SEED + i (default: 0)")
+    parser.add_argument("--env", default=None, metavar="ID",
+                        help="a Gymnasium task id to record a Minari dataset on with one of "
+                        "its demonstrators (" + "; ".join(
+                            f"{name}: {', '.join(ids)}" for name, ids in _task_names().items())
+                        + "); without it, ObstacleNav")
     parser.add_argument("--demonstrator", default=None,
-                        choices=("path", "expert", *OTHER_DEMONSTRATORS),
-                        help="who presses the keys: path follows the hard-disk oracle's path; "
-                        "expert plays the physics planner's keys; human-like, noisy, "
-                        "random-keys (default: path; human-like with --like)")
+                        choices=("path", "expert", *OTHER_DEMONSTRATORS, *TASK_DEMONSTRATORS),
+                        help="who demonstrates. ObstacleNav: path follows the hard-disk "
+                        "oracle's path; expert plays the physics planner's keys; human-like, "
+                        "noisy, random-keys (default: path; human-like with --like). With "
+                        "--env: the task's own (heuristic, waypoint, energy; default: the "
+                        "task's only one)")
+    parser.add_argument("--noise", type=float, default=None, metavar="X",
+                        help="with --env: standard deviation of Gaussian noise added to every "
+                        "action before it is clipped to the action box (default: 0)")
     parser.add_argument("--dataset", default=None,
                         help="dataset id, [namespace/]name-vN (default: "
                         + ", ".join(f"{v} for {k}" for k, v in DEFAULT_DATASETS.items())
-                        + "; mixreplay/DEMONSTRATOR-v0 for the others)")
+                        + "; mixreplay/DEMONSTRATOR-v0 for the others; with --env, "
+                        "mixreplay/TASK-DEMONSTRATOR-v0, e.g. "
+                        + task_dataset_id("LunarLanderContinuous-v3", "heuristic") + ")")
     parser.add_argument("--data-dir", default=None,
                         help="data directory (default: $MIXREPLAY_DATA_DIR or ./data)")
     parser.add_argument("--overwrite", action="store_true",
@@ -83,6 +107,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Generate (or resume) a scripted demonstration dataset."""
+    if args.env is not None:
+        return run_task(args)
+    if args.noise is not None:
+        print("error: --noise: adds noise to a task demonstrator's actions; needs --env",
+              file=sys.stderr)
+        return 2
+    if args.demonstrator in TASK_DEMONSTRATORS:
+        print(f"error: --demonstrator {args.demonstrator}: a Gymnasium task's demonstrator; "
+              "give its task with --env (ObstacleNav's: "
+              + ", ".join(("path", "expert", *OTHER_DEMONSTRATORS)) + ")", file=sys.stderr)
+        return 2
     if _runs_named_demonstrator(args):
         return _run_named_demonstrator(args)
     try:
@@ -308,5 +343,158 @@ def write_with_progress(writer: Any, args: argparse.Namespace, path: Any, name: 
                "demonstrator": name}
     print(f"saved {summary['transitions']} transitions ({summary['episodes']} episodes) "
           f"to {path}")
+    print(json.dumps(summary))
+    return 0
+
+
+# ------------------------------------------------------------- Gymnasium tasks (--env)
+# `--env ID [--demonstrator NAME] [--noise X]`: one of `tasks.demonstrators`' policies
+# on a Gymnasium task, recorded as a Minari dataset by `record_task.record`. Every
+# refusal comes before anything is written.
+
+OBSTACLE_NAV_ONLY = ("like", "batch", "workers")
+"""Options of ObstacleNav's demonstrators that --env refuses when given."""
+
+
+def _task_names() -> dict[str, list[str]]:
+    """Each task demonstrator's name -> the task ids that have it (PointMaze ids shortened)."""
+    out: dict[str, list[str]] = {}
+    for task_id, names in task_demonstrators.DEMONSTRATORS.items():
+        for name in names:
+            ids = out.setdefault(name, [])
+            if task_id in task_demonstrators.POINT_MAZES:
+                if "PointMaze_*-v3" not in ids:
+                    ids.append("PointMaze_*-v3")
+            else:
+                ids.append(task_id)
+    return out
+
+
+def task_dataset_id(task_id: str, name: str) -> str:
+    """The default dataset id of demonstrator `name` on `task_id`."""
+    base = task_id.rsplit("-v", 1)[0].lower()
+    return f"mixreplay/{base}-{name}-v0"
+
+
+def _task_refusal(args: argparse.Namespace, parser_defaults: dict[str, Any]) -> str | None:
+    """Why `--env` cannot run as given (one line naming the option), or None."""
+    import difflib
+
+    import gymnasium as gym
+
+    from mixreplay.demos.demonstrators.calibrate import FitOptions
+
+    for cls, prefix in ((DemoSettings, ""), (HumanLikeSettings, PREFIX["human-like"]),
+                        (RandomKeySettings, PREFIX["random-keys"]), (FitOptions, "fit_")):
+        given = cli_overrides(args, cls, prefix=prefix)
+        if given:
+            flag = "--" + (prefix + next(iter(given))).replace("_", "-")
+            return f"{flag}: an ObstacleNav demonstrator setting; not used with --env"
+    for name in OBSTACLE_NAV_ONLY:
+        if getattr(args, name) != parser_defaults[name]:
+            return f"--{name}: an ObstacleNav option; not used with --env"
+    task_id = args.env
+    extra = task_demonstrators.missing_extra(task_id)
+    if extra is not None:
+        return (f"--env {task_id}: needs the {extra} extra, which is not installed: "
+                f"pip install 'mixreplay[{extra}]'")
+    task_demonstrators.register_robotics()
+    if task_id not in gym.registry:
+        close = difflib.get_close_matches(task_id, list(gym.registry), n=5, cutoff=0.6)
+        hint = (f"close matches: {', '.join(close)}" if close else
+                "tasks with a demonstrator: " + ", ".join(_task_names_flat()))
+        return f"--env {task_id}: not a registered Gymnasium id ({hint})"
+    have = task_demonstrators.demonstrators_for(task_id)
+    if not have:
+        return (f"--env {task_id}: has no demonstrator (tasks with one: "
+                + ", ".join(_task_names_flat()) + ")")
+    if args.demonstrator is None:
+        if len(have) > 1:
+            return f"--demonstrator: {task_id} has several, choose one of {', '.join(have)}"
+        args.demonstrator = next(iter(have))
+    if args.demonstrator not in have:
+        return (f"--demonstrator {args.demonstrator}: {task_id} has: {', '.join(have)}")
+    noise = 0.0 if args.noise is None else args.noise
+    if not (noise >= 0.0 and noise < float("inf")):
+        return f"--noise: must be a finite number >= 0, got {args.noise}"
+    if args.count < 1:
+        return f"--count: must be >= 1, got {args.count}"
+    return None
+
+
+def _task_names_flat() -> list[str]:
+    return [i for ids in _task_names().values() for i in ids]
+
+
+def _parser_defaults() -> dict[str, Any]:
+    parser = argparse.ArgumentParser(add_help=False)
+    add_arguments(parser)
+    return {name: parser.get_default(name) for name in OBSTACLE_NAV_ONLY}
+
+
+def run_task(args: argparse.Namespace) -> int:
+    """Record a Gymnasium task demonstrator's episodes as a Minari dataset (--env)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from mixreplay.demos import record_task
+
+    problem = _task_refusal(args, _parser_defaults())
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
+        return 2
+    task_id, name = args.env, args.demonstrator
+    noise = 0.0 if args.noise is None else float(args.noise)
+    if args.dataset is None:
+        args.dataset = task_dataset_id(task_id, name)
+    data_dir = args.data_dir if args.data_dir is not None else default_data_dir()
+    try:
+        path = dataset_path(args.dataset, data_dir)
+        if path.exists() and not args.overwrite:
+            want = {"env_id": task_id, "demonstrator_name": name, "episode_seed": args.seed,
+                    "count": args.count,
+                    "demonstrator": task_demonstrators.settings(name, noise)}
+            if record_task.stored_settings(path) != want:
+                print(f"error: --dataset {args.dataset}: {path} exists with other settings "
+                      "(use --overwrite to replace it, or another --dataset)", file=sys.stderr)
+                return 2
+        problem = disk_problem(check_dir_writable(path), args.count)
+        if problem:
+            print(f"error: --count {args.count}: {problem}", file=sys.stderr)
+            return 2
+    except DatasetError as e:
+        print(f"error: --dataset: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"error: --data-dir: {os_error_line(e)}", file=sys.stderr)
+        return 2
+    rule = task_demonstrators.SUCCESS[task_id]
+    t0 = time.perf_counter()
+    try:
+        with Progress("[progress.description]{task.description}", BarColumn(),
+                      MofNCompleteColumn(), TimeRemainingColumn(), transient=False) as bar:
+            task = bar.add_task(f"{task_id} {name} demos", total=args.count)
+            done = record_task.record(
+                task_id, name, args.dataset, count=args.count, seed=args.seed, noise=noise,
+                data_dir=data_dir, overwrite=args.overwrite, success=rule,
+                progress=lambda n: bar.advance(task, n))
+            bar.update(task, completed=args.count)
+    except DatasetError as e:
+        print(f"error: --dataset: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a full disk or a file-size limit: no dataset is left half-made
+        print(f"error: {os_error_line(e)}", file=sys.stderr)
+        return 1
+    summary = {"dataset": args.dataset, "path": str(done.path), "env": task_id,
+               "episodes": done.episodes, "transitions": done.transitions,
+               "added": done.added, "successes": done.successes,
+               "success_rule": rule.describe(),
+               "seconds": round(time.perf_counter() - t0, 2), "source": "scripted",
+               "demonstrator": name, "noise": noise}
+    if done.added == 0:
+        print(f"{done.path} is complete already ({done.transitions} transitions, "
+              f"{done.episodes} episodes): nothing to record")
+    else:
+        print(f"saved {done.transitions} transitions ({done.episodes} episodes, "
+              f"{done.successes} successes) to {done.path}")
     print(json.dumps(summary))
     return 0

@@ -22,6 +22,7 @@ import dataclasses
 import os
 import shutil
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,7 @@ from mixreplay.data.datasets.metadata import META_KEY
 from mixreplay.data.datasets.paths import METADATA_FILE, DatasetError, dataset_path
 from mixreplay.fileio import locked, read_json, write_json
 from mixreplay.tasks import demonstrators
+from mixreplay.tasks.spec import SuccessRule
 
 PARTIAL = ".partial-"
 """Infix of the hidden folders a recording is built in (`.NAME.partial-PID`)."""
@@ -123,13 +125,14 @@ def play_episode(env: Any, policy: Any, seed: int) -> tuple[int, float, bool, bo
 
 def record(task_id: str, demonstrator: str, dataset_id: str, *, count: int, seed: int = 0,
            noise: float = 0.0, data_dir: str | os.PathLike, overwrite: bool = False,
-           success: Callable[[bool, float, bool], bool] | None = None,
+           success: SuccessRule | None = None,
            progress: Callable[[int], None] | None = None) -> Recorded:
     """Record at least `count` transitions (whole episodes) of `demonstrator` on
     `task_id` as Minari dataset `dataset_id` in `data_dir`.
 
-    `success(terminated, episode_return, info_success)` counts successful episodes for
-    the summary (e.g. `SuccessRule.decide`; None counts info['success']). `progress(n)`
+    `success` decides which episodes count as successes (stored with the count in the
+    metadata; default: the task's rule in `tasks.demonstrators.SUCCESS`, else
+    info['success']). `progress(n)`
     is called with each episode's transitions. Raises DatasetError for an existing
     dataset of other settings (without `overwrite`), a dataset id Minari cannot load,
     or a recording of the same id already running.
@@ -140,8 +143,10 @@ def record(task_id: str, demonstrator: str, dataset_id: str, *, count: int, seed
 
     if count < 1:
         raise ValueError(f"count: must be >= 1, got {count}")
-    path = dataset_path(dataset_id, data_dir)
-    root = Path(data_dir)
+    if success is None:
+        success = demonstrators.SUCCESS.get(task_id, SuccessRule("info", key="success"))
+    path = dataset_path(dataset_id, data_dir).absolute()
+    root = Path(data_dir).absolute()
     settings_probe = {"env_id": task_id, "demonstrator_name": demonstrator,
                       "episode_seed": seed, "count": count}
     root.mkdir(parents=True, exist_ok=True)
@@ -177,18 +182,15 @@ def record(task_id: str, demonstrator: str, dataset_id: str, *, count: int, seed
                                                                seed + episodes)
                         steps += n
                         episodes += 1
-                        ok = success(terminated, ret, hit) if success else hit
-                        successes += int(ok)
+                        successes += int(success.decide(terminated, ret, hit))
                         if progress is not None:
                             progress(n)
-                    collector.create_dataset(
-                        dataset_id,
-                        algorithm_name=f"mixreplay demos: {demonstrator} demonstrator",
-                        author="scripted",
-                        description=(f"{task_id} episodes of the scripted {demonstrator} "
-                                     f"demonstrator (noise {noise:g}), episode seeds "
-                                     f"{seed} to {seed + episodes - 1}"),
-                    )
+                    with warnings.catch_warnings():
+                        # Minari recommends a code permalink, an email and an eval env;
+                        # the metadata's mixreplay key says how the data was made.
+                        warnings.simplefilter("ignore", UserWarning)
+                        _create(collector, dataset_id, task_id, demonstrator, noise, seed,
+                                episodes)
                     collector.close()
                 built = build / dataset_id
                 meta_path = built / "data" / METADATA_FILE
@@ -198,7 +200,8 @@ def record(task_id: str, demonstrator: str, dataset_id: str, *, count: int, seed
                                   "operators": ["scripted"], **settings,
                                   "package_version": mixreplay.__version__,
                                   "created": now, "updated": now,
-                                  "episodes_written": episodes, "successes": successes}
+                                  "episodes_written": episodes, "successes": successes,
+                                  "success_rule": success.to_dict()}
                 write_json(meta_path, meta, indent=1, sort_keys=False,
                            trailing_newline=False, durable=True)
                 _move_into_place(build, dataset_id, path, root)
@@ -207,6 +210,17 @@ def record(task_id: str, demonstrator: str, dataset_id: str, *, count: int, seed
         finally:
             env.close()
     return Recorded(path, episodes, steps, steps, successes)
+
+
+def _create(collector: Any, dataset_id: str, task_id: str, demonstrator: str, noise: float,
+            seed: int, episodes: int) -> None:
+    collector.create_dataset(
+        dataset_id,
+        algorithm_name=f"mixreplay demos: {demonstrator} demonstrator",
+        author="scripted",
+        description=(f"{task_id} episodes of the scripted {demonstrator} demonstrator "
+                     f"(noise {noise:g}), episode seeds {seed} to {seed + episodes - 1}"),
+    )
 
 
 def _move_into_place(build: Path, dataset_id: str, path: Path, root: Path) -> None:

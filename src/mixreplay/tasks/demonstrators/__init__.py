@@ -22,6 +22,7 @@ from typing import Any
 import gymnasium as gym
 
 from mixreplay.tasks.demonstrators.base import TaskDemonstrator
+from mixreplay.tasks.spec import SuccessRule
 
 Factory = Callable[..., TaskDemonstrator]
 
@@ -67,12 +68,50 @@ DEMONSTRATORS: dict[str, dict[str, Factory]] = {
 }
 """Every task's demonstrators by name."""
 
+SUCCESS: dict[str, SuccessRule] = {
+    "LunarLanderContinuous-v3": SuccessRule("terminated-return-at-least", threshold=200.0),
+    "BipedalWalker-v3": SuccessRule("return-at-least", threshold=300.0),
+    "MountainCarContinuous-v0": SuccessRule("terminated"),
+    **{task_id: SuccessRule("info", key="success") for task_id in POINT_MAZES},
+}
+"""How the demonstrators' success is counted on each task: landed (terminated with a
+return of at least 200), walked to the end (return at least 300, Gymnasium's 'solved'),
+reached the flag (terminated), reached the goal (info['success'])."""
+
 EXTRAS: dict[str, str] = {
     "LunarLanderContinuous-v3": "box2d",
     "BipedalWalker-v3": "box2d",
     **{task_id: "robotics" for task_id in POINT_MAZES},
 }
 """The `mixreplay[...]` extra each task needs (tasks of plain Gymnasium need none)."""
+
+
+EXTRA_MODULES: dict[str, tuple[str, ...]] = {"box2d": ("Box2D",),
+                                             "robotics": ("mujoco", "gymnasium_robotics")}
+"""The modules each extra installs (an ImportError of one means the extra is missing)."""
+
+
+def missing_extra(task_id: str) -> str | None:
+    """The extra `task_id` needs and that is not installed (None if none is missing)."""
+    import contextlib
+    import importlib
+    import io
+
+    extra = EXTRAS.get(task_id)
+    if extra is None:
+        return None
+    for module in EXTRA_MODULES[extra]:
+        try:
+            with contextlib.redirect_stderr(io.StringIO()):
+                importlib.import_module(module)
+        except ImportError:
+            return extra
+    return None
+
+
+def settings(name: str, noise: float) -> dict[str, Any]:
+    """A demonstrator's settings as its datasets store them."""
+    return {"name": name, "noise": float(noise)}
 
 
 def demonstrators_for(task_id: str) -> dict[str, Factory]:
@@ -90,19 +129,31 @@ def make(task_id: str, name: str, env: gym.Env, *, noise: float = 0.0) -> TaskDe
     return have[name](env, noise=noise)
 
 
+def register_robotics() -> bool:
+    """Register Gymnasium-Robotics' ids in `gymnasium.registry` if it is installed
+    (its import prints a version notice to stderr, kept out of our output)."""
+    import contextlib
+    import io
+
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            import gymnasium_robotics
+    except ImportError:
+        return False
+    gym.register_envs(gymnasium_robotics)
+    return True
+
+
 def make_env(task_id: str, **kwargs: Any) -> gym.Env:
     """`gymnasium.make(task_id)`, registering Gymnasium-Robotics' ids first when the
-    task is one of them (ImportError if its package is missing)."""
-    if EXTRAS.get(task_id) == "robotics" or task_id not in gym.registry:
-        try:
-            import gymnasium_robotics
-        except ImportError:
-            if EXTRAS.get(task_id) == "robotics":
-                raise
-        else:
-            gym.register_envs(gymnasium_robotics)
+    task is not a plain Gymnasium one (ImportError if the robotics extra is missing)."""
+    if (EXTRAS.get(task_id) == "robotics" or task_id not in gym.registry) and \
+            not register_robotics() and EXTRAS.get(task_id) == "robotics":
+        raise ImportError(f"{task_id}: needs gymnasium-robotics (pip install "
+                          "'mixreplay[robotics]')")
     return gym.make(task_id, **kwargs)
 
 
-__all__ = ["DEMONSTRATORS", "EXTRAS", "POINT_MAZES", "TaskDemonstrator", "demonstrators_for",
-           "make", "make_env"]
+__all__ = ["DEMONSTRATORS", "EXTRAS", "POINT_MAZES", "SUCCESS", "TaskDemonstrator",
+           "demonstrators_for", "make", "make_env", "missing_extra", "register_robotics",
+           "settings"]

@@ -40,7 +40,9 @@ class TaskDemonstrator:
 
     def settings(self) -> dict[str, Any]:
         """The demonstrator's settings (JSON), written into the dataset's metadata."""
-        return {"name": self.name, "noise": self.noise}
+        from mixreplay.tasks.demonstrators import settings
+
+        return settings(self.name, self.noise)
 
     def reset(self, seed: int) -> None:
         """Start an episode: reseed the action noise and clear any internal state."""
