@@ -192,3 +192,31 @@ def test_a_killed_recording_leaves_no_dataset_and_the_next_run_cleans_up(tmp_pat
     assert _demos(tmp_path, "--env", CAR, "--count", "50") == 0
     assert (data / CAR_ID / "data" / "metadata.json").exists()
     assert not [p for p in data.iterdir() if ".partial-" in p.name]
+
+
+def test_help_describes_every_option() -> None:
+    import argparse
+
+    from mixreplay.demos import demos_cli
+
+    parser = argparse.ArgumentParser()
+    demos_cli.add_arguments(parser)
+    for action in parser._actions:
+        assert action.help and action.help.strip(), action.option_strings
+    text = parser.format_help()
+    for flag in ("--env", "--demonstrator", "--count", "--seed", "--dataset", "--noise",
+                 "--data-dir", "--overwrite"):
+        assert flag in text
+
+
+def test_a_recording_of_the_same_dataset_in_progress_is_refused(tmp_path) -> None:
+    from mixreplay.data.datasets import DatasetError
+    from mixreplay.fileio import locked
+
+    data = tmp_path / "data"
+    data.mkdir()
+    lock = data / f".{CAR_ID.replace('/', '__')}.lock"
+    with locked(lock, "held", error=DatasetError), \
+            pytest.raises(DatasetError, match="another process is recording this dataset"):
+        record_task.record(CAR, "energy", CAR_ID, count=10, data_dir=data)
+    assert not (data / CAR_ID).exists()
