@@ -30,12 +30,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(default: mixreplay/human-OPERATOR-v0)")
     parser.add_argument("--target", type=int, default=100_000,
                         help="transitions to collect in the dataset (default: 100000)")
-    parser.add_argument("--fps", type=float, default=10.0,
-                        help="environment steps per second (default: 10)")
+    parser.add_argument("--fps", type=float, default=None,
+                        help="environment steps per second (default: 10; with --env, the "
+                        "task's render rate)")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the layout sequence (default: 0)")
     parser.add_argument("--data-dir", default=None,
                         help="data directory (default: $MIXREPLAY_DATA_DIR or ./data)")
+    parser.add_argument("--env", default=None, metavar="ID",
+                        help="play a Gymnasium task with a key map instead of ObstacleNav "
+                        "(LunarLanderContinuous-v3, MountainCarContinuous-v0, "
+                        "PointMaze_*-v3), recorded as a Minari dataset (default dataset: "
+                        "mixreplay/human-OPERATOR-TASK-v0; episode i is reset with seed "
+                        "SEED + i)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -53,6 +60,10 @@ def run(args: argparse.Namespace) -> int:
     if not operator:
         print("error: --operator: give a non-empty name", file=sys.stderr)
         return 2
+    if args.env is not None:
+        return _run_task(args, operator)
+    if args.fps is None:
+        args.fps = 10.0
     if not args.fps > 0 or args.fps > 240:
         print(f"error: --fps: must be in (0, 240], got {args.fps}", file=sys.stderr)
         return 2
@@ -112,3 +123,75 @@ def _close_window() -> None:
     import pygame
 
     pygame.display.quit()
+
+
+def _run_task(args: argparse.Namespace, operator: str) -> int:
+    """`record --env ID`: the keyboard recorder on a Gymnasium task with a key map."""
+    from mixreplay.demos.recorder import (
+        HEADLESS_ENV,
+        NoDisplayError,
+        open_window,
+        operator_slug,
+        run_window,
+    )
+    from mixreplay.demos.task_recorder import KEY_MAPS, TaskRecorder, default_dataset
+    from mixreplay.tasks import demonstrators
+
+    extra = demonstrators.missing_extra(args.env)
+    if extra is not None:
+        print(f"error: --env {args.env}: needs the {extra} extra, which is not installed: "
+              f"pip install 'mixreplay[{extra}]'", file=sys.stderr)
+        return 2
+    if args.env not in KEY_MAPS:
+        print(f"error: --env {args.env}: no key map; tasks with one: "
+              + ", ".join(k for k in KEY_MAPS if "Dense" not in k), file=sys.stderr)
+        return 2
+    fps = args.fps
+    if fps is not None and not 0 < fps <= 240:
+        print(f"error: --fps: must be in (0, 240], got {args.fps}", file=sys.stderr)
+        return 2
+    if args.target < 1:
+        print(f"error: --target: must be >= 1, got {args.target}", file=sys.stderr)
+        return 2
+    dataset = args.dataset or default_dataset(args.env, operator_slug(operator))
+    data_dir = args.data_dir if args.data_dir is not None else default_data_dir()
+    try:
+        check_dir_writable(dataset_path(dataset, data_dir))
+    except DatasetError as e:
+        print(f"error: --dataset: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"error: --data-dir: {os_error_line(e)}", file=sys.stderr)
+        return 2
+    title = f"mixreplay record: {operator} on {args.env}"
+    try:
+        screen = open_window(title, allow_headless=os.environ.get(HEADLESS_ENV) == "1")
+    except NoDisplayError as e:
+        print(f"error: record needs a display to show its window: {e}. Set DISPLAY (X11) "
+              "or WAYLAND_DISPLAY, or run it under a virtual X server: xvfb-run -a "
+              "mixreplay record ...", file=sys.stderr)
+        return 2
+    try:
+        recorder = TaskRecorder(args.env, dataset, operator=operator, data_dir=data_dir,
+                                seed=args.seed, target=args.target, fps=fps)
+    except (DatasetError, OSError) as e:
+        _close_window()
+        print(f"error: {os_error_line(e) if isinstance(e, OSError) else e}", file=sys.stderr)
+        return 2
+    try:
+        if recorder.target_reached:
+            _close_window()
+            print(f"dataset {dataset} already holds {recorder.steps_saved} >= {args.target} "
+                  "transitions; raise --target to record more")
+        else:
+            print(f"recording into {recorder.path} ({recorder.steps_saved} transitions so "
+                  "far)", flush=True)
+            run_window(recorder, title=title, screen=screen)
+        print(recorder.summary(), flush=True)
+    except OSError as e:
+        _close_window()
+        print(f"error: {os_error_line(e)}", file=sys.stderr)
+        return 1
+    finally:
+        recorder.close()
+    return 0

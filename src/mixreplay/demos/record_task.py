@@ -60,7 +60,7 @@ def _flat(dataset_id: str) -> str:
 
 
 @contextlib.contextmanager
-def _datasets_path(path: Path) -> Iterator[None]:
+def datasets_path(path: Path) -> Iterator[None]:
     """`MINARI_DATASETS_PATH=path` for the block (Minari reads it when it builds)."""
     old = os.environ.get("MINARI_DATASETS_PATH")
     os.environ["MINARI_DATASETS_PATH"] = str(path)
@@ -83,15 +83,22 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _remove_stale_partials(root: Path, dataset_id: str) -> None:
-    """Delete the hidden build folders of `dataset_id` whose process has ended."""
+def remove_stale_partials(root: Path, dataset_id: str) -> None:
+    """Delete the hidden build folders of `dataset_id` whose process has ended. A
+    replaced dataset set aside (`-old`) by a process killed before the new one was
+    renamed in is put back instead, when the dataset is missing."""
     prefix = f".{_flat(dataset_id)}{PARTIAL}"
     if not root.is_dir():
         return
-    for entry in root.iterdir():
+    path = dataset_path(dataset_id, root)
+    for entry in sorted(root.iterdir()):
         if entry.name.startswith(prefix):
-            pid = entry.name[len(prefix):]
-            if not (pid.isdigit() and _alive(int(pid))):
+            pid = entry.name[len(prefix):].removesuffix("-old")
+            if pid.isdigit() and _alive(int(pid)):
+                continue
+            if entry.name.endswith("-old") and not path.exists():
+                os.rename(entry, path)
+            else:
                 shutil.rmtree(entry, ignore_errors=True)
 
 
@@ -153,7 +160,7 @@ def record(task_id: str, demonstrator: str, dataset_id: str, *, count: int, seed
     lock = root / f".{_flat(dataset_id)}.lock"
     with locked(lock, f"{path}: another process is recording this dataset",
                 error=DatasetError):
-        _remove_stale_partials(root, dataset_id)
+        remove_stale_partials(root, dataset_id)
         env = demonstrators.make_env(task_id)
         try:
             policy = demonstrators.make(task_id, demonstrator, env, noise=noise)
@@ -174,7 +181,7 @@ def record(task_id: str, demonstrator: str, dataset_id: str, *, count: int, seed
             shutil.rmtree(build, ignore_errors=True)
             build.mkdir(parents=True)
             try:
-                with _datasets_path(build):
+                with datasets_path(build):
                     collector = minari.DataCollector(env, record_infos=False)
                     steps = episodes = successes = 0
                     while steps < count:
@@ -204,7 +211,7 @@ def record(task_id: str, demonstrator: str, dataset_id: str, *, count: int, seed
                                   "success_rule": success.to_dict()}
                 write_json(meta_path, meta, indent=1, sort_keys=False,
                            trailing_newline=False, durable=True)
-                _move_into_place(build, dataset_id, path, root)
+                move_into_place(build, dataset_id, path, root)
             finally:
                 shutil.rmtree(build, ignore_errors=True)
         finally:
@@ -223,7 +230,7 @@ def _create(collector: Any, dataset_id: str, task_id: str, demonstrator: str, no
     )
 
 
-def _move_into_place(build: Path, dataset_id: str, path: Path, root: Path) -> None:
+def move_into_place(build: Path, dataset_id: str, path: Path, root: Path) -> None:
     """Rename the built dataset to `path` (replacing an old one only now), bringing the
     namespace's Minari metadata file when the namespace is new."""
     if "/" in dataset_id:
