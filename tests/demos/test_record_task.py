@@ -220,3 +220,16 @@ def test_a_recording_of_the_same_dataset_in_progress_is_refused(tmp_path) -> Non
             pytest.raises(DatasetError, match="another process is recording this dataset"):
         record_task.record(CAR, "energy", CAR_ID, count=10, data_dir=data)
     assert not (data / CAR_ID).exists()
+
+
+def test_a_dataset_set_aside_by_a_killed_replacement_is_put_back(tmp_path) -> None:
+    data = tmp_path / "data"
+    record_task.record(CAR, "energy", CAR_ID, count=50, data_dir=data)
+    before = (data / CAR_ID / "data" / "metadata.json").read_bytes()
+    dead = 2 ** 22 + 12345  # above the largest pid Linux allows (2**22): no such process
+    aside = data / f".{CAR_ID.replace('/', '__')}{record_task.PARTIAL}{dead}-old"
+    os.rename(data / CAR_ID, aside)
+    (data / f".{CAR_ID.replace('/', '__')}{record_task.PARTIAL}{dead}").mkdir()
+    record_task.remove_stale_partials(data, CAR_ID)
+    assert (data / CAR_ID / "data" / "metadata.json").read_bytes() == before
+    assert not [p for p in data.iterdir() if ".partial-" in p.name]
