@@ -9,6 +9,10 @@ starts; running the command again appends to the same dataset and continues the 
 sequence. It needs a display (a desktop, DISPLAY or WAYLAND_DISPLAY, or a
 virtual X server such as `xvfb-run -a mixreplay record ...`): SDL's headless drivers,
 which show no window, are refused.
+
+With `--env ID` it plays a Gymnasium task that declares a key map instead
+(`task_recorder.KEY_MAPS`: LunarLanderContinuous, MountainCarContinuous, PointMaze) and
+saves a Minari dataset, rebuilt and renamed into place after every finished episode.
 """
 
 from __future__ import annotations
