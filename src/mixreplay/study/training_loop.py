@@ -371,6 +371,23 @@ def _episode(state: TrainState, _: Any, collect: bool):
         explore=cfg.explore_noise == "gumbel",
         epsilon=cfg.epsilon,
     )
+    state, log = finish_episode(state, trs, active, success, key_next, key_learn)
+    return state, ((log, trs, active) if collect else log)
+
+
+def episode_keys(state: TrainState) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The keys of the state's next episode: (the key after it, its rollout's, its
+    learner updates')."""
+    key_next, key_roll, key_learn = jax.random.split(state.key, 3)
+    return key_next, key_roll, key_learn
+
+
+def finish_episode(state: TrainState, trs: Transition, active: jax.Array, success: jax.Array,
+                   key_next: jax.Array, key_learn: jax.Array) -> tuple[TrainState, EpisodeLog]:
+    """What follows an episode's rollout: its transitions into the online buffer, the
+    updates due, the counters and its log entry. `trs`, `active` and `success` have the
+    leading axis max_steps (a host task's episode, padded, goes through here too)."""
+    cfg = state.train_cfg
     steps = jnp.sum(active, dtype=jnp.int32)
     buffer = buffer_add(state.buffer, trs, active) if cfg.mode == "online" else state.buffer
     count, n_max, since = _update_count(state, steps)
@@ -390,7 +407,7 @@ def _episode(state: TrainState, _: Any, collect: bool):
         q_mean=metrics["q_mean"],
         demo_fraction=metrics["demo_fraction"],
     )
-    return state, ((log, trs, active) if collect else log)
+    return state, log
 
 
 @functools.partial(jax.jit, static_argnums=1)
