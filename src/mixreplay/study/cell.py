@@ -48,10 +48,15 @@ def load_source(ref: DatasetRef) -> Any:
     from mixreplay.data.datasets import DatasetError, load_transitions
     from mixreplay.data.mixing import transitions_digest
 
-    try:
-        transitions, _ = load_transitions(ref.dataset_id, data_dir=ref.data_dir)
-    except DatasetError as e:
-        raise StudyError(str(e)) from None
+    if ref.kind != "mixreplay":
+        from mixreplay.study.task_stages import load_task_source
+
+        transitions = load_task_source(ref)
+    else:
+        try:
+            transitions, _ = load_transitions(ref.dataset_id, data_dir=ref.data_dir)
+        except DatasetError as e:
+            raise StudyError(str(e)) from None
     if transitions_digest(transitions) != ref.digest:
         raise StudyError(
             f"dataset {ref.dataset_id!r} in {ref.data_dir}: its content changed since the "
@@ -99,9 +104,14 @@ class _Cell:
 
     job: CellJob
     cfg: StudyConfig
-    env_params: Any  # EnvParams
+    env_params: Any  # ObstacleNav's EnvParams, or the study's task (`tasks`)
     learner_cfg: Any  # LearnerConfig
     report: Report
+
+    @property
+    def host(self) -> bool:
+        """True if the task steps in Python (a Gymnasium task), not in JAX."""
+        return getattr(getattr(self.env_params, "spec", None), "kind", "jax") == "host"
 
     @property
     def dir(self) -> Path:
@@ -134,7 +144,8 @@ def train_cell(job: CellJob, report: Report | None = None, *,
         return result
     started = time.time()
     cfg = StudyConfig.from_dict(job.config)
-    cell = _Cell(job, cfg, EnvParams(), cfg.learner_config(), send)
+    task = EnvParams() if cfg.is_obstacle_nav() and cfg.max_steps is None else cfg.task()
+    cell = _Cell(job, cfg, task, cfg.learner_config(), send)
     _prepare_folder(cell)
     buffer, demo_buffer, mixed_fraction = _buffers(cell, data)
     state = _resume(cell, _initial_state(cell, buffer, demo_buffer))
@@ -158,16 +169,19 @@ def compile_cell_programs(config: dict[str, Any], report: Report | None = None) 
 
     from mixreplay.data.replay import buffer_from_transitions
     from mixreplay.data.transition import FIELD_DTYPES, Transition
-    from mixreplay.env.core import ACTION_DIM, EnvParams
+    from mixreplay.env.core import EnvParams
     from mixreplay.study.evaluate import _evaluate_jit
     from mixreplay.study.training_loop import train_episodes
 
     cfg = StudyConfig.from_dict(config)
     if not cfg.uses_mixed_buffer():
         return 0
-    env_params = EnvParams()
+    env_params = EnvParams() if cfg.is_obstacle_nav() and cfg.max_steps is None else cfg.task()
+    if getattr(env_params, "spec", None) is not None and env_params.spec.kind == "host":
+        return 0  # a host task's episodes run in Python: no training program to compile
+    action_dim = env_params.spec.action.dim if hasattr(env_params, "spec") else 5
     n, dim = cfg.buffer_size, env_params.obs_dim
-    shapes = {"obs": (n, dim), "next_obs": (n, dim), "action": (n, ACTION_DIM)}
+    shapes = {"obs": (n, dim), "next_obs": (n, dim), "action": (n, action_dim)}
     zeros = Transition(*(np.zeros(shapes.get(k, (n,)), FIELD_DTYPES[k])
                          for k in Transition._fields))
     room = cfg.episodes * env_params.max_steps if cfg.mode == "online" else 0
@@ -287,24 +301,35 @@ def _train_chunks(cell: _Cell, state: Any) -> Any:
     cfg = cell.cfg
     eval_layouts = _EvalLayouts.of(cell.job)
     metrics_of_last: dict[str, Any] = {}
+    env = cell.env_params.make() if cell.host else None
 
     def write(state: Any, log: Any) -> None:
         metrics_of_last.update(_write_chunk(cell, state, log, eval_layouts))
 
     def run_chunk(state: Any) -> tuple[Any, Any]:
-        state, log = train_episodes(state, cfg.evaluation_interval())
+        if env is not None:
+            from mixreplay.study.host_training_loop import train_host_episodes
+
+            state, log = train_host_episodes(state, env, cfg.evaluation_interval())
+        else:
+            state, log = train_episodes(state, cfg.evaluation_interval())
         check_finite_losses(log, int(state.episode), f"cell {cell.job.name}")
         return state, log
 
-    return run_chunks(
-        state,
-        finished=lambda s: int(s.episode) >= cfg.episodes,
-        run_chunk=run_chunk,
-        write_chunk=write,
-        commit=lambda s, _: save_train_state(cell.dir / TRAIN_STATE_FILE, _saved_part(cell, s)),
-        progress=lambda s, _: cell.tell(int(s.episode), "train",
-                                        success_rate=metrics_of_last["success_rate"]),
-    )
+    try:
+        return run_chunks(
+            state,
+            finished=lambda s: int(s.episode) >= cfg.episodes,
+            run_chunk=run_chunk,
+            write_chunk=write,
+            commit=lambda s, _: save_train_state(cell.dir / TRAIN_STATE_FILE,
+                                                 _saved_part(cell, s)),
+            progress=lambda s, _: cell.tell(int(s.episode), "train",
+                                            success_rate=metrics_of_last["success_rate"]),
+        )
+    finally:
+        if env is not None:
+            env.close()
 
 
 @dataclass(frozen=True)
@@ -345,14 +370,25 @@ def _write_chunk(cell: _Cell, state: Any, log: Any, layouts: _EvalLayouts) -> di
     record: dict[str, Any] = {"episode": episode, "checkpoint": checkpoint,
                               "checkpoint_sha256": digest, "updates": int(state.updates)}
     for policy, suffix in (("deterministic", ""), ("sampled", "_sampled")):
-        evaluation = evaluate(state.learner.actor_params, layouts.seeds, cell.env_params,
-                              cell.learner_cfg, policy=policy)
+        if cell.host:
+            from mixreplay.study.host_training_loop import evaluate_policy
+
+            evaluation = evaluate_policy(state.learner.actor_params, layouts.seeds,
+                                         cell.env_params, cell.learner_cfg, policy=policy)
+        else:
+            evaluation = evaluate(state.learner.actor_params, layouts.seeds, cell.env_params,
+                                  cell.learner_cfg, policy=policy)
         success = np.asarray(evaluation.success, bool)
         steps = np.asarray(evaluation.steps, np.int64)
         record[f"eval{suffix}"] = eval_metrics(success, steps, layouts.solvable,
                                                layouts.min_steps, layouts.physics_solved,
                                                layouts.best_steps).to_dict()
         record[f"eval_layouts{suffix}"] = {"success": success.tolist(), "steps": steps.tolist()}
+        if not cell.cfg.is_obstacle_nav():
+            # Mean return beside success and steps (ObstacleNav's records stay as they were).
+            returns = np.asarray(evaluation.episode_return, np.float64)
+            record[f"eval{suffix}"]["mean_return"] = float(returns.mean())
+            record[f"eval_layouts{suffix}"]["return"] = returns.tolist()
     record["train_log"] = {k: np.asarray(v).tolist() for k, v in log._asdict().items()}
     write_json(chunk_path(cell.dir, episode), record)
     return record["eval"]

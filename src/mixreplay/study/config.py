@@ -80,25 +80,29 @@ def ratio_tag(p: float) -> str:
     return f"p{p:.{RATIO_DECIMALS}f}"
 
 
-def learner_param_bytes(learner: LearnerConfig) -> int:
-    """Bytes of the learner's float32 parameters, target copies and Adam moments."""
-    from mixreplay.env.core import ACTION_DIM, EnvParams
-
-    obs = EnvParams().obs_dim
+def learner_param_bytes(learner: LearnerConfig, obs: int = 22, action_dim: int = 5) -> int:
+    """Bytes of the learner's float32 parameters, target copies and Adam moments, for
+    observations of width `obs` and actions of width `action_dim` (ObstacleNav's: 22, 5)."""
 
     def mlp(widths: list[int]) -> int:
         return sum((a + 1) * b for a, b in zip(widths, widths[1:], strict=False))
 
     hidden = [int(h) for h in learner.hidden]
-    actor = mlp([obs, *hidden, ACTION_DIM])
-    critic = mlp([obs + ACTION_DIM, *hidden, 1]) * (2 if learner.twin_critics else 1)
+    actor = mlp([obs, *hidden, action_dim])
+    critic = mlp([obs + action_dim, *hidden, 1]) * (2 if learner.twin_critics else 1)
     return 4 * 4 * (actor + critic)  # params, target, Adam mu and nu
 
 
-def check_learner_memory(learner: LearnerConfig, option: str) -> None:
+def check_learner_memory_for(learner: LearnerConfig, obs: int, action_dim: int) -> None:
+    """`check_learner_memory` for a task's observation and action widths."""
+    check_learner_memory(learner, "learner.hidden", obs, action_dim)
+
+
+def check_learner_memory(learner: LearnerConfig, option: str, obs: int = 22,
+                         action_dim: int = 5) -> None:
     """Refuse layer widths whose parameters alone would not fit in half this machine's
     memory (ConfigError naming `option`)."""
-    need = learner_param_bytes(learner)
+    need = learner_param_bytes(learner, obs, action_dim)
     try:
         total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError):
@@ -115,7 +119,17 @@ EXECUTION_FIELDS = ("workers", "backend", "address")
 SWEEP_FIELDS = ("ratios", "seeds", "first_seed")
 """Fields naming which cells exist; a run folder may be resumed with more of them."""
 DEMONSTRATORS = ("path", "expert", "noisy", "human-like", "random-keys")
-"""The demonstrators the study's demonstration stage can record with (`demonstrator`)."""
+"""ObstacleNav's demonstrators the study's demonstration stage can record with
+(`demonstrator`); the other tasks' are in `tasks.demonstrators`."""
+TASK_DEMONSTRATORS = ("heuristic", "waypoint", "energy")
+"""The names of the other tasks' demonstrators (which task has which:
+`tasks.demonstrators.DEMONSTRATORS`)."""
+DEFAULT_ENV = "ObstacleNav-v0"
+"""The study's task unless `env` names another."""
+TASK_DEFAULTS: dict[str, Any] = {"env": DEFAULT_ENV, "success": None, "max_steps": None}
+"""The fields that choose the task, and their defaults (ObstacleNav as the paper has it).
+At their defaults they are left out of fingerprints, so ObstacleNav's results are those
+of the code before other tasks existed, byte for byte."""
 AXIS_DEFAULTS: dict[str, Any] = {"demonstrator": "path", "demo_budget": None,
                                  "alignment": "as-recorded", "mixing": "buffer",
                                  "schedule": None, "priority": None}
@@ -134,6 +148,15 @@ P_FREE_MIXINGS = ("schedule", "priority")
 class StudyConfig:
     """Every setting of `mixreplay study` (the defaults are the `default` preset)."""
 
+    env: str = DEFAULT_ENV
+    """The task: ObstacleNav-v0 (the paper's), a JAX-native task (gymnax/MountainCarContinuous-v0,
+    gymnax/Pendulum-v1) or any registered Gymnasium id with a Box action space (e.g.
+    LunarLanderContinuous-v3, PointMaze_UMaze-v3); docs/tasks.md."""
+    success: str | None = None
+    """How an episode of the task counts as a success, if not the task's known rule:
+    info:KEY, terminated, return>=R or terminated+return>=R."""
+    max_steps: int | None = None
+    """The task's episode limit, if not its own (ObstacleNav: 25)."""
     ratios: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
     """Demonstration probabilities p to sweep, each in [0, 1] (comma-separated)."""
     seeds: int = 5
@@ -153,10 +176,13 @@ class StudyConfig:
     demos: str | None = None
     """Demonstrations dataset id to use (e.g. one from `mixreplay record`); default: recorded
     by the study with --demonstrator."""
-    demonstrator: Literal["path", "expert", "noisy", "human-like", "random-keys"] = "path"
-    """Who records the study's demonstrations (unless --demos): path = the hard-disk path
-    follower, expert = the physics planner's keys, noisy = the path follower slipping on 30 percent
-    of steps, human-like = steers by sight with reaction delay, random-keys."""
+    demonstrator: Literal["path", "expert", "noisy", "human-like", "random-keys", "heuristic",
+                          "waypoint", "energy"] = "path"
+    """Who records the study's demonstrations (unless --demos). ObstacleNav: path = the
+    hard-disk path follower, expert = the physics planner's keys, noisy = the path follower
+    slipping on 30 percent of steps, human-like = steers by sight with reaction delay,
+    random-keys. Other tasks: heuristic (LunarLander, BipedalWalker), waypoint (PointMaze),
+    energy (MountainCar); the default 'path' stands for the task's own demonstrator."""
     demo_budget: int | None = None
     """Demonstration transitions the mixture may draw from: the first N of the dataset,
     reused after a full pass whatever --exhausted says (default: all of them)."""
@@ -309,7 +335,63 @@ class StudyConfig:
             self.learner_config().validate()
         except ValueError as e:
             raise ConfigError(str(e).replace("LearnerConfig.", "learner.", 1)) from None
-        check_learner_memory(self.learner_config(), "learner.hidden")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ConfigError(f"max_steps: must be at least 1, got {self.max_steps}")
+        if self.env != DEFAULT_ENV or self.success is not None or self.max_steps is not None:
+            self._validate_task()
+        else:
+            check_learner_memory(self.learner_config(), "learner.hidden")
+
+    def is_obstacle_nav(self) -> bool:
+        """True if the study's task is ObstacleNav (the paper's, with its layouts, oracle
+        and planner)."""
+        return self.env in (DEFAULT_ENV, "mixreplay/ObstacleNav-v0")
+
+    def task(self) -> Any:
+        """The study's task (`tasks.registry.get_task`; TaskError if it cannot be made)."""
+        from mixreplay.tasks.registry import get_task
+
+        return get_task(self.env, success=self.success, max_steps=self.max_steps)
+
+    def task_demonstrator(self) -> str:
+        """The demonstrator of a task other than ObstacleNav: `demonstrator`, or the task's
+        own when it is the default ('path')."""
+        from mixreplay.tasks.demonstrators import DEMONSTRATORS as BY_TASK
+
+        own = BY_TASK.get(self._gymnasium_id(), {})
+        if self.demonstrator == AXIS_DEFAULTS["demonstrator"] and own:
+            return next(iter(own))
+        return self.demonstrator
+
+    def _gymnasium_id(self) -> str:
+        """The Gymnasium id of the task's environment (a gymnax task's Gymnasium twin)."""
+        return getattr(self.task(), "gymnasium_id", None) or self.env
+
+    def _validate_task(self) -> None:
+        from mixreplay.tasks.spec import TaskError
+
+        try:
+            task = self.task()
+        except TaskError as e:
+            raise ConfigError(f"env: {e}") from None
+        spec = task.spec
+        if self.is_obstacle_nav():
+            check_learner_memory(self.learner_config(), "learner.hidden")
+            return
+        check_learner_memory_for(self.learner_config(), spec.obs_dim, spec.action.dim)
+        if self.alignment != AXIS_DEFAULTS["alignment"]:
+            raise ConfigError(f"alignment: {self.alignment!r} maps ObstacleNav's key actions; "
+                              f"task {self.env} has Box actions (allowed: 'as-recorded')")
+        if self.demos is None:
+            from mixreplay.tasks.demonstrators import DEMONSTRATORS as BY_TASK
+
+            own = BY_TASK.get(self._gymnasium_id(), {})
+            if not own:
+                raise ConfigError(f"demos: task {self.env} has no demonstrator of its own; "
+                                  "give a Minari dataset of it with --demos ID")
+            if self.task_demonstrator() not in own:
+                raise ConfigError(f"demonstrator: {self.demonstrator!r} is not one of task "
+                                  f"{self.env}'s ({', '.join(own)})")
 
     def _validate_mixing(self) -> None:
         if self.mixing not in MIXINGS:
@@ -412,7 +494,7 @@ class StudyConfig:
         for k in (*EXECUTION_FIELDS, "success_fraction", "allow_source_mismatch", "eval_policy",
                   *exclude):
             d.pop(k, None)
-        for k, default in AXIS_DEFAULTS.items():
+        for k, default in {**AXIS_DEFAULTS, **TASK_DEFAULTS}.items():
             if d.get(k, default) == default:
                 d.pop(k, None)
         return d

@@ -161,6 +161,14 @@ class DatasetRef:
     dataset_id: str
     data_dir: str | None
     digest: str
+    kind: str = "mixreplay"
+    """How it is read: 'mixreplay' (an ObstacleNav dataset, `data.datasets`), 'minari' (a
+    Minari dataset of another task) or 'transitions' (the study's own self-exploration of
+    another task); `study.task_stages`."""
+    env: str | None = None
+    """The task the dataset is read for (kinds 'minari' and 'transitions')."""
+    role: str | None = None
+    """'demos' or 'exploration' (kind 'minari': the source flag its transitions get)."""
 
 
 @dataclass(frozen=True)

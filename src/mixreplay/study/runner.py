@@ -75,14 +75,20 @@ def cell_jobs(cfg: StudyConfig, out: Path, demos: DatasetRef | dict[int, Dataset
             str(out), p, seed, conf, demos[ds] if isinstance(demos, dict) else demos,
             exploration[ds] if isinstance(exploration, dict) else exploration,
             tuple(layouts["seeds"]), tuple(layouts["solvable"]), tuple(layouts["min_steps"]),
-            mixed_seed(cfg, ds), tuple(layouts["physics_solved"]),
-            tuple(layouts["physics_steps"]))
+            mixed_seed(cfg, ds), _optional_tuple(layouts["physics_solved"]),
+            _optional_tuple(layouts["physics_steps"]))
         if mixed_dirs is not None or label is not None:
             job = dataclasses.replace(
                 job, mixed_dir=None if mixed_dirs is None else str(mixed_dirs[ds]),
                 label=None if label is None else f"{label}/{job.name}")
         jobs.append(job)
     return jobs
+
+
+def _optional_tuple(values: list[Any] | None) -> tuple[Any, ...] | None:
+    """A layouts record's per-layout list as a tuple (None: not recorded, e.g. the
+    planner's verdicts of a task that has no planner)."""
+    return None if values is None else tuple(values)
 
 
 def run_cells(jobs: list[CellJob], backend: Backend, *, console: Any = None,

@@ -93,8 +93,9 @@ def _loaded(dataset_id: str, data_dir: str | None) -> SourceDataset:
 
 def _record(out: Path, name: str, source: SourceDataset, **fields: Any) -> SourceDataset:
     ref = source.ref
+    kind = {} if ref.kind == "mixreplay" else {"kind": ref.kind}
     write_json(stage_path(out, name), {"dataset_id": ref.dataset_id, "data_dir": ref.data_dir,
-                                       "digest": ref.digest, **fields})
+                                       "digest": ref.digest, **kind, **fields})
     return source
 
 
@@ -117,6 +118,10 @@ def stage_exploration(cfg: StudyConfig, out: Path, console: Any,
     one, or collected now (once)."""
     seed = cfg.data_seed if data_seed is None else data_seed
     name = stage_name(cfg, "exploration", seed)
+    if not cfg.is_obstacle_nav():
+        from mixreplay.study.task_stages import task_exploration
+
+        return task_exploration(cfg, out, console, seed, name)
     if cfg.exploration is not None:
         return _given_dataset(out, name, cfg.exploration, cfg.data_dir, console)
     from mixreplay.study.training_loop import TrainConfig
@@ -181,6 +186,10 @@ def stage_demos(cfg: StudyConfig, out: Path, console: Any,
     seed = cfg.data_seed if data_seed is None else data_seed
     base_name = demos_stage_base(cfg, base)
     name = stage_name(cfg, base_name, seed)
+    if not cfg.is_obstacle_nav():
+        from mixreplay.study.task_stages import task_demos
+
+        return task_demos(cfg, out, console, seed, name)
     if cfg.demos is not None:
         return _given_dataset(out, name, cfg.demos, cfg.data_dir, console)
     settings: dict[str, Any] = {"transitions": cfg.demo_transitions, "seed": seed}
@@ -275,7 +284,12 @@ _LAYOUT_KEYS = ("seeds", "solvable", "length", "min_steps", "physics_solved", "p
 
 def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict[str, Any]:
     """The fixed evaluation layouts, the hard-disk oracle's and the physics planner's
-    answer for each (once)."""
+    answer for each (once). A task other than ObstacleNav: its evaluation seeds
+    (`task_stages.task_eval_seeds`)."""
+    if not cfg.is_obstacle_nav():
+        from mixreplay.study.task_stages import task_eval_seeds
+
+        return task_eval_seeds(cfg, out, console)
     record = _stage_record(out, "eval_layouts", _LAYOUT_KEYS, console)
     if record and all(isinstance(record[k], list) and len(record[k]) == cfg.eval_layouts
                       for k in _LAYOUT_KEYS):

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnax  # the gymnax extra: `tasks.registry` names it when missing
 import jax
@@ -92,6 +92,9 @@ class MountainCarContinuousTask(GymnaxTask):
 
     name: str = "MountainCarContinuous-v0"
     success: SuccessRule = SuccessRule("terminated")
+    gymnasium_id: ClassVar[str] = "MountainCarContinuous-v0"
+    """Gymnasium's twin (the same dynamics): its Minari datasets and demonstrators serve
+    this task."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,6 +103,8 @@ class PendulumTask(GymnaxTask):
 
     name: str = "Pendulum-v1"
     success: SuccessRule = SuccessRule("return-at-least", threshold=-200.0)
+    gymnasium_id: ClassVar[str] = "Pendulum-v1"
+    """Gymnasium's twin (the same dynamics): its Minari datasets serve this task."""
 
     def _action(self, action: jax.Array) -> jax.Array:
         # gymnax's Pendulum takes the torque as a scalar-like array of shape (1,).

@@ -32,6 +32,7 @@ METRICS = {
                              "success_physics.png"),
     "steps_over_best": ("Steps / best known (physics planner; successful episodes)",
                         "steps_over_best.png"),
+    "mean_return": ("Mean return", "return.png"),
 }
 POLICIES = {"deterministic": "", "sampled": "_sampled"}
 """Evaluation policy -> suffix of its metrics in result.json and of its report files."""
@@ -65,17 +66,20 @@ def collect(run_dir: str | Path) -> dict[str, Any]:
     ran, disagree = cells_settings(config, results)
     config = {**config, **ran}
     episodes = [e["episode"] for e in results[0]["evaluation"]]
+    # Mean return: recorded for every task but ObstacleNav (whose records predate it).
+    metrics = [m for m in METRICS if m != "mean_return"
+               or all("mean_return" in e for r in results for e in r["evaluation"])]
     by_p: dict[float, dict[str, Any]] = {}
     for r in results:
         if [e["episode"] for e in r["evaluation"]] != episodes:
             raise ReportError(f"{r['cell']}: checkpoints differ from the other cells'")
-        keys = [m + suffix for m in METRICS for suffix in POLICIES.values()]
+        keys = [m + suffix for m in metrics for suffix in POLICIES.values()]
         d = by_p.setdefault(float(r["p"]), {"seeds": [], **{k: [] for k in keys}})
         d["seeds"].append(r["seed"])
         for k in keys:
             d[k].append([math.nan if e.get(k) is None else float(e[k])
                          for e in r["evaluation"]])
-    max_steps = _max_steps()
+    max_steps = _max_steps(config)
     for d in by_p.values():
         for k in list(d):
             if k != "seeds":
@@ -104,7 +108,7 @@ def cells_settings(config: dict[str, Any], results: list[dict[str, Any]]
     study.json's value, the cells' value)] where study.json says otherwise, e.g. edited
     while the cells ran). Results without a fingerprint add nothing; ReportError if two
     cells ran with different settings."""
-    from mixreplay.study.config import AXIS_DEFAULTS
+    from mixreplay.study.config import AXIS_DEFAULTS, TASK_DEFAULTS
 
     ran: dict[str, Any] = {}
     first = None
@@ -113,7 +117,8 @@ def cells_settings(config: dict[str, Any], results: list[dict[str, Any]]
         if not isinstance(fp, dict):
             continue
         settings = {k: v for k, v in fp.items() if k not in _PER_CELL}
-        for k, default in AXIS_DEFAULTS.items():  # left out of fingerprints at the default
+        # Left out of fingerprints at their defaults.
+        for k, default in {**AXIS_DEFAULTS, **TASK_DEFAULTS}.items():
             settings.setdefault(k, default)
         if first is None:
             first, ran = r, settings
@@ -125,27 +130,37 @@ def cells_settings(config: dict[str, Any], results: list[dict[str, Any]]
                               "study's cells")
     disagree = []
     for k, v in sorted(ran.items()):
-        said = config.get(k, AXIS_DEFAULTS.get(k))
+        said = config.get(k, {**AXIS_DEFAULTS, **TASK_DEFAULTS}.get(k))
         if isinstance(v, dict) and isinstance(said, dict):
             disagree += [(f"{k}.{sub}", said.get(sub), v[sub]) for sub in sorted(v)
                          if sub in said and said[sub] != v[sub]]
             ran[k] = {**said, **v}
-        elif k in config or k in AXIS_DEFAULTS:
+        elif k in config or k in AXIS_DEFAULTS or k in TASK_DEFAULTS:
             if said != v:
                 disagree.append((k, said, v))
     return ran, disagree
 
 
-def _max_steps() -> int:
+def _max_steps(config: dict[str, Any] | None = None) -> int:
+    """The episode limit of the study's task (ObstacleNav's 25 unless `config` names
+    another task or limit)."""
     from mixreplay.env.core import EnvParams
+    from mixreplay.study.config import TASK_DEFAULTS
 
-    return int(EnvParams().max_steps)
+    config = config or {}
+    if all(config.get(k, v) == v for k, v in TASK_DEFAULTS.items()):
+        return int(EnvParams().max_steps)
+    from mixreplay.tasks.registry import get_task
+
+    task = get_task(config.get("env", TASK_DEFAULTS["env"]), success=config.get("success"),
+                    max_steps=config.get("max_steps"))
+    return int(task.max_steps)
 
 
 def policy_view(data: dict[str, Any], policy: str) -> dict[str, Any]:
     """`data` with the metrics of `policy` (one of POLICIES) under the plain names."""
     suffix = POLICIES[policy]
-    by_p = {p: {"seeds": d["seeds"], **{m: d[m + suffix] for m in METRICS}}
+    by_p = {p: {"seeds": d["seeds"], **{m: d[m + suffix] for m in METRICS if m + suffix in d}}
             for p, d in data["by_p"].items()}
     return {**data, "by_p": by_p, "policy": policy}
 

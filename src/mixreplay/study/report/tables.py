@@ -26,15 +26,21 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
     """The summary table as Markdown (means with 95% intervals)."""
     # The physics columns only where the run has the planner's verdicts (older runs do not).
     physics = any(math.isfinite(r.get("success_rate_physics_final", math.nan)) for r in rows)
+    # A task other than ObstacleNav: its mean return instead of the hard-disk columns.
+    task = any("mean_return_final" in r for r in rows)
     cols = [("final success %", "success_rate_final", 1)]
     if physics:
         cols.append(("final success % (physics-solvable)", "success_rate_physics_final", 1))
-    cols += [("final success % (hard-disk solvable)", "success_rate_solvable_final", 1),
-             ("final mean steps", "mean_steps_final", 1)]
+    if task:
+        cols.append(("final mean return", "mean_return_final", 1))
+    else:
+        cols.append(("final success % (hard-disk solvable)", "success_rate_solvable_final", 1))
+    cols.append(("final mean steps", "mean_steps_final", 1))
     if physics:
         cols.append(("final steps / best known", "steps_over_best_final", 2))
-    cols += [("final steps / hard-disk bound", "steps_over_min_final", 2),
-             ("success AUC %", "success_rate_auc", 1), ("steps AUC", "mean_steps_auc", 1),
+    if not task:
+        cols.append(("final steps / hard-disk bound", "steps_over_min_final", 2))
+    cols += [("success AUC %", "success_rate_auc", 1), ("steps AUC", "mean_steps_auc", 1),
              ("volatility (pp)", "volatility", 1)]
     lines = ["| p | seeds | " + " | ".join(c[0] for c in cols) + " |",
              "|" + "---|" * (len(cols) + 2)]

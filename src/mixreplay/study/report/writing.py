@@ -47,9 +47,11 @@ def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
     """Figures, table and claims of one evaluation policy; its report.md lines."""
     view = policy_view(data, policy)
     suffix = POLICIES[policy]
+    task = not _is_obstacle_nav(data["config"])
     figures = {m: plot_metric(view, m, out / fname.replace(".png", f"{suffix}.png"))
                for m, (_, fname) in METRICS.items()
                if m in view["by_p"][next(iter(view["by_p"]))]
+               and not (task and m in ORACLE_METRICS)
                and any(np.isfinite(d[m]).any() for d in view["by_p"].values())}
     rows = summary_table(view)
     write_csv(out / f"table{suffix}.csv", rows)
@@ -59,6 +61,9 @@ def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
     what = ("softmax(logits), no noise" if policy == "deterministic" else
             "the Gumbel-softmax sample, seeded per layout: openai/maddpg's acting function, "
             "so the policy the paper's figures show")
+    if task and _box_actions(data["config"]):
+        what = ("the actor's action, no noise" if policy == "deterministic" else
+                "the actor's action with its Gaussian exploration noise, seeded per episode")
     lines = [f"## {'Headline: ' if headline else ''}{policy} policy ({what})", "",
              "### Learning curves", ""]
     for m, path in figures.items():
@@ -67,6 +72,36 @@ def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
               "### The paper's claims", "", *_claim_rows(claims), ""]
     write_json(out / f"claims{suffix}.json", [c.to_dict() for c in claims])
     return lines, claims
+
+
+ORACLE_METRICS = ("success_rate_solvable", "steps_over_min")
+"""Metrics of ObstacleNav's hard-disk oracle (a task without one: equal to success_rate,
+or none)."""
+
+
+def _box_actions(cfg: dict[str, Any]) -> bool:
+    from mixreplay.tasks.registry import get_task
+
+    task = get_task(cfg["env"], success=cfg.get("success"), max_steps=cfg.get("max_steps"))
+    return task.spec.action.kind == "box"
+
+
+def _is_obstacle_nav(cfg: dict[str, Any]) -> bool:
+    from mixreplay.study.config import TASK_DEFAULTS
+
+    return all(cfg.get(k, v) == v for k, v in TASK_DEFAULTS.items())
+
+
+def _task_lines(cfg: dict[str, Any]) -> list[str]:
+    """The task's line: its id, kind, episode limit and success rule."""
+    from mixreplay.study.report.loading import _max_steps
+    from mixreplay.tasks.registry import get_task
+
+    spec = get_task(cfg["env"], success=cfg.get("success"), max_steps=cfg.get("max_steps")).spec
+    kind = "JAX-native" if spec.kind == "jax" else "Gymnasium, stepped on the host"
+    return [f"- task: **{spec.id}** ({kind}; {spec.action.kind} actions of width "
+            f"{spec.action.dim}; episodes of at most {_max_steps(cfg)} steps); a success: "
+            f"{spec.success.describe()}"]
 
 
 def _shown(value: Any) -> str:
@@ -95,6 +130,8 @@ def write_report(run_dir: str | Path) -> Path:
     lines = ["# Demonstration-ratio study", ""]
     lines.append(f"Run folder `{run_dir}`; {len(data['results'])} of {expected} cells finished.")
     lines.append("")
+    if not _is_obstacle_nav(cfg):
+        lines += _task_lines(cfg)
     lines.append(f"- ratios p: {', '.join(f'{p:g}' for p in cfg['ratios'])}; seeds: "
                  f"{cfg['seeds']} (from {cfg['first_seed']}); {cfg['episodes']} episodes per "
                  f"cell, a checkpoint every {cfg['checkpoint_every']}, an evaluation every "
@@ -129,8 +166,12 @@ def write_report(run_dir: str | Path) -> Path:
         if name in mismatch:
             lines.append(f"  - **warning**: this dataset's source is {mismatch[name]!r}, not "
                          f"what --{name} should hold; used because of --allow-source-mismatch")
-    if "eval_layouts" in stages:
+    if "eval_layouts" in stages and _is_obstacle_nav(cfg):
         lines += _layout_lines(stages["eval_layouts"], headline)
+    elif "eval_layouts" in stages:
+        lines.append(f"- evaluation: {len(stages['eval_layouts']['seeds'])} fixed episodes "
+                     f"(their reset seeds are disjoint from training's), both policies "
+                     f"(headline: {headline})")
     lines += axis_lines(cfg, run_dir)
     lines += _provenance_lines(run_dir)
     if data["study_json_disagrees"]:
@@ -151,8 +192,10 @@ def write_report(run_dir: str | Path) -> Path:
     for policy in policies:
         section, _ = _policy_section(data, policy, out, policy == headline)
         lines += section
-    # Where and how the agent fails: the final checkpoints' episodes replayed and drawn.
-    lines += episodes_section(run_dir, data, out, headline)
+    # Where and how the agent fails: the final checkpoints' episodes replayed and drawn
+    # (ObstacleNav's layouts, oracle and planner).
+    if _is_obstacle_nav(cfg):
+        lines += episodes_section(run_dir, data, out, headline)
     atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
     return out / "report.md"
 
