@@ -30,7 +30,10 @@ def add_arguments_study(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", choices=list(PRESETS), default="default",
                         help="Starting settings: paper = p in {0, 0.5, 1} x 10 seeds; default "
                              "= {0, 0.25, 0.5, 0.75, 1} x 5 seeds; quick = 2 ratios x 2 seeds, "
-                             "fewer episodes (default: default)")
+                             "fewer episodes; mountaincar (gymnax's, JAX-native), lunar "
+                             "(LunarLanderContinuous-v3), pointmaze (PointMaze_UMaze-v3): the "
+                             "study on those tasks with their scripted demonstrator and a "
+                             "TD3 learner (default: default)")
     parser.add_argument("--config", metavar="FILE.toml", default=None,
                         help="TOML file of settings (keys as below, with underscores; optional "
                              "[learner] table), applied over the preset")

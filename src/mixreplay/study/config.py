@@ -29,6 +29,15 @@ from mixreplay.data.priority import PriorityConfig
 from mixreplay.data.schedule import RatioSchedule
 from mixreplay.options import ConfigError, from_mapping
 
+TD3_LEARNER: dict[str, Any] = {
+    "hidden": (256, 256), "lr": 1e-3, "gamma": 0.99, "tau": 0.005, "grad_clip": 1e3,
+    "logit_penalty": 0.0, "twin_critics": True, "policy_delay": 2, "box_noise": 0.1,
+    "box_target_noise": 0.2, "box_target_noise_clip": 0.5}
+"""The learner of the task presets: TD3 (Fujimoto et al. 2018) with its published
+hyper-parameters (256 x 256, Adam 1e-3, gamma 0.99, tau 0.005, twin critics, policy
+delay 2, target smoothing 0.2 clipped at 0.5, exploration noise 0.1), no gradient clip
+to speak of and no logit penalty."""
+
 PRESETS: dict[str, dict[str, Any]] = {
     # Klein & Cosgun (2021) on openai/maddpg's protocol: one update per 100 env steps,
     # learning from 25,600 transitions in self-exploration, per-variable gradient clip,
@@ -54,6 +63,52 @@ PRESETS: dict[str, dict[str, Any]] = {
         "demo_transitions": 20_000,
         "buffer_size": 20_000,
         "eval_layouts": 50,
+    },
+    # The same study on tasks no one here wrote, each with the task's scripted
+    # demonstrator and a TD3 learner; sized to run in minutes on 2 cores (docs/tasks.md).
+    "mountaincar": {
+        "env": "gymnax/MountainCarContinuous-v0",
+        "seeds": 3,
+        "episodes": 50,
+        "checkpoint_every": 10,
+        "buffer_size": 50_000,
+        "exploration_transitions": 50_000,
+        "demo_transitions": 50_000,
+        "eval_layouts": 20,
+        "batch_size": 256,
+        "updates_per_episode": 200,
+        "learning_starts": 1_000,
+        "learner": TD3_LEARNER,
+    },
+    "lunar": {
+        "env": "LunarLanderContinuous-v3",
+        "ratios": (0.0, 0.5, 1.0),
+        "seeds": 3,
+        "episodes": 30,
+        "checkpoint_every": 10,
+        "buffer_size": 50_000,
+        "exploration_transitions": 50_000,
+        "demo_transitions": 50_000,
+        "eval_layouts": 20,
+        "batch_size": 256,
+        "updates_per_episode": 200,
+        "learning_starts": 1_000,
+        "learner": TD3_LEARNER,
+    },
+    "pointmaze": {
+        "env": "PointMaze_UMaze-v3",
+        "ratios": (0.0, 0.5, 1.0),
+        "seeds": 3,
+        "episodes": 30,
+        "checkpoint_every": 10,
+        "buffer_size": 50_000,
+        "exploration_transitions": 50_000,
+        "demo_transitions": 50_000,
+        "eval_layouts": 20,
+        "batch_size": 256,
+        "updates_per_episode": 200,
+        "learning_starts": 1_000,
+        "learner": TD3_LEARNER,
     },
 }
 """Each preset: the fields it changes from the `StudyConfig` defaults."""
