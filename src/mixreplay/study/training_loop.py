@@ -35,7 +35,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import flax.serialization
 import jax
@@ -63,6 +63,9 @@ from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
 from mixreplay.env.core import EnvParams
 from mixreplay.tasks.jax_task import JaxTask
 from mixreplay.tasks.obstacle_nav import as_task
+
+if TYPE_CHECKING:
+    from mixreplay.tasks.gymnasium_task import GymnasiumTask
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,7 +162,7 @@ class TrainState:
     updates: jax.Array  # () int32, learner updates done
     steps_since_update: jax.Array  # () int32, env steps since the last update slot
     train_cfg: TrainConfig = struct.field(pytree_node=False)
-    task: JaxTask = struct.field(pytree_node=False)
+    task: JaxTask | GymnasiumTask = struct.field(pytree_node=False)
     priorities: PriorityState | None = None  # prioritised replay: q of every buffer slot
 
 
@@ -180,13 +183,17 @@ def init_train(
     key: jax.Array,
     train_cfg: TrainConfig,
     learner_cfg: LearnerConfig,
-    task: JaxTask | EnvParams,
+    task: JaxTask | EnvParams | GymnasiumTask,
     buffer: ReplayBuffer | None = None,
     demo_buffer: ReplayBuffer | None = None,
     p: float | jax.Array = 0.0,
 ) -> TrainState:
     """A fresh run on `task`. Online mode starts from `buffer` or an empty one; fixed mode
     needs it.
+
+    `task` is a JAX task (run with `train_episodes`) or a host task, a
+    `tasks.gymnasium_task.GymnasiumTask` (run with `study.host_training_loop`): the state
+    needs only its spec (observation width, action space, episode limit, success rule).
 
     `demo_buffer` and `p` are used only with `batch_mixing` 'bernoulli' or 'exact'.
     Pure and vmappable over `key`, `p` and the buffers.
@@ -301,7 +308,7 @@ def _update_count(state: TrainState, steps: jax.Array) -> tuple[Any, int, jax.Ar
         return cfg.updates_per_episode, cfg.updates_per_episode, state.steps_since_update
     k = cfg.update_every_steps
     since = state.steps_since_update + steps
-    return since // k, (k - 1 + state.task.max_steps) // k, since % k
+    return since // k, (k - 1 + state.task.spec.max_steps) // k, since % k
 
 
 def _learn(
