@@ -18,6 +18,7 @@ from PRNG keys that no training layout uses.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -31,6 +32,8 @@ from mixreplay.tasks.jax_task import JaxTask
 from mixreplay.tasks.obstacle_nav import as_task
 
 MAX_EVAL_SEEDS = 2**31 - 1
+HOST_EVAL_SEEDS = (2**30, 2**31)
+"""Host tasks' evaluation seeds lie in [2**30, 2**31) (`host_eval_seeds`)."""
 POLICIES = ("deterministic", "sampled")
 """The evaluation's acting policies: softmax(logits), or the Gumbel-softmax sample."""
 SAMPLED_EVAL_SEED = 20210
@@ -136,3 +139,73 @@ def evaluate(
     learner_cfg = LearnerConfig() if learner_cfg is None else learner_cfg
     seeds = jnp.asarray(layout_seeds, jnp.int32)
     return _evaluate_jit(actor_params, seeds, env_params, learner_cfg, policy == "sampled")
+
+
+def host_eval_seeds(n: int = 100, offset: int = 0) -> np.ndarray:
+    """The fixed evaluation seeds of host tasks: 2**30 + offset + arange(n), int64, in
+    [2**30, 2**31): disjoint from the host training loop's reset seeds, which lie in
+    [0, 2**30) (see the module docstring). Different offsets give disjoint sets when the
+    ranges do not overlap."""
+    lo, hi = HOST_EVAL_SEEDS
+    if n < 1:
+        raise ValueError(f"number of evaluation seeds must be at least 1, got {n}")
+    if offset < 0 or lo + offset + n > hi:
+        raise ValueError(f"host evaluation seed range offset={offset}, n={n} is out of "
+                         f"range (offset + n at most {hi - lo})")
+    return lo + offset + np.arange(n, dtype=np.int64)
+
+
+@functools.lru_cache(maxsize=64)
+def _host_policy_fns(cfg: LearnerConfig, space: Any):
+    """Jitted batch policies of a Box actor: deterministic (params, obs (n, d)), and
+    sampled (params, obs (n, d), keys (n, ...)), each row acting as `act` does."""
+    deterministic = jax.jit(lambda params, obs: act(params, obs, None, False, cfg, space))
+    sampled = jax.jit(jax.vmap(lambda params, obs, key: act(params, obs, key, True, cfg, space),
+                               in_axes=(None, 0, 0)))
+    return deterministic, sampled
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _sampled_keys(seeds: jax.Array, max_steps: int) -> jax.Array:
+    """(n, max_steps) step keys: split(fold_in(PRNGKey(SAMPLED_EVAL_SEED), seed), max_steps)."""
+    root = jax.random.PRNGKey(SAMPLED_EVAL_SEED)
+    return jax.vmap(lambda s: jax.random.split(jax.random.fold_in(root, s), max_steps))(seeds)
+
+
+def evaluate_policy(
+    actor_params: Any,
+    seeds: jax.Array | np.ndarray,
+    task: Any,
+    learner_cfg: LearnerConfig | None = None,
+    policy: str = "deterministic",
+) -> EvalResult:
+    """Evaluate the actor once per seed on any task: a JAX task (or `EnvParams`) with
+    `evaluate` (seeds from `eval_layout_seeds`), a host task (`GymnasiumTask`) with
+    `evaluate_host` (non-negative seeds, from `host_eval_seeds`). `policy`: 'deterministic'
+    (the actor's action) or 'sampled' (with its exploration noise, keyed per seed as in
+    the module docstring). The EvalResult's `layout_seed` holds the seeds."""
+    if policy not in POLICIES:
+        raise ValueError(f"policy: {policy!r} is not one of {list(POLICIES)}")
+    learner_cfg = LearnerConfig() if learner_cfg is None else learner_cfg
+    from mixreplay.tasks.gymnasium_task import GymnasiumTask, evaluate_host
+
+    if not isinstance(task, GymnasiumTask):
+        return evaluate(actor_params, seeds, task, learner_cfg, policy)
+    seeds = np.asarray(seeds).ravel()
+    if seeds.size and (seeds.min() < 0 or seeds.max() >= 2**31):
+        raise ValueError("host evaluation seeds must lie in [0, 2**31) (host_eval_seeds)")
+    spec = task.spec
+    deterministic, sampled = _host_policy_fns(learner_cfg, spec.action)
+    if policy == "deterministic":
+        def batch_policy(obs: np.ndarray) -> np.ndarray:
+            return np.asarray(deterministic(actor_params, obs))
+    else:
+        keys = _sampled_keys(jnp.asarray(seeds, jnp.int32), spec.max_steps)
+        step = iter(range(spec.max_steps))
+
+        def batch_policy(obs: np.ndarray) -> np.ndarray:
+            return np.asarray(sampled(actor_params, obs, keys[:, next(step)]))
+    out = evaluate_host(task, batch_policy, seeds)
+    return EvalResult(jnp.asarray(seeds, jnp.int32), jnp.asarray(out["success"]),
+                      jnp.asarray(out["steps"], jnp.int32),
+                      jnp.asarray(out["episode_return"], jnp.float32))

@@ -45,7 +45,9 @@ KNOWN_SUCCESS: tuple[tuple[str, SuccessRule], ...] = (
     # no termination; -200 over the 200 steps is a swing-up that then holds it upright
     ("Pendulum-v1", SuccessRule("return-at-least", threshold=-200.0)),
 )
-"""(Gymnasium id pattern (fnmatch), success rule) of the tasks whose rule is known."""
+"""(Gymnasium id pattern (fnmatch), success rule) of the tasks whose rule is known: the
+one table of success rules (the demonstrators' `tasks.demonstrators.SUCCESS` is read
+from it)."""
 
 SUCCESS_HELP = ("give one with --success info:KEY | terminated | return>=R | "
                 "terminated+return>=R (SuccessRule.parse)")

@@ -22,6 +22,7 @@ from typing import Any
 import gymnasium as gym
 
 from mixreplay.tasks.demonstrators.base import TaskDemonstrator
+from mixreplay.tasks.gymnasium_task import known_success
 from mixreplay.tasks.spec import SuccessRule
 
 Factory = Callable[..., TaskDemonstrator]
@@ -68,15 +69,11 @@ DEMONSTRATORS: dict[str, dict[str, Factory]] = {
 }
 """Every task's demonstrators by name."""
 
-SUCCESS: dict[str, SuccessRule] = {
-    "LunarLanderContinuous-v3": SuccessRule("terminated-return-at-least", threshold=200.0),
-    "BipedalWalker-v3": SuccessRule("return-at-least", threshold=300.0),
-    "MountainCarContinuous-v0": SuccessRule("terminated"),
-    **{task_id: SuccessRule("info", key="success") for task_id in POINT_MAZES},
-}
-"""How the demonstrators' success is counted on each task: landed (terminated with a
-return of at least 200), walked to the end (return at least 300, Gymnasium's 'solved'),
-reached the flag (terminated), reached the goal (info['success'])."""
+SUCCESS: dict[str, SuccessRule] = {task_id: known_success(task_id) for task_id in DEMONSTRATORS}
+"""How the demonstrators' success is counted on each task: the task's rule in the one
+table of success rules, `tasks.gymnasium_task.KNOWN_SUCCESS` (landed: terminated with a
+return of at least 200; walked to the end: return at least 300, Gymnasium's 'solved';
+reached the flag: terminated; reached the goal: info['success'])."""
 
 EXTRAS: dict[str, str] = {
     "LunarLanderContinuous-v3": "box2d",
