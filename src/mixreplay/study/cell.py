@@ -371,7 +371,7 @@ def _write_chunk(cell: _Cell, state: Any, log: Any, layouts: _EvalLayouts) -> di
                               "checkpoint_sha256": digest, "updates": int(state.updates)}
     for policy, suffix in (("deterministic", ""), ("sampled", "_sampled")):
         if cell.host:
-            from mixreplay.study.host_training_loop import evaluate_policy
+            from mixreplay.study.evaluate import evaluate_policy
 
             evaluation = evaluate_policy(state.learner.actor_params, layouts.seeds,
                                          cell.env_params, cell.learner_cfg, policy=policy)

@@ -30,13 +30,14 @@ from mixreplay.data.schedule import RatioSchedule
 from mixreplay.options import ConfigError, from_mapping
 
 TD3_LEARNER: dict[str, Any] = {
-    "hidden": (256, 256), "lr": 1e-3, "gamma": 0.99, "tau": 0.005, "grad_clip": 1e3,
+    "hidden": (64, 64), "lr": 1e-3, "gamma": 0.99, "tau": 0.005, "grad_clip": 1e3,
     "logit_penalty": 0.0, "twin_critics": True, "policy_delay": 2, "box_noise": 0.1,
     "box_target_noise": 0.2, "box_target_noise_clip": 0.5}
 """The learner of the task presets: TD3 (Fujimoto et al. 2018) with its published
-hyper-parameters (256 x 256, Adam 1e-3, gamma 0.99, tau 0.005, twin critics, policy
-delay 2, target smoothing 0.2 clipped at 0.5, exploration noise 0.1), no gradient clip
-to speak of and no logit penalty."""
+hyper-parameters (Adam 1e-3, gamma 0.99, tau 0.005, twin critics, policy delay 2, target
+smoothing 0.2 clipped at 0.5, exploration noise 0.1) on 64 x 64 networks (the paper's
+256 x 256 costs 16 times the multiply-adds, too many for a preset of minutes on 2
+cores), no gradient clip to speak of and no logit penalty."""
 
 PRESETS: dict[str, dict[str, Any]] = {
     # Klein & Cosgun (2021) on openai/maddpg's protocol: one update per 100 env steps,
@@ -76,7 +77,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "demo_transitions": 50_000,
         "eval_layouts": 20,
         "batch_size": 256,
-        "updates_per_episode": 200,
+        "updates_per_episode": 100,
         "learning_starts": 1_000,
         "learner": TD3_LEARNER,
     },
@@ -91,7 +92,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "demo_transitions": 50_000,
         "eval_layouts": 20,
         "batch_size": 256,
-        "updates_per_episode": 200,
+        "updates_per_episode": 100,
         "learning_starts": 1_000,
         "learner": TD3_LEARNER,
     },
@@ -106,7 +107,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "demo_transitions": 50_000,
         "eval_layouts": 20,
         "batch_size": 256,
-        "updates_per_episode": 200,
+        "updates_per_episode": 100,
         "learning_starts": 1_000,
         "learner": TD3_LEARNER,
     },

@@ -214,7 +214,7 @@ def task_eval_seeds(cfg: StudyConfig, out: Path, console: Any = None) -> dict[st
 
         seeds = [int(s) for s in eval_layout_seeds(cfg.eval_layouts)]
     else:
-        from mixreplay.study.host_training_loop import host_eval_seeds
+        from mixreplay.study.evaluate import host_eval_seeds
 
         seeds = [int(s) for s in host_eval_seeds(cfg.eval_layouts)]
     n = len(seeds)

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from mixreplay.fileio import atomic_target
-from mixreplay.study.report.loading import METRICS
+from mixreplay.study.report.loading import ALL_METRICS
 from mixreplay.study.report.statistics import bootstrap_ci
 
 
@@ -20,7 +20,7 @@ def plot_metric(data: dict[str, Any], metric: str, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    label, _ = METRICS[metric]
+    label, _ = ALL_METRICS[metric]
     episodes = data["episodes"]
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
     cmap = plt.get_cmap("viridis")

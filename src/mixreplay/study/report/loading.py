@@ -32,8 +32,11 @@ METRICS = {
                              "success_physics.png"),
     "steps_over_best": ("Steps / best known (physics planner; successful episodes)",
                         "steps_over_best.png"),
-    "mean_return": ("Mean return", "return.png"),
 }
+TASK_METRICS = {"mean_return": ("Mean return", "return.png")}
+"""Metrics recorded for every task but ObstacleNav (whose records predate them)."""
+ALL_METRICS = {**METRICS, **TASK_METRICS}
+"""Every metric a report may show: label and figure file."""
 POLICIES = {"deterministic": "", "sampled": "_sampled"}
 """Evaluation policy -> suffix of its metrics in result.json and of its report files."""
 NO_SUCCESS_RULE = ("a checkpoint with no success counts as the episode limit "
@@ -66,9 +69,8 @@ def collect(run_dir: str | Path) -> dict[str, Any]:
     ran, disagree = cells_settings(config, results)
     config = {**config, **ran}
     episodes = [e["episode"] for e in results[0]["evaluation"]]
-    # Mean return: recorded for every task but ObstacleNav (whose records predate it).
-    metrics = [m for m in METRICS if m != "mean_return"
-               or all("mean_return" in e for r in results for e in r["evaluation"])]
+    metrics = [*METRICS, *(m for m in TASK_METRICS
+                           if all(m in e for r in results for e in r["evaluation"]))]
     by_p: dict[float, dict[str, Any]] = {}
     for r in results:
         if [e["episode"] for e in r["evaluation"]] != episodes:
@@ -160,7 +162,8 @@ def _max_steps(config: dict[str, Any] | None = None) -> int:
 def policy_view(data: dict[str, Any], policy: str) -> dict[str, Any]:
     """`data` with the metrics of `policy` (one of POLICIES) under the plain names."""
     suffix = POLICIES[policy]
-    by_p = {p: {"seeds": d["seeds"], **{m: d[m + suffix] for m in METRICS if m + suffix in d}}
+    by_p = {p: {"seeds": d["seeds"], **{m: d[m + suffix] for m in ALL_METRICS
+                                        if m + suffix in d}}
             for p, d in data["by_p"].items()}
     return {**data, "by_p": by_p, "policy": policy}
 

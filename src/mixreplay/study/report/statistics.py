@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from mixreplay.study.report.loading import FINAL_WINDOW, METRICS
+from mixreplay.study.report.loading import ALL_METRICS, FINAL_WINDOW
 
 N_RESAMPLES = 2000
 """Bootstrap resamples per interval."""
@@ -86,7 +86,8 @@ def summary_table(data: dict[str, Any]) -> list[dict[str, Any]]:
     rows = []
     for p, d in data["by_p"].items():
         row: dict[str, Any] = {"p": p, "seeds": len(d["seeds"])}
-        for m in (m for m in METRICS if m in d):  # older results lack the physics metrics
+        # Older results lack the physics metrics; ObstacleNav's lack the task metrics.
+        for m in (m for m in ALL_METRICS if m in d):
             final = _final(d[m], data.get("final_window", FINAL_WINDOW))
             for label, values in (("final", final), ("auc", _auc(d[m], data["episodes"]))):
                 mean, lo, hi = bootstrap_ci(values)

@@ -17,8 +17,8 @@ from mixreplay.study.report.claims import ClaimRecord, _fmt, check_claims
 from mixreplay.study.report.episodes_section import episodes_section
 from mixreplay.study.report.figures import plot_metric, plot_variants
 from mixreplay.study.report.loading import (
+    ALL_METRICS,
     FINAL_WINDOW,
-    METRICS,
     NO_SUCCESS_RULE,
     POLICIES,
     MismatchedCellError,
@@ -49,7 +49,7 @@ def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
     suffix = POLICIES[policy]
     task = not _is_obstacle_nav(data["config"])
     figures = {m: plot_metric(view, m, out / fname.replace(".png", f"{suffix}.png"))
-               for m, (_, fname) in METRICS.items()
+               for m, (_, fname) in ALL_METRICS.items()
                if m in view["by_p"][next(iter(view["by_p"]))]
                and not (task and m in ORACLE_METRICS)
                and any(np.isfinite(d[m]).any() for d in view["by_p"].values())}
@@ -67,7 +67,7 @@ def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
     lines = [f"## {'Headline: ' if headline else ''}{policy} policy ({what})", "",
              "### Learning curves", ""]
     for m, path in figures.items():
-        lines += [f"![{METRICS[m][0]}]({path.name})", ""]
+        lines += [f"![{ALL_METRICS[m][0]}]({path.name})", ""]
     lines += ["### Final values and area under the curve", "", table_md,
               "### The paper's claims", "", *_claim_rows(claims), ""]
     write_json(out / f"claims{suffix}.json", [c.to_dict() for c in claims])
