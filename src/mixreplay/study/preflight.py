@@ -25,14 +25,14 @@ ROLE_SOURCES = {"demos": ("human", "scripted"), "exploration": ("self-exploratio
 """The dataset `source` values each role accepts (`mixed` datasets fit neither)."""
 
 
-def transition_bytes() -> int:
-    """Bytes of one stored transition (obs, action, reward, next_obs and three flags)."""
+def transition_bytes(obs_dim: int = 22, action_dim: int = 5) -> int:
+    """Bytes of one stored transition (obs, action, reward, next_obs and three flags), for
+    observations of width `obs_dim` and actions of width `action_dim` (ObstacleNav's)."""
     import numpy as np
 
     from mixreplay.data.transition import FIELD_DTYPES
-    from mixreplay.env.core import ACTION_DIM, EnvParams
 
-    width = {"obs": EnvParams().obs_dim, "next_obs": EnvParams().obs_dim, "action": ACTION_DIM}
+    width = {"obs": obs_dim, "next_obs": obs_dim, "action": action_dim}
     return sum(np.dtype(dtype).itemsize * width.get(k, 1) for k, dtype in FIELD_DTYPES.items())
 
 
@@ -41,8 +41,13 @@ def size_needs(cfg: StudyConfig) -> dict[str, tuple[int, str]]:
     only what surely cannot fit is refused."""
     from mixreplay.env.core import EnvParams
 
-    per = transition_bytes()
-    room = cfg.episodes * EnvParams().max_steps if cfg.mode == "online" else 0
+    if cfg.is_obstacle_nav() and cfg.max_steps is None:
+        params = EnvParams()
+        per, max_steps = transition_bytes(params.obs_dim), params.max_steps
+    else:
+        spec = cfg.task().spec
+        per, max_steps = transition_bytes(spec.obs_dim, spec.action.dim), spec.max_steps
+    room = cfg.episodes * max_steps if cfg.mode == "online" else 0
     activations = 8 * sum(int(h) for h in cfg.learner.hidden)  # actor and critic, float32
     needs = {"buffer_size": ((cfg.buffer_size + room) * per,
                              f"{per} bytes per replay slot"),
@@ -118,6 +123,21 @@ def check_source(role: str, dataset_id: str, source: str, allow_mismatch: bool) 
     )
 
 
+def _check_task_datasets(cfg: StudyConfig) -> None:
+    """A task's --demos / --exploration Minari datasets: they exist, have actions, and
+    their spaces and env id are the task's (StudyError naming the option)."""
+    from mixreplay.data.datasets import DatasetError
+    from mixreplay.data.datasets.minari_source import check_minari_dataset
+
+    for role, dataset_id in (("demos", cfg.demos), ("exploration", cfg.exploration)):
+        if dataset_id is None:
+            continue
+        try:
+            check_minari_dataset(dataset_id, cfg.task(), cfg.data_dir)
+        except DatasetError as e:
+            raise StudyError(f"--{role}: {e}") from None
+
+
 def check_study_inputs(cfg: StudyConfig, out: str | os.PathLike) -> dict[str, str]:
     """Refuse bad --out and dataset options before any stage runs.
 
@@ -126,6 +146,9 @@ def check_study_inputs(cfg: StudyConfig, out: str | os.PathLike) -> dict[str, st
     """
     check_output_dir(out, "--out")
     mismatched: dict[str, str] = {}
+    if not cfg.is_obstacle_nav():
+        _check_task_datasets(cfg)
+        return mismatched
     for role, dataset_id in (("demos", cfg.demos), ("exploration", cfg.exploration)):
         if dataset_id is None:
             continue

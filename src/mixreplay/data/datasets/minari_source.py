@@ -157,6 +157,14 @@ def _open_checked(dataset_id: str, task: Any, data_dir: str | os.PathLike | None
                                    else dataset.observation_space)
 
 
+def check_minari_dataset(dataset_id: str, task: Any,
+                         data_dir: str | os.PathLike | None = None) -> None:
+    """The checks of `load_minari_transitions` that need no episode (the dataset exists,
+    has actions, its spaces and env id are the task's), for refusing before anything
+    runs; DatasetError naming the dataset and the field."""
+    _open_checked(dataset_id, task, data_dir)
+
+
 def _actions_of(episode: Any, space: gym.Space, n: int) -> np.ndarray | None:
     if episode.actions is None:
         return None
