@@ -145,21 +145,12 @@ def classify(episodes: Episodes, params: Any, rules: FailureRules | None = None)
     last_fall = dist[rows, end - 1] - dist[rows, end]
     contact = ((gap < rules.contact_gap) & in_window).sum(1) / w
     near = np.where(in_window, dist < rules.near, True).all(1)
-    out = []
-    for i in range(n):
-        if bool(episodes.success[i]):
-            out.append(SUCCESS)
-        elif progress[i] >= rules.min_progress and last_fall[i] > rules.still_closing:
-            out.append("closing_in")
-        elif contact[i] >= rules.contact_fraction:
-            out.append("stuck_contact")
-        elif near[i]:
-            out.append("oscillating")
-        elif progress[i] <= -rules.min_progress:
-            out.append("heading_away")
-        else:
-            out.append("other")
-    return out
+    codes = np.select(
+        [np.asarray(episodes.success, bool),
+         (progress >= rules.min_progress) & (last_fall > rules.still_closing),
+         contact >= rules.contact_fraction, near, progress <= -rules.min_progress],
+        np.arange(5), 5)
+    return [OUTCOMES[int(c)] for c in codes]
 
 
 def outcome_counts(labels: list[str]) -> dict[str, int]:
@@ -203,6 +194,10 @@ def _replay_jit():
     return _JITTED["many"]
 
 
+def _bucket(n: int) -> int:
+    return 1 << max(0, int(n) - 1).bit_length()
+
+
 def replay(actor_params: Any, layout_seeds: Any, env_params: Any, learner_cfg: Any,
            policy: str = "deterministic") -> list[Episodes]:
     """Replay the evaluation of each actor in `actor_params` (a list of parameter
@@ -217,9 +212,13 @@ def replay(actor_params: Any, layout_seeds: Any, env_params: Any, learner_cfg: A
         raise ValueError(f"policy: {policy!r} is not one of {list(POLICIES)}")
     if not actor_params:
         return []
-    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *actor_params)
+    n = len(actor_params)
+    # Padded to a power of two (with copies of the last actor, dropped again), so a run
+    # folder whose number of checkpoints grows compiles only a few batch shapes.
+    padded = [*actor_params, *[actor_params[-1]] * (_bucket(n) - n)]
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *padded)
     seeds = jnp.asarray(np.asarray(layout_seeds), jnp.int32)
-    pos, acts, success, steps, goal, obstacles = (np.asarray(x) for x in _replay_jit()(
+    pos, acts, success, steps, goal, obstacles = (np.asarray(x)[:n] for x in _replay_jit()(
         stacked, seeds, env_params, learner_cfg, policy == "sampled"))
     return [Episodes(np.asarray(seeds), pos[c], acts[c], success[c].astype(bool),
                      steps[c].astype(np.int64), goal[c], obstacles[c])
@@ -461,14 +460,24 @@ def certificates(layout_seeds: Any, env_params: Any = None) -> tuple[np.ndarray,
     """The physics planner's certificate per layout: (solved (n,), paths: (k + 1, 2)
     positions from the start to where the certificate reaches the goal, or its best
     attempt's whole path where it found none)."""
-    import jax.numpy as jnp
-
     from mixreplay.env.core import EnvParams
-    from mixreplay.env.physics_planner import layout_states, plan_physics
+    from mixreplay.env.physics_planner import plan_physics
 
     env_params = env_params or EnvParams()
     seeds = np.asarray(layout_seeds, np.int64)
     plan = plan_physics(seeds, env_params)
+    return np.asarray(plan.solved, bool), certificate_paths(seeds, plan, env_params)
+
+
+def certificate_paths(layout_seeds: Any, plan: Any, env_params: Any) -> list[np.ndarray]:
+    """The positions of each layout's certificate in `plan` (a `PhysicsPlan` of
+    `layout_seeds`): (k + 1, 2) from the start to where it reaches the goal, or the best
+    attempt's whole path where none was found."""
+    import jax.numpy as jnp
+
+    from mixreplay.env.physics_planner import layout_states
+
+    seeds = np.asarray(layout_seeds, np.int64)
     positions = np.asarray(_certificate_positions(layout_states(seeds, env_params),
                                                   jnp.asarray(plan.actions, jnp.int32),
                                                   env_params))
@@ -476,7 +485,55 @@ def certificates(layout_seeds: Any, env_params: Any = None) -> tuple[np.ndarray,
     for i in range(seeds.size):
         k = int(plan.steps[i]) if bool(plan.solved[i]) else positions.shape[1] - 1
         paths.append(positions[i, : k + 1])
-    return np.asarray(plan.solved, bool), paths
+    return paths
+
+
+def certificates_record(layout_seeds: Any, plan: Any, env_params: Any) -> dict[str, Any]:
+    """What `stages/eval_layouts_certificates.json` holds (`run_folder`): per layout the
+    planner's verdict, its action ids and the positions of its certificate."""
+    import dataclasses
+
+    from mixreplay.env.physics_planner import PlannerSettings
+
+    paths = certificate_paths(layout_seeds, plan, env_params)
+    return {"env": env_params.to_dict(), "planner": dataclasses.asdict(PlannerSettings()),
+            "seeds": [int(s) for s in layout_seeds],
+            "solved": [bool(x) for x in plan.solved],
+            "actions": np.asarray(plan.actions, np.int64).tolist(),
+            "paths": [np.asarray(p, np.float64).tolist() for p in paths]}
+
+
+def stage_certificates(run_dir: str | Path, env_params: Any = None
+                       ) -> dict[int, tuple[bool, np.ndarray]] | None:
+    """{layout seed: (solved, certificate positions)} the evaluation layouts stage kept
+    (`certificates_record`), None when the run folder has no such file or it was made
+    with other environment or planner settings (a run folder of an older version; a
+    variant reads its parent's)."""
+    import dataclasses
+
+    from mixreplay.env.core import EnvParams
+    from mixreplay.env.physics_planner import PlannerSettings
+    from mixreplay.study.run_folder import certificates_path
+
+    env_params = env_params or EnvParams()
+    run_dir = Path(run_dir)
+    study = read_json(run_dir / "study.json", "study config", error=StudyError) \
+        if (run_dir / "study.json").exists() else {}
+    parent = study.get("parent") if isinstance(study, dict) else None
+    for folder in [run_dir, *([run_dir / parent] if isinstance(parent, str) else [])]:
+        path = certificates_path(folder)
+        if not path.exists():
+            continue
+        try:
+            record = read_json(path, "certificates", error=StudyError)
+        except StudyError:
+            return None
+        if (record.get("env") != env_params.to_dict()
+                or record.get("planner") != dataclasses.asdict(PlannerSettings())):
+            return None
+        return {int(s): (bool(ok), np.asarray(p, np.float64)) for s, ok, p in
+                zip(record["seeds"], record["solved"], record["paths"], strict=True)}
+    return None
 
 
 def _certificate_positions(states, action_ids, env_params):
@@ -533,5 +590,6 @@ __all__ = [
     "Episodes", "FailureRules", "ReplayedCheckpoint", "certificates", "check_outcomes",
     "checkpoint_episodes", "classify", "eval_layouts", "existing_cells", "fmt_rate",
     "load_actors", "outcome_counts", "replay", "replay_checkpoints", "resolve_checkpoint",
-    "saved_outcomes", "straight_segment_blocked",
+    "saved_outcomes", "stage_certificates", "straight_segment_blocked", "certificate_paths",
+    "certificates_record",
 ]

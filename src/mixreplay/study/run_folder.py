@@ -22,6 +22,10 @@ atomically through `mixreplay.fileio`, nothing pickled):
                                seed (solvable, shortest path length, min_steps) and the
                                physics planner's (physics_solved, physics_steps: 0 where
                                none was found, physics_lower_bound: proven steps bound)
+    stages/eval_layouts_certificates.json   the physics planner's certificates of those
+                               layouts: action ids and positions per layout (the report's
+                               gallery draws them; written with eval_layouts.json, absent
+                               in run folders of older versions)
     datasets/                  Minari datasets the study made (scripted demos, exploration)
     work/exploration/          resumable state of the self-exploration stage
     mixed/p0.2500.safetensors  slot -> (source, index) map of the mixed buffer (see
@@ -139,6 +143,12 @@ def variant_path(out: str | Path, name: str) -> Path:
 def stage_path(out: str | Path, name: str) -> Path:
     """The record of stage `name` (one of STAGE_NAMES)."""
     return Path(out) / "stages" / f"{name}.json"
+
+
+def certificates_path(out: str | Path) -> Path:
+    """The physics planner's certificates of the evaluation layouts (written by the
+    evaluation layouts stage next to its record)."""
+    return Path(out) / "stages" / "eval_layouts_certificates.json"
 
 
 def chunk_path(cell_dir: Path, episode: int) -> Path:

@@ -23,6 +23,7 @@ from mixreplay.study.run_folder import (
     STUDY_FILE,
     DatasetRef,
     StudyError,
+    certificates_path,
     mixed_file,
     mixed_path,
     read_stage,
@@ -285,6 +286,7 @@ def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict
     from mixreplay.env.core import EnvParams
     from mixreplay.env.hard_disk_oracle import plan_seeds
     from mixreplay.env.physics_planner import plan_physics
+    from mixreplay.study.episodes import certificates_record
     from mixreplay.study.evaluate import eval_layout_seeds
 
     seeds = [int(s) for s in eval_layout_seeds(cfg.eval_layouts)]
@@ -293,6 +295,9 @@ def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict
         console.print(f"[bold]evaluation layouts[/]: planning {len(seeds)} layouts on the "
                       "env's physics")
     physics = plan_physics(np.asarray(seeds, np.int64), EnvParams())  # certified: physics_planner
+    # The certificates themselves, for the report's gallery: a file of its own, written
+    # before the stage's record (which says the stage is done) and the same as ever.
+    write_json(certificates_path(out), certificates_record(seeds, physics, EnvParams()))
     write_json(stage_path(out, "eval_layouts"), {
         "seeds": seeds, "solvable": [bool(p.solvable) for p in plans],
         "length": [float(p.length) for p in plans],

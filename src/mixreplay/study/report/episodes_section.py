@@ -1,31 +1,39 @@
 """The report's section on where and how the agent fails, with a gallery of episodes.
 
-At the final checkpoint of every finished cell, the headline policy's evaluation
-episodes are replayed and checked against the saved outcomes (`study.episodes`), and
-each failure is classified (`study.episodes.classify`). The section gives, per p:
+At every saved checkpoint of every finished cell, the headline policy's evaluation
+episodes are replayed (all checkpoints in one jitted, vmapped call) and checked against
+the saved outcomes (`study.episodes`), and each failure is classified
+(`study.episodes.classify`). The section gives, per p:
 
-- the outcomes (success and each failure class) summed over seeds, and the failures
-  split by the layouts' verdicts: the hard-disk oracle's (a path for rigid disks, or
-  none: the goal is reachable only by pressing into an obstacle) and the physics
-  planner's;
+- at the final checkpoint, the outcomes (success and each failure class) summed over
+  seeds, and the failures split by the layouts' verdicts: the hard-disk oracle's (a
+  path for rigid disks, or none: the goal is reachable only by pressing into an
+  obstacle) and the physics planner's;
+- the outcomes at every checkpoint, summed over seeds (a table and a stacked-area
+  figure, one panel per p);
 - a gallery: the same layouts for every p (`gallery_layouts`: those whose success
   differs most between the ratios, then the ones solved least often), each drawn for
   one seed with the outcome most of that p's seeds had, and the planner's certificate
-  of each layout in the first row.
+  of each layout in the first row (the ones the evaluation layouts stage kept in
+  stages/eval_layouts_certificates.json; planned here for a run folder without them).
 
-Files: `episodes.csv` (cell, layout, success, steps, outcome) and `episodes/*.png`.
+Files: `episodes.csv` (cell, layout, success, steps, outcome at the final checkpoint),
+`episodes_per_checkpoint.csv` and `.png`, and `episodes/*.png`.
 
-The replayed episodes and the planner's certificates are kept in `episodes/replay.*`
-and `episodes/certificates.json`, keyed by what decides them (the checkpoints' content
-hashes, the policy, the environment's numbers, the failure rules, the planner's
-settings): a report made again replays nothing that did not change (it still checks
-the kept outcomes against the saved ones).
+The replays run in a background thread while the rest of the report is made
+(`start_replays`). The replayed episodes and the planner's certificates are kept in
+`episodes/replay.*` and `episodes/certificates.json`, keyed by what decides them (the
+checkpoints' content hashes, the policy, the environment's numbers, the failure rules,
+the planner's settings): a report made again replays nothing that did not change (it
+still checks the kept outcomes against the saved ones).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections import Counter
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +47,7 @@ GALLERY_WORST = 3
 """Gallery layouts solved least often over every cell (after the ones above)."""
 TILE_PX = 150
 """Width and height of a gallery tile in pixels."""
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 """Version of the kept replays' format and of the code that makes them."""
 
 
@@ -62,56 +70,73 @@ def gallery_layouts(success: np.ndarray, p_of_cell: list[float],
     return chosen + [j for j in rest if total[j] < 1][:worst]
 
 
-def _final_checkpoints(run_dir: Path, results: list[dict[str, Any]]
-                       ) -> tuple[list[Any], list[str | None]]:
-    """The final checkpoint of each finished cell and its content hash (result.json)."""
+@dataclass(frozen=True)
+class SectionReplays:
+    """What the section draws from: every evaluation checkpoint's outcomes, and the final
+    checkpoints' episodes in full."""
+
+    checkpoints: list[Any]
+    """Every replayed checkpoint (`study.episodes.CellCheckpoint`), cell by cell, each
+    cell's in ascending order."""
+    codes: np.ndarray
+    """(checkpoints, layouts) int: index of each episode's outcome in `OUTCOMES`."""
+    final: list[Any]
+    """`ReplayedCheckpoint` of each cell's final checkpoint."""
+
+
+def _eval_checkpoints(run_dir: Path, results: list[dict[str, Any]]
+                      ) -> tuple[list[Any], list[str | None], list[bool]]:
+    """Every saved checkpoint of each finished cell (result.json), its content hash and
+    whether it is the cell's final one."""
     from mixreplay.study.episodes import CellCheckpoint
 
-    out, hashes = [], []
+    out, hashes, final = [], [], []
     for r in results:
         saved = [e for e in r["evaluation"] if e.get("checkpoint")]
-        if saved:
+        for k, e in enumerate(saved):
             out.append(CellCheckpoint(run_dir, float(r["p"]), int(r["seed"]),
-                                      int(saved[-1]["episode"])))
-            hashes.append(saved[-1].get("checkpoint_sha256"))
-    return out, hashes
+                                      int(e["episode"])))
+            hashes.append(e.get("checkpoint_sha256"))
+            final.append(k == len(saved) - 1)
+    return out, hashes, final
 
 
-def _replay_key(checkpoints: list[Any], hashes: list[str | None], policy: str,
-                seeds: np.ndarray) -> dict[str, Any]:
+def _replay_key(checkpoints: list[Any], hashes: list[str | None], final: list[bool],
+                policy: str, seeds: np.ndarray) -> dict[str, Any]:
     from mixreplay.env.core import EnvParams
     from mixreplay.study.episodes import FailureRules
 
     return {"version": CACHE_VERSION, "policy": policy, "env": EnvParams().to_dict(),
             "rules": dataclasses.asdict(FailureRules()), "layouts": [int(x) for x in seeds],
-            "checkpoints": [[c.name, c.episode, h] for c, h in zip(checkpoints, hashes,
-                                                                   strict=True)]}
+            "checkpoints": [[c.name, c.episode, h, f] for c, h, f in
+                            zip(checkpoints, hashes, final, strict=True)]}
 
 
 _EPISODE_FIELDS = ("layout_seeds", "positions", "actions", "success", "steps", "goal",
                    "obstacles")
 
 
-def replayed_final(run_dir: Path, checkpoints: list[Any], hashes: list[str | None],
-                   policy: str, folder: Path) -> list[Any]:
-    """`replay_checkpoints` of the final checkpoints, kept in `folder`/replay.* and
-    reused while its key matches (the outcomes are checked against the saved ones
-    either way)."""
+def replayed_checkpoints(run_dir: Path, checkpoints: list[Any], hashes: list[str | None],
+                         final: list[bool], policy: str, folder: Path) -> SectionReplays:
+    """`replay_checkpoints` of every checkpoint in one call (the final ones kept whole,
+    the others' outcomes only), kept in `folder`/replay.* and reused while its key
+    matches (every outcome is checked against the saved ones either way)."""
     from safetensors.numpy import load_file, save_file
 
-    from mixreplay.env.core import EnvParams
     from mixreplay.study.episodes import (
+        OUTCOMES,
         Episodes,
         ReplayedCheckpoint,
         check_outcomes,
-        classify,
         eval_layouts,
         replay_checkpoints,
         saved_outcomes,
     )
 
-    key = _replay_key(checkpoints, hashes, policy, eval_layouts(run_dir).seeds)
+    seeds = eval_layouts(run_dir).seeds
+    key = _replay_key(checkpoints, hashes, final, policy, seeds)
     meta, arrays = folder / "replay.json", folder / "replay.safetensors"
+    finals = [c for c, f in zip(checkpoints, final, strict=True) if f]
     if None not in hashes and meta.exists() and arrays.exists():
         try:
             kept = read_json(meta, "kept replays")
@@ -119,21 +144,49 @@ def replayed_final(run_dir: Path, checkpoints: list[Any], hashes: list[str | Non
         except Exception:  # a damaged or foreign file: replay again
             tensors = None
         if tensors is not None:
-            reps = []
+            codes = tensors["codes"].astype(np.int64)
             for i, c in enumerate(checkpoints):
-                eps = Episodes(*(tensors[f"{f}"][i] for f in _EPISODE_FIELDS))
-                eps = dataclasses.replace(eps, success=eps.success.astype(bool))
-                check_outcomes(eps, saved_outcomes(c, policy),
+                check_outcomes(Episodes(seeds, *(np.zeros((0,)),) * 2,
+                                        tensors["success_all"][i].astype(bool),
+                                        tensors["steps_all"][i], *(np.zeros((0,)),) * 2),
+                               saved_outcomes(c, policy),
                                f"cell {c.name}, checkpoint {c.episode}, {policy} policy")
-                reps.append(ReplayedCheckpoint(c, policy, eps, classify(eps, EnvParams())))
-            return reps
-    reps = replay_checkpoints(run_dir, checkpoints, policy)
+            reps = []
+            for i, c in enumerate(finals):
+                eps = Episodes(*(tensors[f][i] for f in _EPISODE_FIELDS))
+                eps = dataclasses.replace(eps, success=eps.success.astype(bool))
+                row = codes[[j for j, f in enumerate(final) if f][i]]
+                reps.append(ReplayedCheckpoint(c, policy, eps, [OUTCOMES[k] for k in row]))
+            return SectionReplays(checkpoints, codes, reps)
+    everything = replay_checkpoints(run_dir, checkpoints, policy)
+    index = {o: k for k, o in enumerate(OUTCOMES)}
+    codes = np.asarray([[index[lab] for lab in r.labels] for r in everything], np.int64)
+    reps = [r for r, f in zip(everything, final, strict=True) if f]
     if None not in hashes:
         folder.mkdir(parents=True, exist_ok=True)
-        save_file({f: np.ascontiguousarray(np.stack([getattr(r.episodes, f) for r in reps]))
-                   for f in _EPISODE_FIELDS}, str(arrays))
+        tensors = {f: np.ascontiguousarray(np.stack([getattr(r.episodes, f) for r in reps]))
+                   for f in _EPISODE_FIELDS}
+        tensors["codes"] = codes.astype(np.int8)
+        tensors["success_all"] = np.stack([r.episodes.success for r in everything])
+        tensors["steps_all"] = np.stack([r.episodes.steps for r in everything])
+        save_file(tensors, str(arrays))
         write_json(meta, {"key": key})
-    return reps
+    return SectionReplays(checkpoints, codes, reps)
+
+
+def start_replays(run_dir: Path, data: dict[str, Any], policy: str) -> Future | None:
+    """Start the section's replays (`replayed_checkpoints`) in a background thread, so
+    they run while the rest of the report is made; None when the run folder has no
+    checkpoint of its finished cells. `episodes_section` takes the result."""
+    checkpoints, hashes, final = _eval_checkpoints(Path(run_dir), data["results"])
+    if not any(c.checkpoint_file.exists() for c, f in zip(checkpoints, final, strict=True)
+               if f):
+        return None
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="episode-replays")
+    future = pool.submit(replayed_checkpoints, Path(run_dir), checkpoints, hashes, final,
+                         policy, Path(run_dir) / "report" / "episodes")
+    pool.shutdown(wait=False)
+    return future
 
 
 def _kept_certificates(seeds: list[int], params: Any, folder: Path
@@ -164,24 +217,40 @@ def _kept_certificates(seeds: list[int], params: Any, folder: Path
             [np.asarray(kept[str(s)]["path"], np.float64) for s in seeds])
 
 
+def _gallery_certificates(seeds: list[int], params: Any, folder: Path, run_dir: Path | None
+                          ) -> tuple[list[bool], list[np.ndarray]]:
+    """The planner's certificates of `seeds`: those the evaluation layouts stage kept
+    (`study.episodes.stage_certificates`), else planned here (`_kept_certificates`)."""
+    from mixreplay.study.episodes import stage_certificates
+
+    kept = stage_certificates(run_dir, params) if run_dir is not None else None
+    if kept is not None and all(s in kept for s in seeds):
+        return [kept[s][0] for s in seeds], [kept[s][1] for s in seeds]
+    return _kept_certificates(seeds, params, folder)
+
+
 def episodes_section(run_dir: Path, data: dict[str, Any], out: Path, policy: str,
-                     certificates: bool = True) -> list[str]:
+                     certificates: bool = True, replays: Future | None = None) -> list[str]:
     """report.md lines of the section (module docstring), none when the run folder holds
-    no checkpoint of its finished cells; writes its files into `out`."""
+    no checkpoint of its finished cells; writes its files into `out`. `replays`: the
+    replays `start_replays` started (None: replayed here)."""
     from mixreplay.agent.checkpoint import CheckpointError
     from mixreplay.study.episodes import eval_layouts
     from mixreplay.study.run_folder import StudyError
 
-    checkpoints, hashes = _final_checkpoints(run_dir, data["results"])
-    if not any(c.checkpoint_file.exists() for c in checkpoints):
+    checkpoints, hashes, final = _eval_checkpoints(run_dir, data["results"])
+    finals = [c for c, f in zip(checkpoints, final, strict=True) if f]
+    if not any(c.checkpoint_file.exists() for c in finals):
         return []  # results without their checkpoints (copied without them): no section
     head = ["## Where and how the agent fails", ""]
     try:
         layouts = eval_layouts(run_dir)
-        reps = replayed_final(run_dir, checkpoints, hashes, policy, out / "episodes")
+        section = (replays.result() if replays is not None else replayed_checkpoints(
+            run_dir, checkpoints, hashes, final, policy, out / "episodes"))
     except (StudyError, CheckpointError, OSError) as e:
         return head + [f"The episodes could not be replayed: {e}", ""]
-    episode = checkpoints[0].episode
+    reps = section.final
+    episode = finals[0].episode
     write_csv(out / "episodes.csv", [
         {"cell": r.checkpoint.name, "p": r.checkpoint.p, "seed": r.checkpoint.seed,
          "checkpoint": r.checkpoint.episode, "layout_seed": int(r.episodes.layout_seeds[i]),
@@ -195,11 +264,89 @@ def episodes_section(run_dir: Path, data: dict[str, Any], out: Path, policy: str
         "(in contact with an obstacle most of the time), *near goal* (within 0.3 of the "
         "goal throughout, oscillating or hovering), *heading away*, *other*. Per p, "
         "episodes summed over seeds; any episode can be drawn with `mixreplay episodes "
-        f"RUN --cell p{checkpoints[0].p:g}_s{checkpoints[0].seed} --checkpoint "
-        f"{episode} --out DIR` (RUN: this run folder).", ""]
+        f"RUN --cell p{finals[0].p:g}_s{finals[0].seed} --checkpoint "
+        f"{episode} --out DIR` and played step by step with `--replay` instead of "
+        "`--out DIR` (RUN: this run folder).", ""]
     lines += _breakdown(reps, layouts)
-    lines += _gallery(reps, layouts, out, certificates)
+    lines += _per_checkpoint(section, out)
+    lines += _gallery(reps, layouts, out, certificates, run_dir)
     return lines
+
+
+def per_checkpoint_counts(section: SectionReplays) -> dict[tuple[float, int], np.ndarray]:
+    """{(p, checkpoint episode): (len(OUTCOMES),) episodes of each outcome, summed over
+    seeds}, in the order of p, then episode."""
+    from mixreplay.study.episodes import OUTCOMES
+
+    out: dict[tuple[float, int], np.ndarray] = {}
+    for c, row in zip(section.checkpoints, section.codes, strict=True):
+        key = (c.p, c.episode)
+        counts = np.bincount(np.asarray(row, np.int64), minlength=len(OUTCOMES))
+        out[key] = out.get(key, 0) + counts
+    return dict(sorted(out.items()))
+
+
+def _per_checkpoint(section: SectionReplays, out: Path) -> list[str]:
+    from mixreplay.study.episodes import OUTCOMES
+
+    counts = per_checkpoint_counts(section)
+    seeds_of: dict[tuple[float, int], int] = Counter((c.p, c.episode)
+                                                     for c in section.checkpoints)
+    write_csv(out / "episodes_per_checkpoint.csv", [
+        {"p": p, "checkpoint": ep, "cells": seeds_of[(p, ep)],
+         **{o: int(n) for o, n in zip(OUTCOMES, v, strict=True)}}
+        for (p, ep), v in counts.items()])
+    figure = _per_checkpoint_figure(counts, out / "episodes_per_checkpoint.png")
+    lines = ["### Outcomes at every checkpoint", "",
+             "The same replay at every saved checkpoint of every finished cell: episodes "
+             "of each outcome per p and checkpoint, summed over seeds (cells: the seeds "
+             "that reached the checkpoint; `episodes_per_checkpoint.csv`).", ""]
+    if figure is not None:
+        lines += [f"![outcomes per checkpoint]({figure.name})", ""]
+    lines += ["| p | checkpoint | cells | " + " | ".join(name for _, name in _COLUMNS) + " |",
+              "|" + "---|" * (len(_COLUMNS) + 3)]
+    for (p, ep), v in counts.items():
+        lines.append(f"| {p:g} | {ep} | {seeds_of[(p, ep)]} | "
+                     + " | ".join(str(int(v[OUTCOMES.index(k)])) for k, _ in _COLUMNS) + " |")
+    return lines + [""]
+
+
+OUTCOME_COLORS = {"success": "#4caf50", "closing_in": "#42a5f5", "stuck_contact": "#37474f",
+                  "oscillating": "#ff9800", "heading_away": "#e53935", "other": "#9e9e9e"}
+"""A colour per outcome in the per-checkpoint figure."""
+
+
+def _per_checkpoint_figure(counts: dict[tuple[float, int], np.ndarray], path: Path
+                           ) -> Path | None:
+    """One stacked-area panel per p: each outcome's share of the episodes per checkpoint."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from mixreplay.study.episodes import OUTCOMES
+
+    ratios = sorted({p for p, _ in counts})
+    if not any(sum(1 for q, _ in counts if q == p) > 1 for p in ratios):
+        return None  # one checkpoint per p: the table says it all
+    fig = Figure(figsize=(min(2.4 * len(ratios), 12.0) + 1.6, 2.6))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(ratios), sharey=True, squeeze=False)[0]
+    for ax, p in zip(axes, ratios, strict=True):
+        eps = sorted(ep for q, ep in counts if q == p)
+        share = np.stack([counts[(p, ep)] / max(1, counts[(p, ep)].sum()) for ep in eps]).T
+        ax.stackplot(eps, 100 * share, colors=[OUTCOME_COLORS[o] for o in OUTCOMES],
+                     labels=[dict(_COLUMNS)[o] for o in OUTCOMES], linewidth=0)
+        ax.set_title(f"p = {p:g}", fontsize=9)
+        ax.set_xlabel("checkpoint (episode)", fontsize=8)
+        ax.set_ylim(0, 100)
+        ax.tick_params(labelsize=7)
+    axes[0].set_ylabel("% of episodes", fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles[::-1], labels[::-1], loc="center right", fontsize=7, frameon=False)
+    fig.subplots_adjust(left=0.06, right=1 - 1.5 / fig.get_figwidth(), bottom=0.2, top=0.85,
+                        wspace=0.08)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    return path
 
 
 _COLUMNS = (("success", "success"), ("closing_in", "closing in"),
@@ -233,7 +380,8 @@ def _breakdown(reps: list[Any], layouts: Any) -> list[str]:
                     "planner (stages/eval_layouts.json).", ""]
 
 
-def _gallery(reps: list[Any], layouts: Any, out: Path, certificates: bool) -> list[str]:
+def _gallery(reps: list[Any], layouts: Any, out: Path, certificates: bool,
+             run_dir: Path | None = None) -> list[str]:
     from mixreplay.env.core import EnvParams
     from mixreplay.study.episodes import DESCRIPTIONS, SUCCESS
     from mixreplay.study.report.episode_figures import render_tile, save_png
@@ -255,7 +403,7 @@ def _gallery(reps: list[Any], layouts: Any, out: Path, certificates: bool) -> li
         for s, j in zip(seeds, cols, strict=True)) + " |", "|" + "---|" * (len(cols) + 1)]
     rows = []
     if certificates:
-        solved, paths = _kept_certificates(seeds, params, folder)
+        solved, paths = _gallery_certificates(seeds, params, folder, run_dir)
         cells = []
         for k, (s, j) in enumerate(zip(seeds, cols, strict=True)):
             png = save_png(render_tile(paths[k], eps0.goal[j], eps0.obstacles[j], params,

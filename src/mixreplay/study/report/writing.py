@@ -14,7 +14,7 @@ import numpy as np
 from mixreplay.agent.ddpg import LearnerConfig
 from mixreplay.fileio import atomic_write_bytes, read_json, write_csv, write_json
 from mixreplay.study.report.claims import ClaimRecord, _fmt, check_claims
-from mixreplay.study.report.episodes_section import episodes_section
+from mixreplay.study.report.episodes_section import episodes_section, start_replays
 from mixreplay.study.report.figures import plot_metric, plot_variants
 from mixreplay.study.report.loading import (
     FINAL_WINDOW,
@@ -89,6 +89,8 @@ def write_report(run_dir: str | Path) -> Path:
     if not policies:
         raise ReportError(f"{run_dir}: the results hold no evaluation metrics")
 
+    # The episodes section's replays run in the background while the rest is made.
+    replays = start_replays(run_dir, data, headline)
     expected = len(cfg["ratios"]) * cfg["seeds"]
     stages = {n: read_stage(run_dir, n) for n in ("demos", "exploration", "eval_layouts")
               if stage_path(run_dir, n).exists()}
@@ -152,7 +154,7 @@ def write_report(run_dir: str | Path) -> Path:
         section, _ = _policy_section(data, policy, out, policy == headline)
         lines += section
     # Where and how the agent fails: the final checkpoints' episodes replayed and drawn.
-    lines += episodes_section(run_dir, data, out, headline)
+    lines += episodes_section(run_dir, data, out, headline, replays=replays)
     atomic_write_bytes(out / "report.md", "\n".join(lines).encode())
     return out / "report.md"
 
