@@ -216,7 +216,8 @@ def replay(actor_params: Any, layout_seeds: Any, env_params: Any, learner_cfg: A
     # Padded to a power of two (with copies of the last actor, dropped again), so a run
     # folder whose number of checkpoints grows compiles only a few batch shapes.
     padded = [*actor_params, *[actor_params[-1]] * (_bucket(n) - n)]
-    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *padded)
+    # Stacked on the host: one transfer per leaf, not one device op per actor and leaf.
+    stacked = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *padded)
     seeds = jnp.asarray(np.asarray(layout_seeds), jnp.int32)
     pos, acts, success, steps, goal, obstacles = (np.asarray(x)[:n] for x in _replay_jit()(
         stacked, seeds, env_params, learner_cfg, policy == "sampled"))

@@ -13,6 +13,11 @@ every replayed outcome equals the one the evaluation saved, names each failure
 and `episodes.json`: per layout its outcome, steps, failure class and the hard-disk
 oracle's and physics planner's verdicts. `--max-steps` replays with another episode
 limit (the saved outcomes are of the study's limit, so nothing is checked then).
+
+`--replay` opens the recorder's window on the replayed episodes instead (or as well,
+with `--out`) and plays them step by step with the game's drawing
+(`demos.episode_player`): Space plays and pauses, Right and Left step, N and P switch
+episodes, Esc quits; each step shown is printed as `layout SEED step T/N: agent X Y`.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from mixreplay.study.episodes import (
     outcome_counts,
     replay_checkpoints,
     resolve_checkpoint,
+    stage_certificates,
 )
 from mixreplay.study.evaluate import POLICIES
 
@@ -54,8 +60,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--failed-only", action="store_true",
                         help="draw only the episodes that did not reach the goal")
     parser.add_argument("--no-gif", action="store_true", help="PNGs only, no animations")
-    parser.add_argument("--out", required=True, type=Path, metavar="DIR",
-                        help="folder for the pictures and episodes.json")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="folder for the pictures and episodes.json (required "
+                        "unless --replay)")
+    parser.add_argument("--replay", action="store_true",
+                        help="play the episodes step by step in a window (Space: play / "
+                        "pause, Right / Left: step, N / P: next / previous episode, Esc: "
+                        "quit)")
+    parser.add_argument("--fps", type=float, default=4.0, help="steps a second while "
+                        "playing (--replay)")
 
 
 def _episode_rows(rep: Any, layouts: Any, idx: np.ndarray) -> list[dict[str, Any]]:
@@ -74,11 +87,15 @@ def _episode_rows(rep: Any, layouts: Any, idx: np.ndarray) -> list[dict[str, Any
 
 
 def run(args: Any) -> int:
-    """Replay, check, classify and draw; one line per file written."""
+    """Replay, check, classify and draw (one line per file written) or play."""
     from mixreplay.env.core import EnvParams
-    from mixreplay.study.report.episode_figures import episode_gif, episode_png
     from mixreplay.study.run_folder import StudyError, read_study_config
 
+    if args.out is None and not args.replay:
+        raise StudyError("--out DIR is required (or --replay to play the episodes in a "
+                         "window)")
+    if not args.fps > 0:
+        raise StudyError(f"--fps: must be > 0, got {args.fps}")
     ckpt = resolve_checkpoint(args.run_dir, args.cell, args.checkpoint)
     policy = args.policy or read_study_config(args.run_dir).eval_policy
     layouts = eval_layouts(args.run_dir)
@@ -89,6 +106,50 @@ def run(args: Any) -> int:
                                 [int(s) for s in layouts.seeds[idx]], args.max_steps)
     params = EnvParams() if args.max_steps is None else EnvParams(max_steps=args.max_steps)
     rows = _episode_rows(rep, layouts, idx)
+    if args.out is not None:
+        _write(args, ckpt, policy, rep, rows, params)
+    if args.replay:
+        return _play(ckpt, policy, rep, rows, params, args)
+    return 0
+
+
+def _play(ckpt: Any, policy: str, rep: Any, rows: list[dict[str, Any]], params: Any,
+          args: Any) -> int:
+    from mixreplay.demos.episode_player import EpisodePlayer, played_episodes, run_player
+    from mixreplay.demos.recorder import NoDisplayError, open_window
+    from mixreplay.study.run_folder import StudyError
+
+    chosen = [j for j, r in enumerate(rows) if not (args.failed_only and r["success"])]
+    if not chosen:
+        raise StudyError("--failed-only: every chosen episode reached the goal, none to play")
+    title = f"{ckpt.name}, checkpoint {ckpt.episode}, {policy}"
+    try:
+        screen = open_window(f"mixreplay episodes: {title}")
+    except NoDisplayError as e:
+        raise StudyError(f"--replay needs a window: {e}") from None
+    episodes = played_episodes(rep.episodes.take(np.asarray(chosen)),
+                               [rep.labels[j] for j in chosen])
+    run_player(EpisodePlayer(episodes, params, title=title, fps=args.fps), screen=screen)
+    return 0
+
+
+def _certificates(run_dir: Any, seeds: list[int], params: Any
+                  ) -> tuple[list[bool], list[np.ndarray]]:
+    """The planner's certificates of `seeds`: the evaluation layouts stage's, else planned."""
+    if not seeds:
+        return [], []
+    kept = stage_certificates(run_dir, params)
+    if kept is not None and all(s in kept for s in seeds):
+        return [kept[s][0] for s in seeds], [kept[s][1] for s in seeds]
+    solved, paths = certificates(np.asarray(seeds), params)
+    return [bool(x) for x in solved], paths
+
+
+def _write(args: Any, ckpt: Any, policy: str, rep: Any, rows: list[dict[str, Any]],
+           params: Any) -> None:
+    from mixreplay.env.core import EnvParams
+    from mixreplay.study.report.episode_figures import episode_gif, episode_png
+
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "episodes.json", {
@@ -98,7 +159,8 @@ def run(args: Any) -> int:
         "outcomes": outcome_counts(rep.labels), "episodes": rows})
     draw = [j for j, r in enumerate(rows) if not (args.failed_only and r["success"])]
     eps = rep.episodes
-    solved, cert_paths = certificates(eps.layout_seeds[draw], params) if draw else ([], [])
+    solved, cert_paths = _certificates(args.run_dir, [int(s) for s in eps.layout_seeds[draw]],
+                                       params)
     for k, j in enumerate(draw):
         r = rows[j]
         seed = r["layout_seed"]
@@ -118,4 +180,3 @@ def run(args: Any) -> int:
     counts = ", ".join(f"{k} {v}" for k, v in outcome_counts(rep.labels).items() if v)
     print(f"{ckpt.name} checkpoint {ckpt.episode} ({policy}): {counts}; {out / 'episodes.json'}",
           file=sys.stderr)
-    return 0

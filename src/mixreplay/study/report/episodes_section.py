@@ -82,6 +82,8 @@ class SectionReplays:
     """(checkpoints, layouts) int: index of each episode's outcome in `OUTCOMES`."""
     final: list[Any]
     """`ReplayedCheckpoint` of each cell's final checkpoint."""
+    kept: bool = False
+    """Read from the kept replays: the files drawn from them before are still right."""
 
 
 def _eval_checkpoints(run_dir: Path, results: list[dict[str, Any]]
@@ -157,7 +159,7 @@ def replayed_checkpoints(run_dir: Path, checkpoints: list[Any], hashes: list[str
                 eps = dataclasses.replace(eps, success=eps.success.astype(bool))
                 row = codes[[j for j, f in enumerate(final) if f][i]]
                 reps.append(ReplayedCheckpoint(c, policy, eps, [OUTCOMES[k] for k in row]))
-            return SectionReplays(checkpoints, codes, reps)
+            return SectionReplays(checkpoints, codes, reps, kept=True)
     everything = replay_checkpoints(run_dir, checkpoints, policy)
     index = {o: k for k, o in enumerate(OUTCOMES)}
     codes = np.asarray([[index[lab] for lab in r.labels] for r in everything], np.int64)
@@ -251,7 +253,7 @@ def episodes_section(run_dir: Path, data: dict[str, Any], out: Path, policy: str
         return head + [f"The episodes could not be replayed: {e}", ""]
     reps = section.final
     episode = finals[0].episode
-    write_csv(out / "episodes.csv", [
+    _write_csv(section, out / "episodes.csv", lambda: [
         {"cell": r.checkpoint.name, "p": r.checkpoint.p, "seed": r.checkpoint.seed,
          "checkpoint": r.checkpoint.episode, "layout_seed": int(r.episodes.layout_seeds[i]),
          "success": bool(r.episodes.success[i]), "steps": int(r.episodes.steps[i]),
@@ -269,8 +271,15 @@ def episodes_section(run_dir: Path, data: dict[str, Any], out: Path, policy: str
         "`--out DIR` (RUN: this run folder).", ""]
     lines += _breakdown(reps, layouts)
     lines += _per_checkpoint(section, out)
-    lines += _gallery(reps, layouts, out, certificates, run_dir)
+    lines += _gallery(reps, layouts, out, certificates, run_dir, section.kept)
     return lines
+
+
+def _write_csv(section: SectionReplays, path: Path, rows: Any) -> None:
+    """Write `rows()` to `path`, unless it is there and the replays are the kept ones
+    it was written from."""
+    if not (section.kept and path.exists()):
+        write_csv(path, rows())
 
 
 def per_checkpoint_counts(section: SectionReplays) -> dict[tuple[float, int], np.ndarray]:
@@ -292,7 +301,7 @@ def _per_checkpoint(section: SectionReplays, out: Path) -> list[str]:
     counts = per_checkpoint_counts(section)
     seeds_of: dict[tuple[float, int], int] = Counter((c.p, c.episode)
                                                      for c in section.checkpoints)
-    write_csv(out / "episodes_per_checkpoint.csv", [
+    _write_csv(section, out / "episodes_per_checkpoint.csv", lambda: [
         {"p": p, "checkpoint": ep, "cells": seeds_of[(p, ep)],
          **{o: int(n) for o, n in zip(OUTCOMES, v, strict=True)}}
         for (p, ep), v in counts.items()])
@@ -318,34 +327,65 @@ OUTCOME_COLORS = {"success": "#4caf50", "closing_in": "#42a5f5", "stuck_contact"
 
 def _per_checkpoint_figure(counts: dict[tuple[float, int], np.ndarray], path: Path
                            ) -> Path | None:
-    """One stacked-area panel per p: each outcome's share of the episodes per checkpoint."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
+    """Stacked bars, one group per p: each outcome's share of the episodes at each
+    checkpoint. Drawn again only when the counts changed (kept with a key beside it)."""
     from mixreplay.study.episodes import OUTCOMES
 
     ratios = sorted({p for p, _ in counts})
     if not any(sum(1 for q, _ in counts if q == p) > 1 for p in ratios):
         return None  # one checkpoint per p: the table says it all
-    fig = Figure(figsize=(min(2.4 * len(ratios), 12.0) + 1.6, 2.6))
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(1, len(ratios), sharey=True, squeeze=False)[0]
-    for ax, p in zip(axes, ratios, strict=True):
+    key = {"version": CACHE_VERSION, "counts": [[p, ep, v.tolist()] for (p, ep), v in
+                                                counts.items()]}
+    kept = path.parent / "episodes" / "per_checkpoint_figure.json"
+    if path.exists() and kept.exists():
+        try:
+            if read_json(kept, "kept figure key").get("key") == key:
+                return path
+        except Exception:  # a damaged or foreign file: draw again
+            pass
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.colors import to_rgb
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Patch
+
+    # The bars as one image (a column per checkpoint, a blank column between the
+    # groups): one artist to draw instead of a patch per bar and outcome.
+    rows = 400
+    columns, centres, first = [], [], None
+    for i, p in enumerate(ratios):
         eps = sorted(ep for q, ep in counts if q == p)
-        share = np.stack([counts[(p, ep)] / max(1, counts[(p, ep)].sum()) for ep in eps]).T
-        ax.stackplot(eps, 100 * share, colors=[OUTCOME_COLORS[o] for o in OUTCOMES],
-                     labels=[dict(_COLUMNS)[o] for o in OUTCOMES], linewidth=0)
-        ax.set_title(f"p = {p:g}", fontsize=9)
-        ax.set_xlabel("checkpoint (episode)", fontsize=8)
-        ax.set_ylim(0, 100)
-        ax.tick_params(labelsize=7)
-    axes[0].set_ylabel("% of episodes", fontsize=8)
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles[::-1], labels[::-1], loc="center right", fontsize=7, frameon=False)
-    fig.subplots_adjust(left=0.06, right=1 - 1.5 / fig.get_figwidth(), bottom=0.2, top=0.85,
-                        wspace=0.08)
+        first = first or (eps[0], eps[-1])
+        if i:
+            columns.append(np.ones((rows, 3)))
+        start = len(columns)
+        for ep in eps:
+            v = counts[(p, ep)]
+            edges = np.round(rows * np.cumsum(v) / max(1, v.sum())).astype(int)
+            col = np.ones((rows, 3))
+            lo = 0
+            for o, hi in zip(OUTCOMES, edges, strict=True):
+                col[lo:hi] = to_rgb(OUTCOME_COLORS[o])
+                lo = hi
+            columns.append(col)
+        centres.append((start + len(columns) - 1) / 2)
+    image = np.stack(columns, axis=1)
+    fig = Figure(figsize=(9.0, 2.8))
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.07, 0.2, 0.75, 0.72))
+    ax.imshow(image, origin="lower", aspect="auto", interpolation="nearest",
+              extent=(-0.5, image.shape[1] - 0.5, 0, 100))
+    ax.set_xticks(centres, [f"p = {p:g}" for p in ratios], fontsize=8)
+    ax.set_xlabel(f"checkpoints, episode {first[0]} to {first[1]} left to right in each "
+                  "group", fontsize=8)
+    ax.set_ylabel("% of episodes", fontsize=8)
+    ax.tick_params(labelsize=7)
+    handles = [Patch(color=OUTCOME_COLORS[o], label=dict(_COLUMNS)[o])
+               for o in reversed(OUTCOMES)]
+    fig.legend(handles=handles, loc="center right", fontsize=7, frameon=False)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
+    kept.parent.mkdir(parents=True, exist_ok=True)
+    write_json(kept, {"key": key})
     return path
 
 
@@ -381,7 +421,7 @@ def _breakdown(reps: list[Any], layouts: Any) -> list[str]:
 
 
 def _gallery(reps: list[Any], layouts: Any, out: Path, certificates: bool,
-             run_dir: Path | None = None) -> list[str]:
+             run_dir: Path | None = None, kept: bool = False) -> list[str]:
     from mixreplay.env.core import EnvParams
     from mixreplay.study.episodes import DESCRIPTIONS, SUCCESS
     from mixreplay.study.report.episode_figures import render_tile, save_png
@@ -406,8 +446,10 @@ def _gallery(reps: list[Any], layouts: Any, out: Path, certificates: bool,
         solved, paths = _gallery_certificates(seeds, params, folder, run_dir)
         cells = []
         for k, (s, j) in enumerate(zip(seeds, cols, strict=True)):
-            png = save_png(render_tile(paths[k], eps0.goal[j], eps0.obstacles[j], params,
-                                       TILE_PX, total=total), folder / f"planner_layout{s}.png")
+            png = folder / f"planner_layout{s}.png"
+            if not (kept and png.exists()):  # drawn from these replays' layouts before
+                save_png(render_tile(paths[k], eps0.goal[j], eps0.obstacles[j], params,
+                                     TILE_PX, total=total), png)
             what = f"{len(paths[k]) - 1} steps" if solved[k] else "none found"
             cells.append(f"![planner, layout {s}](episodes/{png.name})<br>{what}")
         rows.append("| planner | " + " | ".join(cells) + " |")
@@ -420,8 +462,9 @@ def _gallery(reps: list[Any], layouts: Any, out: Path, certificates: bool,
             r = mine[labels.index(common)]
             e = r.episodes
             name = f"p{p:g}_s{r.checkpoint.seed}_layout{s}.png"
-            save_png(render_tile(e.path(j), e.goal[j], e.obstacles[j], params, TILE_PX,
-                                 total=total), folder / name)
+            if not (kept and (folder / name).exists()):  # drawn from the kept replays
+                save_png(render_tile(e.path(j), e.goal[j], e.obstacles[j], params, TILE_PX,
+                                     total=total), folder / name)
             solved_here = sum(lab == SUCCESS for lab in labels)
             what = (f"{e.steps[j]} steps" if common == SUCCESS else DESCRIPTIONS[common])
             cells.append(f"![p={p:g}, layout {s}](episodes/{name})<br>seed "

@@ -1,0 +1,143 @@
+"""The report's outcomes at every checkpoint and the planner's certificates the evaluation
+layouts stage keeps, on a tiny study of two ratios and two seeds: the table's counts
+are those of `classify` on the replays of every checkpoint, summed over seeds; the
+gallery draws the stage's certificates, and a run folder without them still reports."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from _tiny import tiny_toml
+
+from mixreplay.env.core import EnvParams
+from mixreplay.fileio import read_json
+from mixreplay.study import episodes as E
+from mixreplay.study.config import load_study_config
+from mixreplay.study.report import write_report
+from mixreplay.study.run_folder import certificates_path, stage_path
+from mixreplay.study.runner import run_study
+
+TINY = tiny_toml(ratios=(0.0, 1.0), seeds=2, episodes=4, updates_per_episode=2)
+COLUMNS = ["success", "closing_in", "stuck_contact", "oscillating", "heading_away", "other"]
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory) -> Path:
+    base = tmp_path_factory.mktemp("episodes-checkpoints")
+    (base / "tiny.toml").write_text(TINY)
+    cfg = load_study_config("quick", base / "tiny.toml")
+    return run_study(cfg, base / "run", show_progress=False)
+
+
+def _copy(run: Path, dest: Path, *ignore: str) -> Path:
+    shutil.copytree(run, dest, ignore=shutil.ignore_patterns("datasets", "work", "mixed",
+                                                             "report", *ignore))
+    return dest
+
+
+def _expected_counts(run: Path) -> dict[tuple[float, int], list[int]]:
+    """Outcome counts per (p, checkpoint), summed over seeds, from replays made here."""
+    checkpoints = [E.resolve_checkpoint(run, f"p{p:g}_s{s}", ep)
+                   for p in (0.0, 1.0) for s in (0, 1) for ep in (2, 4)]
+    expected: dict[tuple[float, int], list[int]] = {}
+    for rep in E.replay_checkpoints(run, checkpoints):
+        counts = E.outcome_counts(E.classify(rep.episodes, EnvParams()))
+        key = (rep.checkpoint.p, rep.checkpoint.episode)
+        prev = expected.get(key, [0] * len(COLUMNS))
+        expected[key] = [a + counts[c] for a, c in zip(prev, COLUMNS, strict=True)]
+    return expected
+
+
+def test_outcomes_at_every_checkpoint_are_classify_of_the_replays(run, tmp_path):
+    copy = _copy(run, tmp_path / "run")
+    text = write_report(copy).read_text()
+    section = text[text.index("### Outcomes at every checkpoint"):text.index("### Gallery")
+                   if "### Gallery" in text else len(text)]
+    rows = [line.strip("| ").split(" | ") for line in section.splitlines()
+            if line.startswith("| 0 |") or line.startswith("| 1 |")]
+    table = {(float(r[0]), int(r[1])): (int(r[2]), [int(x) for x in r[3:]]) for r in rows}
+    expected = _expected_counts(run)
+    assert sorted(table) == sorted(expected) == [(0.0, 2), (0.0, 4), (1.0, 2), (1.0, 4)]
+    for key, counts in expected.items():
+        cells, shown = table[key]
+        assert cells == 2  # both seeds reached every checkpoint
+        assert shown == counts, key
+        assert sum(shown) == 2 * 4  # 2 seeds x 4 layouts
+    # The CSV holds the same numbers; the final checkpoint's rows agree with the
+    # final-checkpoint table's percentages.
+    with open(copy / "report" / "episodes_per_checkpoint.csv", newline="") as f:
+        got = {(float(r["p"]), int(r["checkpoint"])): [int(r[c]) for c in COLUMNS]
+               for r in csv.DictReader(f)}
+    assert got == expected
+    final = {float(r[0]): r for r in (line.strip("| ").split(" | ")
+                                      for line in text.splitlines())
+             if len(r) > 8 and r[1] == "8"}
+    for p in (0.0, 1.0):
+        shares = [float(c.rstrip(" %")) for c in final[p][2:8]]
+        assert shares == pytest.approx([100 * n / 8 for n in expected[(p, 4)]], abs=0.05)
+    assert (copy / "report" / "episodes_per_checkpoint.png").stat().st_size > 1000
+
+
+def test_kept_replays_give_the_same_table_and_are_checked(run, tmp_path, monkeypatch):
+    copy = _copy(run, tmp_path / "run")
+    first = write_report(copy).read_text()
+
+    def refuse(*a, **k):
+        raise AssertionError("replayed again")
+
+    monkeypatch.setattr(E, "replay_checkpoints", refuse)
+    assert write_report(copy).read_text() == first
+    # A kept outcome that disagrees with the saved one is refused, not shown.
+    from safetensors.numpy import load_file, save_file
+
+    arrays = copy / "report" / "episodes" / "replay.safetensors"
+    tensors = load_file(str(arrays))
+    tensors["steps_all"] = tensors["steps_all"] + 1
+    save_file(tensors, str(arrays))
+    text = write_report(copy).read_text()
+    assert "The episodes could not be replayed" in text
+    assert "### Outcomes at every checkpoint" not in text
+
+
+def test_the_stage_keeps_the_planners_certificates(run):
+    record = read_json(certificates_path(run))
+    layouts = read_json(stage_path(run, "eval_layouts"))
+    assert record["seeds"] == layouts["seeds"] == [-1, -2, -3, -4]
+    assert record["solved"] == layouts["physics_solved"]
+    # The stage's record has the keys it always had; the certificates are a file apart.
+    assert set(layouts) == {"seeds", "solvable", "length", "min_steps", "physics_solved",
+                            "physics_steps", "physics_lower_bound"}
+    solved, paths = E.certificates(np.asarray(layouts["seeds"]))
+    assert [bool(x) for x in solved] == record["solved"]
+    kept = E.stage_certificates(run)
+    for s, ok, path, steps in zip(layouts["seeds"], solved, paths, layouts["physics_steps"],
+                                  strict=True):
+        np.testing.assert_allclose(kept[s][1], path, atol=1e-6)
+        if ok:
+            assert len(kept[s][1]) == steps + 1
+    # Settings other than the study's: not these certificates.
+    assert E.stage_certificates(run, EnvParams(max_steps=30)) is None
+
+
+def test_gallery_uses_the_stage_certificates_and_plans_without_them(run, tmp_path,
+                                                                    monkeypatch):
+    def refuse(*a, **k):
+        raise AssertionError("planned")
+
+    copy = _copy(run, tmp_path / "run")
+    monkeypatch.setattr(E, "certificates", refuse)
+    text = write_report(copy).read_text()
+    assert "### Gallery" in text  # at 4 episodes of training some layout is unsolved
+    assert "![planner, layout" in text
+    assert not (copy / "report" / "episodes" / "certificates.json").exists()
+    monkeypatch.undo()
+    # A run folder of an older version (no certificates file): the gallery plans them.
+    old = _copy(run, tmp_path / "old", "eval_layouts_certificates.json")
+    assert not certificates_path(old).exists()
+    assert write_report(old).read_text().replace(str(old), "RUN") == \
+        text.replace(str(copy), "RUN")
+    assert (old / "report" / "episodes" / "certificates.json").exists()
