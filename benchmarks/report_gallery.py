@@ -23,12 +23,14 @@ report then plans the gallery's layouts itself).
 
     python benchmarks/report_gallery.py RUN [--runs 5] [--as-is]
 
-Prints the load average before and after and a markdown table.
+Prints the load average before and after, a markdown table and, last, one JSON line
+with every figure.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
 import shutil
@@ -105,7 +107,7 @@ def main(argv: list[str] | None = None) -> None:
             shutil.copy2(folders["with"] / stage_file, folders["without"] / stage_file)
         for mode, folder in folders.items():  # warm the compilation cache
             _timed(mode, folder, first=True)
-        rows = []
+        rows, figures = [], {}
         for case, first in (("first", True), ("repeat", False)):
             times: dict[str, list[tuple[float, float]]] = {"with": [], "without": []}
             for i in range(args.runs):
@@ -115,6 +117,11 @@ def main(argv: list[str] | None = None) -> None:
             ratios = [a[0] / b[0] for a, b in zip(times["with"], times["without"], strict=True)]
             med = {m: (statistics.median(w for w, _ in t), statistics.median(c for _, c in t))
                    for m, t in times.items()}
+            figures[case] = {"without_wall_s": med["without"][0],
+                             "without_cpu_s": med["without"][1], "with_wall_s": med["with"][0],
+                             "with_cpu_s": med["with"][1],
+                             "wall_ratio_median": statistics.median(ratios),
+                             "wall_ratio_min": min(ratios), "wall_ratio_max": max(ratios)}
             rows.append(f"| {case} | {med['without'][0]:.2f} / {med['without'][1]:.2f} | "
                         f"{med['with'][0]:.2f} / {med['with'][1]:.2f} | "
                         f"{100 * (statistics.median(ratios) - 1):+.1f} % "
@@ -127,6 +134,8 @@ def main(argv: list[str] | None = None) -> None:
           "(min to max) |")
     print("|---|---|---|---|")
     print("\n".join(rows))
+    print(json.dumps({"runs": args.runs, "load_before": load_before[0],
+                      "load_after": load_after[0], "certificates_added": added, **figures}))
 
 
 if __name__ == "__main__":

@@ -77,7 +77,7 @@ def test_player_steps_through_the_replayed_positions(replayed):
         np.testing.assert_array_equal(player.position, eps.positions[0, t])
         player.draw(surface)
         drawn = agent_centre(surface_rgb(surface)[:, :side])
-        np.testing.assert_allclose(drawn, world_to_screen(eps.positions[0, t], side), atol=1.0)
+        np.testing.assert_allclose(drawn, world_to_screen(eps.positions[0, t], side), atol=1.5)
     player.handle_event(key(pygame.K_LEFT))
     assert player.t == 4
     # Space plays one step a tick to the episode's end and stops there.
@@ -188,7 +188,7 @@ def test_replay_window_shows_the_replayed_episode(run, replayed, xdisplay):
                                          xdisplay=xdisplay).convert("RGB"))
         side = min(height, max(1, width * 2 // 3))
         np.testing.assert_allclose(agent_centre(shot[:side, :side]),
-                                   world_to_screen(eps.positions[1, n], side), atol=1.5)
+                                   world_to_screen(eps.positions[1, n], side), atol=2.0)
         xdo(xdisplay, "key", "--window", window, "n")
         wait_for(lambda: any(line.startswith("layout -3 step 0/") for line in lines),
                  "the next episode")

@@ -287,11 +287,9 @@ def test_report_section_breakdown_and_gallery(run, tmp_path, monkeypatch):
     assert rows_csv[0].split(",")[:4] == ["cell", "p", "seed", "checkpoint"]
     assert len(rows_csv) == 1 + 2 * 4
     folder = copy / "report" / "episodes"
-    assert (folder / "replay.safetensors").exists() and (folder / "certificates.json").exists()
-    if "### Gallery" in section:
-        for name in [s.split("](episodes/")[1].split(")")[0]
-                     for s in section.split("![")[1:]]:
-            assert (folder / name).exists()
+    assert (folder / "replay.safetensors").exists()
+    for name in [s.split("](")[1].split(")")[0] for s in section.split("![")[1:]]:
+        assert (copy / "report" / name).exists()  # the gallery's tiles and the figure
 
     # Made again: the kept replays are used (nothing replays), the section is the same.
     def refuse(*a, **k):

@@ -96,8 +96,10 @@ def _eval_checkpoints(run_dir: Path, results: list[dict[str, Any]]
     for r in results:
         saved = [e for e in r["evaluation"] if e.get("checkpoint")]
         for k, e in enumerate(saved):
-            out.append(CellCheckpoint(run_dir, float(r["p"]), int(r["seed"]),
-                                      int(e["episode"])))
+            c = CellCheckpoint(run_dir, float(r["p"]), int(r["seed"]), int(e["episode"]))
+            if k < len(saved) - 1 and not c.checkpoint_file.exists():
+                continue  # an earlier checkpoint removed: the others still tell
+            out.append(c)
             hashes.append(e.get("checkpoint_sha256"))
             final.append(k == len(saved) - 1)
     return out, hashes, final
