@@ -262,6 +262,14 @@ def test_episodes_command_refuses_bad_input_in_one_line(run, tmp_path, capsys, a
     assert not (tmp_path / "x").exists()
 
 
+def test_episodes_command_needs_out_or_replay(run, capsys):
+    assert main(["episodes", str(run), "--cell", "p0_s0"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--out DIR is required (or --replay" in err
+    assert main(["episodes", str(run), "--cell", "p0_s0", "--replay", "--fps", "0"]) == 1
+    assert "--fps: must be > 0" in capsys.readouterr().err
+
+
 def test_episodes_command_refuses_a_folder_that_is_no_run(tmp_path, capsys):
     assert main(["episodes", str(tmp_path), "--cell", "p0_s0", "--out", str(tmp_path / "x")]) == 1
     assert "not a study run folder" in capsys.readouterr().err

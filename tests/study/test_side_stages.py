@@ -31,10 +31,13 @@ def test_side_process_records_what_the_study_process_would(tmp_path, monkeypatch
     monkeypatch.setattr(side_stages, "available_cores", lambda: [0, 1])  # even on one core
     handle = start_side_stages(CFG, side, "ray")  # no compilation step: stages only
     assert handle.wait()
-    assert _records(side).keys() == {"demos.json", "eval_layouts.json"}
+    assert _records(side).keys() == {"demos.json", "eval_layouts.json",
+                                     "eval_layouts_certificates.json"}
     a, b = (json.loads(_records(d)["demos.json"]) for d in (serial, side))
     assert a["digest"] == b["digest"] == demos.ref.digest
     assert _records(serial)["eval_layouts.json"] == _records(side)["eval_layouts.json"]
+    assert (_records(serial)["eval_layouts_certificates.json"]
+            == _records(side)["eval_layouts_certificates.json"])
     # The study's process finds the record: nothing is recorded again.
     import mixreplay.study.setup_stages as stages
 

@@ -58,7 +58,8 @@ def test_variant_run_folder_layout_and_sharing(runs):
     # shared at the top: one self-exploration, one set of layouts, one dataset per
     # demonstrator, one folder of mixed buffers per set of mixing inputs
     assert sorted(p.name for p in (run / "stages").glob("*.json")) == [
-        "demos-random-keys.json", "demos.json", "eval_layouts.json", "exploration.json"]
+        "demos-random-keys.json", "demos.json", "eval_layouts.json",
+        "eval_layouts_certificates.json", "exploration.json"]
     assert sorted(p.name for p in (run / "datasets" / "mixreplay").iterdir()) == [
         "study-exploration-s0-v0", "study-random-keys-s0-v0", "study-scripted-s0-v0"]
     mixed = sorted((run / "mixed").iterdir())
