@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=int, default=None, metavar="N",
                         help="replay with this episode limit instead of the study's")
     parser.add_argument("--failed-only", action="store_true",
-                        help="draw only the episodes that did not reach the goal")
+                        help="draw (or play) only the episodes that did not reach the goal")
     parser.add_argument("--no-gif", action="store_true", help="PNGs only, no animations")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
                         help="folder for the pictures and episodes.json (required "
