@@ -45,6 +45,9 @@ claimed direction and the test is significant, except claim 1, a claim of simila
    if p=0.5 has the highest mean volatility, the lowest success AUC and the highest
    final mean steps of all swept ratios, and one-sided Welch t-tests against p=0 and
    p=1 are significant for volatility and success AUC.
+
+Under a mixing that does not use the cell's p (schedule, priority) the four are "not
+applicable": every p's cells are copies of one run per seed.
 """
 """The claims and how each is tested (the second half of `mixreplay report --help`)."""
 ALPHA = 0.05
@@ -261,6 +264,29 @@ CLAIMS = (claim_similar_success, claim_faster_convergence, claim_fewer_steps,
 """The paper's four claims, in the order of the module docstring."""
 
 
+NOT_APPLICABLE = "not applicable (this variant does not use p)"
+"""The verdict of the four claims where the mixing does not use the cell's p."""
+
+
+def uses_p(config: dict[str, Any]) -> bool:
+    """False if the study's mixing does not use the cell's p (config.P_FREE_MIXINGS: a
+    schedule sets its own, priority finds its own); its cells are run once per seed and
+    copied to every swept p, so the ratios are one run under several names."""
+    from mixreplay.study.config import AXIS_DEFAULTS, P_FREE_MIXINGS
+
+    return config.get("mixing", AXIS_DEFAULTS["mixing"]) not in P_FREE_MIXINGS
+
+
 def check_claims(data: dict[str, Any]) -> list[ClaimRecord]:
-    """The paper's four claims, each with test, numbers, verdict (see the module docstring)."""
-    return [claim(data) for claim in CLAIMS]
+    """The paper's four claims, each with test, numbers, verdict (see the module docstring).
+    Where the mixing does not use p (`uses_p`) each is NOT_APPLICABLE: comparing copies
+    of one run at two ratios would test nothing."""
+    claims = [claim(data) for claim in CLAIMS]
+    if "config" in data and not uses_p(data["config"]):
+        mixing = data["config"].get("mixing")
+        return [ClaimRecord(c.claim, False, NOT_APPLICABLE, "", {},
+                            f"mixing {mixing!r} does not use the cell's p: every p's cells "
+                            "are copies of one run per seed, so comparing ratios tests "
+                            "nothing (the mixing axis's claims test this variant)")
+                for c in claims]
+    return claims

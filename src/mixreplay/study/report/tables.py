@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
@@ -51,14 +52,41 @@ CROSS_COLUMNS = (("final success %", "success_rate_final", 1),
 """The cross-variant table's columns (means with 95% bootstrap intervals)."""
 
 
-def variants_table(tables: dict[str, list[dict[str, Any]]]) -> str:
-    """Markdown: one row per variant x p (tables: variant -> summary_table rows)."""
+P_FREE_SHOWN = "any (not used)"
+"""The p column of a variant whose mixing does not use p (`claims.uses_p`)."""
+
+
+def variant_rows(tables: dict[str, list[dict[str, Any]]], p_free: Collection[str] = ()
+                 ) -> list[tuple[str, str, dict[str, Any]]]:
+    """The cross-variant table's rows as (variant, p shown, summary_table row): one per
+    variant x p, and one for a variant in `p_free` (its mixing does not use p, so every
+    p's cells are copies of one run per seed): its lowest p's row, p shown as
+    P_FREE_SHOWN."""
+    out = []
+    for name, rows in tables.items():
+        if name in p_free:
+            out += [(name, P_FREE_SHOWN, r) for r in rows[:1]]
+        else:
+            out += [(name, f"{r['p']:g}", r) for r in rows]
+    return out
+
+
+def variants_table(tables: dict[str, list[dict[str, Any]]], p_free: Collection[str] = ()
+                   ) -> str:
+    """Markdown: one row per variant x p (tables: variant -> summary_table rows), one per
+    variant in `p_free` (`variant_rows`), then a note naming those."""
     lines = ["| variant | p | seeds | " + " | ".join(c[0] for c in CROSS_COLUMNS) + " |",
              "|" + "---|" * (len(CROSS_COLUMNS) + 3)]
-    for name, rows in tables.items():
-        for r in rows:
-            lines.append(f"| {name} | {r['p']:g} | {r['seeds']} | "
-                         + " | ".join(_ci(r, key, nd) for _, key, nd in CROSS_COLUMNS) + " |")
+    for name, shown, r in variant_rows(tables, p_free):
+        lines.append(f"| {name} | {shown} | {r['seeds']} | "
+                     + " | ".join(_ci(r, key, nd) for _, key, nd in CROSS_COLUMNS) + " |")
+    free = [n for n in tables if n in p_free]
+    if free:
+        names = ", ".join(free[:-1]) + " and " + free[-1] if len(free) > 1 else free[0]
+        lines += ["", f"p {P_FREE_SHOWN}: {names} do not use the cell's p (a schedule sets "
+                  "its own, priority finds its own), so each seed is run once and stands for "
+                  "every swept p: one row per variant, and the paper's four claims, which "
+                  "compare ratios, do not apply to them (not applicable below)."]
     return "\n".join(lines) + "\n"
 
 

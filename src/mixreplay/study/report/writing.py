@@ -13,7 +13,7 @@ import numpy as np
 
 from mixreplay.agent.ddpg import LearnerConfig
 from mixreplay.fileio import atomic_write_bytes, read_json, write_csv, write_json
-from mixreplay.study.report.claims import ClaimRecord, _fmt, check_claims
+from mixreplay.study.report.claims import ClaimRecord, _fmt, check_claims, uses_p
 from mixreplay.study.report.episodes_section import episodes_section
 from mixreplay.study.report.figures import plot_metric, plot_variants
 from mixreplay.study.report.loading import (
@@ -31,11 +31,13 @@ from mixreplay.study.report.loading import (
 from mixreplay.study.report.mixing_claims import MIXING_CLAIMS
 from mixreplay.study.report.statistics import summary_table
 from mixreplay.study.report.tables import (
+    P_FREE_SHOWN,
     _claim_rows,
     _layout_lines,
     _provenance_lines,
     axis_lines,
     markdown_table,
+    variant_rows,
     variants_table,
 )
 from mixreplay.study.report.variant_claims import VARIANT_CLAIMS, _cross_variant_claims_here
@@ -240,9 +242,11 @@ def write_variants_report(run_dir: str | Path) -> Path:
         views = [{**e, "data": policy_view(e["data"], policy)} for e in entries
                  if not e["same_as"]]
         tables = {v["name"]: summary_table(v["data"]) for v in views}
+        p_free = [v["name"] for v in views if not uses_p(v["config"])]
         write_csv(out / f"variants_table{suffix}.csv",
-                  [{"variant": n, **r} for n, rows in tables.items() for r in rows])
-        table_md = variants_table(tables)
+                  [{"variant": n, **r, "p": r["p"] if n not in p_free else P_FREE_SHOWN}
+                   for n, _, r in variant_rows(tables, p_free)])
+        table_md = variants_table(tables, p_free)
         atomic_write_bytes(out / f"variants_table{suffix}.md", table_md.encode())
         per_variant = {v["name"]: check_claims(v["data"]) for v in views}
         cross = [claim(views) for claim in VARIANT_CLAIMS]
