@@ -58,12 +58,15 @@ reproduce: $(STAMP)
 # The documentation's results pages, written from run folders by `mixreplay report --docs`
 # (docs/results/NAME.md and its figures in docs/results/NAME/): `make reproduce` makes
 # runs/paper; runs/default is `--preset default`, runs/axes `--preset default --variants
-# quality,alignment,budget`.
-RESULTS ?= paper default axes
+# quality,alignment,budget`, runs/mixing `--preset default --variants mixing`,
+# runs/paper-mixing `--preset paper --variants mixing`. A page's title is TITLE_NAME
+# where set, else 'Results: NAME'.
+RESULTS ?= paper default axes mixing paper-mixing
+TITLE_mixing = Mixing axis, default protocol
+TITLE_paper-mixing = Mixing axis, paper protocol
 docs-results: $(STAMP)
-	@for r in $(RESULTS); do \
-	  $(VENV)/bin/mixreplay report runs/$$r --docs docs/results/$$r.md || exit 1; \
-	done
+	@set -e; $(foreach r,$(RESULTS),$(VENV)/bin/mixreplay report runs/$(r) \
+	  --docs docs/results/$(r).md $(if $(TITLE_$(r)),--title '$(TITLE_$(r))');)
 
 # The peers (mpe2, Stable-Baselines3) come with the bench extra; torch first, from
 # the local CPU wheel, so nothing pulls a CUDA build.

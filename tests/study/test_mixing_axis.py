@@ -249,3 +249,68 @@ def test_an_interrupted_priority_cell_resumes_to_the_same_result(run, tmp_path):
     train_cell(cut)
     for name in ("result.json", "training.csv", "evaluation.csv"):
         assert (cut.cell_dir / name).read_text() == (whole.cell_dir / name).read_text()
+
+
+def test_variants_without_p_get_one_row_and_no_ratio_claims(run):
+    from mixreplay.fileio import read_csv
+    from mixreplay.study.report import check_claims, collect, policy_view, summary_table
+    from mixreplay.study.report.claims import NOT_APPLICABLE
+
+    out = run / "report"
+    view = {n: policy_view(collect(run / "variants" / n), "deterministic")
+            for n in ("buffer", "schedule", "priority")}
+    # the cross-variant table: a row per p for buffer and batch-exact, one for schedule
+    # and priority (their p=0 and p=0.5 cells are copies of one run)
+    rows = read_csv(out / "variants_table.csv")
+    assert [(r["variant"], r["p"]) for r in rows] == [
+        ("buffer", "0.0"), ("buffer", "0.5"), ("batch-exact", "0.0"), ("batch-exact", "0.5"),
+        ("schedule", "any (not used)"), ("priority", "any (not used)")]
+    for name, row in (("schedule", rows[4]), ("priority", rows[5])):
+        table = summary_table(view[name])
+        assert [r["success_rate_auc"] for r in table] == [table[0]["success_rate_auc"]] * 2
+        assert float(row["success_rate_auc"]) == pytest.approx(table[0]["success_rate_auc"])
+        assert int(row["seeds"]) == 2
+    md = (out / "variants_table.md").read_text().split("\n")
+    sched = [line for line in md if line.startswith("| schedule |")]
+    assert len(sched) == 1 and sched[0].split(" | ")[1:3] == ["any (not used)", "2"]
+    assert sum(line.startswith("|") for line in md) == 2 + 6  # header, separator, 6 rows
+    # the paper's four claims: tested for buffer, not applicable for schedule and priority
+    per_variant = json.loads((out / "claims_variants.json").read_text())["per_variant"]
+    assert [c["verdict"] for c in per_variant["buffer"]] == [
+        c.verdict for c in check_claims(view["buffer"])]
+    assert NOT_APPLICABLE not in [c["verdict"] for c in per_variant["buffer"]]
+    for name in ("schedule", "priority"):
+        assert [(c["verdict"], c["holds"]) for c in per_variant[name]] == [
+            (NOT_APPLICABLE, False)] * 4
+        # the variant's own report says the same, and leaves the cross-variant claims to
+        # the run folder's report
+        own = json.loads((run / "variants" / name / "report" / "claims.json").read_text())
+        assert [c["verdict"] for c in own] == [NOT_APPLICABLE] * 4 + [
+            "tested across variants"] * 2
+    report_md = (out / "report.md").read_text().split("\n")
+    assert [line.split(" | ")[0] for line in report_md  # both policies' sections
+            if line.startswith("| ") and line.count(NOT_APPLICABLE) == 4] == [
+        "| schedule", "| priority"] * 2
+
+
+def test_the_four_claims_are_not_applicable_where_p_is_not_used():
+    curves = {0.0: _curves(40), 0.5: _curves(40), 1.0: _curves(40)}
+    for mixing, applies in (("buffer", True), ("batch-exact", True), ("schedule", False),
+                            ("priority", False)):
+        v = _view(mixing, mixing, curves,
+                  **({"schedule": {"kind": "linear", "p0": 0.9, "p1": 0.1}}
+                     if mixing == "schedule" else {}))
+        data = {**v["data"], "config": v["config"], "final_window": 1,
+                "eval_every": 100}
+        for d in data["by_p"].values():
+            d["mean_steps"] = np.full_like(d["success_rate"], 12.0)
+            d["steps_over_min"] = d["mean_steps"] / 10
+        from mixreplay.study.report.claims import NOT_APPLICABLE, check_claims
+
+        verdicts = [c.verdict for c in check_claims(data)]
+        assert len(verdicts) == 4
+        assert (NOT_APPLICABLE in verdicts) is not applies
+        if applies:  # equal curves at every p: claim 1 holds (difference 0 points)
+            assert check_claims(data)[0].holds
+        else:
+            assert verdicts == [NOT_APPLICABLE] * 4

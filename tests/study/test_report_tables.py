@@ -105,6 +105,34 @@ def test_variants_table_reads_back_as_each_variants_rows():
     assert cells == want and len(cells) == 4
 
 
+def test_variants_table_gives_a_variant_without_p_one_row():
+    # "anneal" does not use p: its rows are copies, so it gets its lowest p's row once,
+    # p shown as "any (not used)", and a note under the table names it
+    tables = {"expert": summary_table(_data()), "anneal": summary_table(_data(True)),
+              "priority": summary_table(_data())}
+    md = variants_table(tables, p_free=["anneal", "priority"])
+    table, note = md.rstrip("\n").split("\n\n")
+    header, cells = _cells(table)
+    cols = [c for _, c, _ in report.CROSS_COLUMNS]
+    assert [r[:3] for r in cells] == [["expert", "0", "2"], ["expert", "1", "1"],
+                                      ["anneal", "any (not used)", "2"],
+                                      ["priority", "any (not used)", "2"]]
+    first = tables["anneal"][0]
+    assert cells[2][3:] == [_shown(first, k, nd) for k, (_, _, nd) in
+                            zip(cols, report.CROSS_COLUMNS, strict=True)]
+    assert cells[2][4] == "21.7 [15.0, 28.3]"  # success AUC of p=0, by hand below
+    # trapezoid over episodes 100..400 / 300: seed 0 (0, 10, 20, 30) 15, seed 1
+    # (0, 20, 40, 50) 85 / 3
+    assert first["success_rate_auc"] == pytest.approx((15 + 85 / 3) / 2)
+    assert note == ("p any (not used): anneal and priority do not use the cell's p (a schedule "
+                    "sets its own, priority finds its own), so each seed is run once and "
+                    "stands for every swept p: one row per variant, and the paper's four "
+                    "claims, which compare ratios, do not apply to them (not applicable "
+                    "below).")
+    assert variants_table(tables) == variants_table(tables, p_free=["other"])  # p used: no note
+    assert len(_cells(variants_table(tables))[1]) == 6
+
+
 def test_claims_table_verdict_column():
     recs = [ClaimRecord("a", True, "holds", "t1", {}, "d1"),
             ClaimRecord("b", False, "does not hold", "t2", {}, "d2"),
