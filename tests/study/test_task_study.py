@@ -121,3 +121,20 @@ def test_refused_before_anything_is_written(tmp_path, args, message):
     assert message in done.stderr, done.stderr[-2000:]
     assert len(done.stderr.strip().splitlines()) <= 3
     assert not (out / "stages").exists() and not (out / "cells").exists()
+
+
+def test_overview_states_each_runs_verdicts(run, tmp_path):
+    page = tmp_path / "claims.md"
+    done = subprocess.run([sys.executable, "-m", "mixreplay.cli", "report", str(run), str(run),
+                           "--overview", str(page), "--title", "Claims"], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    text = page.read_text()
+    claims = json.loads((run / "report" / "claims.json").read_text())
+    assert text.startswith("# Claims\n")
+    assert f"| run | {ENV} | deterministic | 0, 1 | 1 |" in text
+    for c in claims[:4]:
+        assert f"| {c['claim']} | {c['verdict']} | {c['verdict']} |" in text
+    one = subprocess.run([sys.executable, "-m", "mixreplay.cli", "report", str(run), str(run)],
+                         capture_output=True, text=True, timeout=300)
+    assert one.returncode == 1 and "give one run folder (got 2" in one.stderr

@@ -184,7 +184,7 @@ def compile_cell_programs(config: dict[str, Any], report: Report | None = None) 
     shapes = {"obs": (n, dim), "next_obs": (n, dim), "action": (n, action_dim)}
     zeros = Transition(*(np.zeros(shapes.get(k, (n,)), FIELD_DTYPES[k])
                          for k in Transition._fields))
-    room = cfg.episodes * env_params.max_steps if cfg.mode == "online" else 0
+    room = cfg.episodes * _max_steps_of(env_params) if cfg.mode == "online" else 0
     job = CellJob("", 0.0, 0, config, DatasetRef("", None, ""), DatasetRef("", None, ""),
                   (), (), ())
     cell = _Cell(job, cfg, env_params, cfg.learner_config(), report or (lambda msg: None))
@@ -227,7 +227,7 @@ def _buffers(cell: _Cell, data: CellData | None) -> tuple[Any, Any, float | None
         lambda: load_mixed(path, demos, exploration))
     transitions = align(mixed.transitions, cfg.alignment)
     # Online cells append what they collect to the mixed buffer: room for all of it.
-    room = cfg.episodes * cell.env_params.max_steps if cfg.mode == "online" else 0
+    room = cfg.episodes * _max_steps_of(cell.env_params) if cfg.mode == "online" else 0
     buffer = buffer_from_transitions(transitions, transitions.size + room)
     return buffer, None, mixed.demo_fraction
 
@@ -425,3 +425,9 @@ def _training_rows(chunk: dict[str, Any]) -> list[dict[str, Any]]:
     n = len(log["episode_return"])
     first = chunk["episode"] - n + 1
     return [{"episode": first + i, **{k: log[k][i] for k in log}} for i in range(n)]
+
+
+def _max_steps_of(task: Any) -> int:
+    """The episode limit of ObstacleNav's EnvParams or of a task."""
+    spec = getattr(task, "spec", None)
+    return int(spec.max_steps if spec is not None else task.max_steps)

@@ -38,14 +38,19 @@ __doc__ = f"{__doc__ or ''}\n{CLAIM_TESTS}"  # the help: the outputs above, then
 
 def add_arguments(parser: Any) -> None:
     """Options of `mixreplay report`."""
-    parser.add_argument("run_dir", metavar="RUN_DIR", help="A study's run folder")
+    parser.add_argument("run_dir", metavar="RUN_DIR", nargs="+",
+                        help="A study's run folder (several with --overview)")
     parser.add_argument("--docs", metavar="PAGE.md", default=None,
                         help="Also write the report as a documentation page (MyST Markdown), "
                              "its figures in the folder beside it named after the page, e.g. "
                              "--docs docs/results/paper.md (figures in docs/results/paper/)")
     parser.add_argument("--title", default=None,
-                        help="The page's title with --docs (default: 'Results: RUN_DIR's "
-                             "name')")
+                        help="The page's title with --docs or --overview (default: 'Results: "
+                             "RUN_DIR's name', 'The paper's claims on each task')")
+    parser.add_argument("--overview", metavar="PAGE.md", default=None,
+                        help="Write one page with the verdicts of the paper's four claims in "
+                             "every RUN_DIR given (their reports are written first), e.g. "
+                             "--overview docs/results/claims.md runs/paper runs/lunar")
 
 
 def _command(args: Any) -> str:
@@ -55,23 +60,43 @@ def _command(args: Any) -> str:
         return Path(path).name if Path(path).is_absolute() else path
 
     title = f" --title {shlex.quote(args.title)}" if args.title is not None else ""
-    return f"mixreplay report {shown(args.run_dir)} --docs {shown(args.docs)}{title}"
+    return f"mixreplay report {shown(args.run_dir[0])} --docs {shown(args.docs)}{title}"
 
 
 def run(args: Any) -> int:
     """Write RUN_DIR/report from the saved results (and the --docs page)."""
     import sys
 
-    if args.title is not None and args.docs is None:
-        print("mixreplay report: error: --title needs --docs PAGE.md", file=sys.stderr)
+    if args.title is not None and args.docs is None and args.overview is None:
+        print("mixreplay report: error: --title needs --docs PAGE.md or --overview PAGE.md",
+              file=sys.stderr)
         return 1
+    if args.overview is not None:
+        if args.docs is not None:
+            print("mixreplay report: error: --overview and --docs: give one of them",
+                  file=sys.stderr)
+            return 1
+        from mixreplay.study.report.overview import write_overview
+
+        try:
+            page = write_overview(args.run_dir, args.overview, args.title)
+        except ReportError as e:
+            print(f"mixreplay report: error: {e}", file=sys.stderr)
+            return 1
+        print(f"overview page: {page}")
+        return 0
+    if len(args.run_dir) != 1:
+        print(f"mixreplay report: error: RUN_DIR: give one run folder (got "
+              f"{len(args.run_dir)}; several only with --overview)", file=sys.stderr)
+        return 1
+    run_dir = args.run_dir[0]
     try:
         if args.docs is None:
-            path = write_report(args.run_dir)
+            path = write_report(run_dir)
         else:
-            page = write_docs_page(args.run_dir, args.docs, title=args.title,
+            page = write_docs_page(run_dir, args.docs, title=args.title,
                                    command=_command(args))
-            path = Path(args.run_dir) / "report" / "report.md"
+            path = Path(run_dir) / "report" / "report.md"
             print(f"documentation page: {page}")
     except ReportError as e:
         print(f"mixreplay report: error: {e}", file=sys.stderr)

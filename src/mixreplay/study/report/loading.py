@@ -156,7 +156,7 @@ def _max_steps(config: dict[str, Any] | None = None) -> int:
 
     task = get_task(config.get("env", TASK_DEFAULTS["env"]), success=config.get("success"),
                     max_steps=config.get("max_steps"))
-    return int(task.max_steps)
+    return int(task.spec.max_steps)
 
 
 def policy_view(data: dict[str, Any], policy: str) -> dict[str, Any]:
