@@ -59,14 +59,20 @@ reproduce: $(STAMP)
 # (docs/results/NAME.md and its figures in docs/results/NAME/): `make reproduce` makes
 # runs/paper; runs/default is `--preset default`, runs/axes `--preset default --variants
 # quality,alignment,budget`, runs/mixing `--preset default --variants mixing`,
-# runs/paper-mixing `--preset paper --variants mixing`. A page's title is TITLE_NAME
-# where set, else 'Results: NAME'.
-RESULTS ?= paper default axes mixing paper-mixing
+# runs/paper-mixing `--preset paper --variants mixing`; runs/mountaincar, runs/lunar and
+# runs/pointmaze `--preset NAME`. A page's title is TITLE_NAME where set, else 'Results:
+# NAME'. docs/results/claims.md: the paper's four claims in each run of OVERVIEW.
+RESULTS ?= paper default axes mixing paper-mixing mountaincar lunar pointmaze
+OVERVIEW ?= paper default mountaincar lunar pointmaze
 TITLE_mixing = Mixing axis, default protocol
 TITLE_paper-mixing = Mixing axis, paper protocol
+TITLE_mountaincar = MountainCarContinuous (gymnax, JAX-native): the mountaincar preset
+TITLE_lunar = LunarLanderContinuous-v3: the lunar preset
+TITLE_pointmaze = PointMaze_UMaze-v3: the pointmaze preset
 docs-results: $(STAMP)
 	@set -e; $(foreach r,$(RESULTS),$(VENV)/bin/mixreplay report runs/$(r) \
 	  --docs docs/results/$(r).md $(if $(TITLE_$(r)),--title '$(TITLE_$(r))');)
+	$(VENV)/bin/mixreplay report $(addprefix runs/,$(OVERVIEW)) --overview docs/results/claims.md
 
 # The peers (mpe2, Stable-Baselines3) come with the bench extra; torch first, from
 # the local CPU wheel, so nothing pulls a CUDA build.
