@@ -260,3 +260,34 @@ def test_run_host_episode_truncates_at_the_limit():
     assert ep.transitions.truncated[-1] and not ep.transitions.truncated[:-1].any()
     assert not ep.transitions.terminated.any()
     assert ep.success == (ep.episode_return >= -200.0)
+
+
+def test_info_success_steps_count_until_the_goal_is_first_reached():
+    """PointMaze goes on after the goal: a successful episode's steps are those until
+    info['success'] was first true, as a plain rollout of the same policy and seed shows."""
+    from mixreplay.tasks import demonstrators
+    from mixreplay.tasks.gymnasium_task import evaluate_host
+    from mixreplay.tasks.registry import get_task
+
+    task_id, seeds = "PointMaze_UMaze-v3", [5, 6]
+    task = get_task(task_id)
+    env = demonstrators.make_env(task_id)
+    pols = [demonstrators.make(task_id, "waypoint", env) for _ in seeds]
+    for p, s in zip(pols, seeds, strict=True):
+        p.reset(s)
+    result = evaluate_host(task, lambda obs: np.stack([p(o) for p, o in zip(pols, obs,
+                                                                              strict=True)]),
+                           seeds)
+    first = []
+    for s in seeds:
+        one = demonstrators.make(task_id, "waypoint", env)
+        one.reset(s)
+        obs, _ = env.reset(seed=s)
+        for t in range(1, task.spec.max_steps + 1):
+            obs, _, _, _, info = env.step(one(obs))
+            if info["success"]:
+                first.append(t)
+                break
+    assert result["success"].all()
+    assert result["steps"].tolist() == first
+    assert max(first) < task.spec.max_steps

@@ -84,8 +84,14 @@ def ensure_registered(env_id: str) -> None:
     Raises TaskError naming the extra when `env_id` is one of its ids and it is missing."""
     if env_id in gym.registry:
         return
+    import contextlib
+    import io
+
     try:
-        import gymnasium_robotics
+        # Its import prints a notice on its Adroit environments to stderr: kept out of
+        # our output (and of every worker's).
+        with contextlib.redirect_stderr(io.StringIO()):
+            import gymnasium_robotics
     except (ImportError, gym.error.DependencyNotInstalled) as e:
         if is_robotics_id(env_id):
             raise TaskError(f"task {env_id!r} is a Gymnasium-Robotics environment, and "
@@ -264,7 +270,9 @@ def evaluate_host(
     seeds: Sequence[int] | np.ndarray,
 ) -> dict[str, np.ndarray]:
     """One episode per seed, all at once: {'success' (n,) bool, 'steps' (n,) int64,
-    'episode_return' (n,) float64}.
+    'episode_return' (n,) float64}. 'steps' is the episode's length, except with an
+    'info' success rule, where a successful episode's steps are those until `info[key]`
+    was first true (PointMaze's episodes go on after the goal is reached).
 
     `policy(obs (n, obs_dim) float32) -> actions (n, dim)`; actions are clipped to the
     bounds. Env i is reset with seeds[i]; steps after an env's episode ended are not
@@ -285,6 +293,7 @@ def evaluate_host(
         returns = np.zeros(n, np.float64)
         terminated_any = np.zeros(n, bool)
         info_hit = np.zeros(n, bool)
+        first_hit = np.zeros(n, np.int64)  # steps until info[key] was first true (0: never)
         for t in range(spec.max_steps):
             a = _check_actions(policy(flatten_obs_batch(obs_space, obs, n)), n,
                                spec.action.dim, f"evaluate_host({task.env_id!r}), step {t}")
@@ -295,7 +304,9 @@ def evaluate_host(
             returns += np.where(active, np.asarray(reward, np.float64), 0.0)
             steps += active
             if spec.success.kind == "info":
-                info_hit |= active & _info_flags(infos, spec.success.key, n)
+                hit = active & _info_flags(infos, spec.success.key, n)
+                first_hit = np.where(hit & ~info_hit & (first_hit == 0), steps, first_hit)
+                info_hit |= hit
             terminated_any |= active & term
             active &= ~(term | trunc)
             if not active.any():
@@ -304,6 +315,8 @@ def evaluate_host(
         envs.close()
     success = np.array([spec.success.decide(bool(terminated_any[i]), float(returns[i]),
                                             bool(info_hit[i])) for i in range(n)], bool)
+    if spec.success.kind == "info":
+        steps = np.where(success & (first_hit > 0), first_hit, steps)
     return {"success": success, "steps": steps, "episode_return": returns}
 
 
