@@ -1,0 +1,442 @@
+"""Learning parity on the same data: our TD3 vs Stable-Baselines3 TD3 vs d3rlpy TD3, offline.
+
+LunarLanderContinuous-v3. The data, made once per run:
+
+- demonstrations: the `heuristic` demonstrator (Gymnasium's own lander heuristic),
+  recorded with `demos.record_task.record` into a temporary data directory (whole
+  episodes until at least `--demos` transitions) and loaded back with
+  `load_minari_transitions`;
+- self-exploration: `--explore` transitions of uniformly random actions (whole
+  episodes through `run_host_episode`), standing in for the agent's own experience;
+- one mixed buffer of `--size` slots per demonstration ratio p (1 and 0.5), drawn with
+  `data.mixing.mix_buffers`; the same buffer for all three learners.
+
+Each learner trains offline on it (no environment step), `--seeds` seeds, the same
+`--updates` gradient updates, with the same networks (actor and two critics of 256 x
+256 ReLU), batch 256, Adam lr 3e-4 (eps 1e-8), gamma 0.99, tau 0.005, TD3's policy
+delay 2 and target smoothing noise 0.2 clipped at 0.5, no gradient clipping:
+
+- ours: `agent.ddpg.update` steps in a jitted `lax.scan` over batches drawn with
+  `buffer_sample` (`LearnerConfig(twin_critics=True, policy_delay=2,
+  box_target_noise=0.2, logit_penalty=0, grad_clip=1e9)`: the clip never acts);
+- Stable-Baselines3 TD3: its replay buffer's arrays written with the same
+  transitions, then `model.train(gradient_steps=updates, batch_size=256)` alone;
+- d3rlpy 2.8.1 TD3: in its own virtual environment (d3rlpy pins gymnasium 1.0.0 and
+  the old gym), made on first use at `--d3rlpy-venv` (torch 2.13.0 then d3rlpy
+  2.8.1), fed the transitions as .npz by `benchmarks/d3rlpy_td3_runner.py`, which
+  returns the trained actor's weights (.npz); the weights' forward pass here is
+  checked against d3rlpy's own actions on probe observations.
+
+Every trained policy is evaluated deterministically with `evaluate_host` on the same
+`--eval-seeds` episodes (seeds 900000 + i): success is the task's rule (terminated
+with return >= 200), and the mean return. CPU seconds are `time.process_time` of the
+training alone (ours after its one compilation, which is given apart), one core each:
+this process pins itself to one core (os.sched_setaffinity), one XLA / torch thread;
+the d3rlpy process runs pinned to the other core at the same time when there is one.
+
+    python benchmarks/parity_lunar.py [--updates 10000] [--seeds 3]
+
+Prints one table per p (mean over seeds with a 95 % t interval); last line: one JSON
+object with every run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false "
+                      "intra_op_parallelism_threads=1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+ENV_ID = "LunarLanderContinuous-v3"
+HERE = Path(__file__).resolve().parent
+D3RLPY = "d3rlpy==2.8.1"
+TORCH = "torch==2.13.0"
+HIDDEN = (256, 256)
+BATCH = 256
+LR = 3e-4
+GAMMA = 0.99
+TAU = 0.005
+POLICY_DELAY = 2
+TARGET_NOISE = 0.2
+TARGET_NOISE_CLIP = 0.5
+EVAL_SEED0 = 900_000
+EXPLORE_SEED0 = 500_000
+SCAN = 500  # updates per jitted call of ours
+
+
+def pin_cores() -> tuple[int, int | None]:
+    """Pin this process to one core; (its core, a second core for d3rlpy or None)."""
+    cores = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cores[0]})
+    return cores[0], (cores[1] if len(cores) > 1 else None)
+
+
+def learner_cfg():
+    from mixreplay.agent.ddpg import LearnerConfig
+
+    return LearnerConfig(hidden=HIDDEN, lr=LR, gamma=GAMMA, batch_size=BATCH, tau=TAU,
+                         grad_clip=1e9, logit_penalty=0.0, twin_critics=True,
+                         policy_delay=POLICY_DELAY, box_target_noise=TARGET_NOISE,
+                         box_target_noise_clip=TARGET_NOISE_CLIP)
+
+
+# ---------------------------------------------------------------------------- data
+
+
+def make_data(data_dir: Path, n_demos: int, n_explore: int):
+    """(demonstrations, self-exploration, info) as Transitions."""
+    import numpy as np
+
+    from mixreplay.data.datasets.minari_source import load_minari_transitions
+    from mixreplay.demos.record_task import record
+    from mixreplay.tasks.gymnasium_task import GymnasiumTask, run_host_episode
+
+    task = GymnasiumTask(ENV_ID)
+    rec = record(ENV_ID, "heuristic", "bench/lunar-heuristic-v0", count=n_demos,
+                 data_dir=data_dir)
+    demos, _ = load_minari_transitions("bench/lunar-heuristic-v0", task, source="demos",
+                                       data_dir=data_dir)
+    env = task.make()
+    parts, total, episodes, rng = [], 0, 0, np.random.default_rng(EXPLORE_SEED0)
+    low, high = task.action_space.low, task.action_space.high
+    try:
+        while total < n_explore:
+            ep = run_host_episode(env, task, EXPLORE_SEED0 + episodes,
+                                  lambda obs, t: rng.uniform(low, high))
+            parts.append(ep.transitions.take(np.flatnonzero(ep.active)))
+            total += ep.steps
+            episodes += 1
+    finally:
+        env.close()
+    from mixreplay.data.transition import Transition
+
+    explore = Transition.concatenate(parts).to_numpy()
+    info = {"demo_episodes": rec.episodes, "demo_transitions": rec.transitions,
+            "demo_successes": rec.successes, "explore_episodes": episodes,
+            "explore_transitions": explore.size,
+            "demo_mean_reward": float(np.mean(demos.reward)),
+            "explore_mean_reward": float(np.mean(explore.reward))}
+    return task, demos, explore, info
+
+
+# ----------------------------------------------------------------------------- ours
+
+
+def ours_trainer(task):
+    """(train(seed, buffer, updates) -> (actor params, CPU s), compile CPU s, policy_fn)."""
+    import jax
+
+    from mixreplay.agent.ddpg import init_learner, policy_action, update
+    from mixreplay.data.replay import buffer_sample
+
+    cfg, spec = learner_cfg(), task.spec
+
+    def one(carry, key):
+        state, buf = carry
+        key_sample, key_update = jax.random.split(key)
+        state, metrics = update(state, buffer_sample(key_sample, buf, BATCH), key_update)
+        return (state, buf), metrics["critic_loss"]
+
+    @jax.jit
+    def chunk(state, buf, key):
+        (state, _), losses = jax.lax.scan(one, (state, buf), jax.random.split(key, SCAN))
+        return state, losses
+
+    def train(seed: int, buf, updates: int):
+        key_init, key = jax.random.split(jax.random.PRNGKey(seed))
+        state = init_learner(key_init, spec.obs_dim, cfg, spec.action)
+        if updates % SCAN:
+            raise SystemExit(f"--updates must be a multiple of {SCAN}")
+        cpu = time.process_time()
+        for i in range(updates // SCAN):
+            state, losses = chunk(state, buf, jax.random.fold_in(key, i))
+        jax.block_until_ready(state)
+        return state.actor_params, time.process_time() - cpu
+
+    act = jax.jit(lambda params, obs: policy_action(cfg, params, obs, spec.action))
+
+    def policy_fn(params):
+        import numpy as np
+
+        return lambda obs: np.asarray(act(params, obs))
+
+    return train, chunk, policy_fn
+
+
+def compile_ours(chunk, task, buf) -> float:
+    import jax
+
+    from mixreplay.agent.ddpg import init_learner
+
+    spec = task.spec
+    state = init_learner(jax.random.PRNGKey(0), spec.obs_dim, learner_cfg(), spec.action)
+    cpu = time.process_time()
+    chunk.lower(state, buf, jax.random.PRNGKey(0)).compile()
+    jax.block_until_ready(chunk(state, buf, jax.random.PRNGKey(0)))
+    return time.process_time() - cpu
+
+
+# ------------------------------------------------------------------------------ SB3
+
+
+def sb3_train(task, tr, seed: int, updates: int):
+    """(SB3 TD3 model, training CPU s) trained on the transitions `tr` alone."""
+    import numpy as np
+    import torch
+    from stable_baselines3 import TD3
+
+    torch.set_num_threads(1)
+    env = task.make()
+    model = TD3("MlpPolicy", env, learning_rate=LR, buffer_size=tr.size, learning_starts=0,
+                batch_size=BATCH, tau=TAU, gamma=GAMMA, policy_delay=POLICY_DELAY,
+                target_policy_noise=TARGET_NOISE, target_noise_clip=TARGET_NOISE_CLIP,
+                policy_kwargs={"net_arch": list(HIDDEN)}, device="cpu", seed=seed,
+                verbose=0)
+    rb = model.replay_buffer
+    rb.observations[:, 0] = tr.obs
+    rb.next_observations[:, 0] = tr.next_obs
+    rb.actions[:, 0] = tr.action
+    rb.rewards[:, 0] = tr.reward
+    rb.dones[:, 0] = tr.terminated  # a time limit is no termination: bootstrap
+    rb.timeouts[:, 0] = np.zeros(tr.size, np.float32)
+    rb.full, rb.pos = True, 0
+    model._setup_learn(total_timesteps=1)  # the logger train() writes to
+    cpu = time.process_time()
+    model.train(gradient_steps=updates, batch_size=BATCH)
+    cpu = time.process_time() - cpu
+    env.close()
+    return model, cpu
+
+
+def sb3_policy(model):
+    import numpy as np
+
+    return lambda obs: np.asarray(model.predict(obs, deterministic=True)[0])
+
+
+# --------------------------------------------------------------------------- d3rlpy
+
+
+def ensure_d3rlpy_venv(venv: Path) -> Path:
+    """The python of the d3rlpy venv, made (torch from the local CPU wheel first) if missing."""
+    py = venv / "bin" / "python"
+    stamp = venv / ".installed"
+    if stamp.exists() and stamp.read_text() == D3RLPY:
+        return py
+    print(f"making the d3rlpy venv at {venv} ...", file=sys.stderr, flush=True)
+    subprocess.run([shutil.which("python3") or "python3", "-m", "venv", str(venv)],
+                   check=True)
+    for pkg in (TORCH, D3RLPY):
+        subprocess.run([str(py), "-m", "pip", "install", "-q", pkg], check=True)
+    stamp.write_text(D3RLPY)
+    return py
+
+
+def run_d3rlpy(py: Path, tr, probe, out: Path, seeds, updates: int, core: int) -> None:
+    """Run the d3rlpy runner on the transitions `tr`, pinned to `core`, into `out`."""
+    import numpy as np
+
+    out.mkdir(parents=True, exist_ok=True)
+    data = out / "data.npz"
+    np.savez(data, obs=tr.obs, action=tr.action, reward=tr.reward, next_obs=tr.next_obs,
+             terminated=tr.terminated, probe=probe)
+    cmd = [str(py), str(HERE / "d3rlpy_td3_runner.py"), str(data), str(out),
+           "--seeds", *map(str, seeds), "--steps", str(updates),
+           "--hidden", *map(str, HIDDEN), "--batch", str(BATCH), "--lr", str(LR),
+           "--gamma", str(GAMMA), "--tau", str(TAU), "--policy-delay", str(POLICY_DELAY),
+           "--target-noise", str(TARGET_NOISE), "--target-noise-clip", str(TARGET_NOISE_CLIP),
+           "--core", str(core)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    with open(out / "log.txt", "w") as log:
+        proc = subprocess.run(cmd, env=env, stdout=log, stderr=subprocess.STDOUT)
+    if proc.returncode != 0:
+        raise SystemExit(f"d3rlpy runner failed:\n{(out / 'log.txt').read_text()[-3000:]}")
+
+
+def run_d3rlpy_chain(py: Path, buffers, probe, outs, seeds, updates: int, core: int) -> None:
+    """The d3rlpy runs of every ratio, one after the other."""
+    for p, buf in buffers.items():
+        run_d3rlpy(py, buf.transitions, probe, outs[p], seeds, updates, core)
+
+
+def d3rlpy_actor(path: Path):
+    """(policy_fn, max |forward - d3rlpy's actions| on the probe) of a saved actor."""
+    import numpy as np
+
+    with np.load(path, allow_pickle=False) as f:
+        arrays = {k: f[k] for k in f.files}
+    layers = [(arrays[f"w{i}"], arrays[f"b{i}"]) for i in range(len(arrays) // 2)
+              if f"w{i}" in arrays]
+
+    def forward(obs):
+        x = np.asarray(obs, np.float32)
+        for i, (w, b) in enumerate(layers):
+            x = x @ w.T + b
+            x = np.maximum(x, 0) if i < len(layers) - 1 else np.tanh(x)
+        return x
+
+    err = float(np.max(np.abs(forward(arrays["probe"]) - arrays["probe_actions"])))
+    return forward, err
+
+
+# ---------------------------------------------------------------------------- stats
+
+
+def t_interval(values) -> tuple[float, float]:
+    """(mean, half-width of the 95 % t interval) over seeds."""
+    import numpy as np
+    from scipy import stats
+
+    v = np.asarray(values, np.float64)
+    if len(v) < 2:
+        return float(v.mean()), float("nan")
+    return float(v.mean()), float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1)
+                                  / np.sqrt(len(v)))
+
+
+def evaluate(task, policy, n: int) -> dict:
+    import numpy as np
+
+    from mixreplay.tasks.gymnasium_task import evaluate_host
+
+    res = evaluate_host(task, policy, EVAL_SEED0 + np.arange(n))
+    return {"mean_return": float(np.mean(res["episode_return"])),
+            "success": float(np.mean(res["success"]))}
+
+
+def table(p: float, runs: dict[str, list[dict]]) -> str:
+    rows = [f"p = {p}",
+            "| learner | seeds | mean return [95 % CI] | success % [95 % CI] | "
+            "CPU s per run [95 % CI] |",
+            "| --- | ---: | ---: | ---: | ---: |"]
+    cpu = {}
+    for name, rs in runs.items():
+        if not rs:
+            continue
+        ret, ret_h = t_interval([r["mean_return"] for r in rs])
+        suc, suc_h = t_interval([100 * r["success"] for r in rs])
+        c, c_h = t_interval([r["cpu_s"] for r in rs])
+        cpu[name] = c
+        rows.append(f"| {name} | {len(rs)} | {ret:.1f} [{ret - ret_h:.1f}, {ret + ret_h:.1f}] "
+                    f"| {suc:.1f} [{suc - suc_h:.1f}, {suc + suc_h:.1f}] "
+                    f"| {c:.1f} [{c - c_h:.1f}, {c + c_h:.1f}] |")
+    ratios = [f"{other} / ours {cpu[other] / cpu['ours']:.1f}x"
+              for other in ("SB3", "d3rlpy") if other in cpu and "ours" in cpu]
+    if ratios:
+        rows.append("CPU time " + ", ".join(ratios) + " (ours is that many times faster)")
+    return "\n".join(rows)
+
+
+# ----------------------------------------------------------------------------- main
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--updates", type=int, default=10_000,
+                        help="gradient updates per run (a multiple of 500)")
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--demos", type=int, default=50_000,
+                        help="demonstration transitions to record (whole episodes)")
+    parser.add_argument("--explore", type=int, default=50_000,
+                        help="uniform-random self-exploration transitions")
+    parser.add_argument("--size", type=int, default=50_000, help="slots of a mixed buffer")
+    parser.add_argument("--ratios", type=float, nargs="+", default=[1.0, 0.5])
+    parser.add_argument("--eval-seeds", type=int, default=50)
+    parser.add_argument("--skip-d3rlpy", action="store_true")
+    parser.add_argument("--d3rlpy-venv", type=Path, default=HERE / ".venv-d3rlpy",
+                        help="where d3rlpy's own venv lives (made on first use)")
+    args = parser.parse_args(argv)
+
+    core, other_core = pin_cores()
+    d3_py = None if args.skip_d3rlpy else ensure_d3rlpy_venv(args.d3rlpy_venv)
+
+    import jax
+    import numpy as np
+    import torch
+
+    from mixreplay.data.mixing import mix_buffers
+    from mixreplay.data.replay import buffer_from_transitions
+
+    torch.set_num_threads(1)
+    load = os.getloadavg()
+    seeds = list(range(args.seeds))
+    res: dict = {"env": ENV_ID, "updates": args.updates, "seeds": args.seeds,
+                 "eval_episodes": args.eval_seeds, "hidden": list(HIDDEN), "batch": BATCH,
+                 "lr": LR, "gamma": GAMMA, "tau": TAU, "loadavg_start": load,
+                 "torch": torch.__version__, "jax": jax.__version__, "runs": {}}
+    with tempfile.TemporaryDirectory(prefix="parity_lunar_") as tmp:
+        tmp = Path(tmp)
+        task, demos, explore, info = make_data(tmp / "data", args.demos, args.explore)
+        res["data"] = info
+        print(f"data: {info}", file=sys.stderr, flush=True)
+        probe = np.asarray(explore.obs[:64], np.float32)
+        buffers = {p: mix_buffers(jax.random.PRNGKey(0), demos, explore, p, args.size)
+                   for p in args.ratios}
+        d3_outs = {p: tmp / f"d3rlpy_{p}" for p in args.ratios}
+        d3_chain = None
+        if d3_py is not None and other_core is not None:  # on the other core meanwhile
+            d3_chain = threading.Thread(target=run_d3rlpy_chain, args=(
+                d3_py, buffers, probe, d3_outs, seeds, args.updates, other_core))
+            d3_chain.start()
+        train, chunk, policy_fn = ours_trainer(task)
+        first = buffer_from_transitions(buffers[args.ratios[0]].transitions)
+        res["ours_compile_cpu_s"] = compile_ours(chunk, task, first)
+        for p in args.ratios:
+            tr = buffers[p].transitions
+            buf = buffer_from_transitions(tr)
+            runs = {"ours": [], "SB3": [], "d3rlpy": []}
+            for seed in seeds:
+                params, cpu = train(seed, buf, args.updates)
+                runs["ours"].append({"seed": seed, "cpu_s": cpu,
+                                     **evaluate(task, policy_fn(params), args.eval_seeds)})
+                print(f"  p={p} ours seed {seed}: {runs['ours'][-1]}", file=sys.stderr,
+                      flush=True)
+                model, cpu = sb3_train(task, tr, seed, args.updates)
+                runs["SB3"].append({"seed": seed, "cpu_s": cpu,
+                                    **evaluate(task, sb3_policy(model), args.eval_seeds)})
+                print(f"  p={p} SB3 seed {seed}: {runs['SB3'][-1]}", file=sys.stderr,
+                      flush=True)
+            res["runs"][str(p)] = runs
+        if d3_py is not None:
+            if d3_chain is None:
+                run_d3rlpy_chain(d3_py, buffers, probe, d3_outs, seeds, args.updates, core)
+            else:
+                d3_chain.join()
+            for p in args.ratios:
+                out = json.loads((d3_outs[p] / "result.json").read_text())
+                res["d3rlpy"], res["d3rlpy_torch"] = out["d3rlpy"], out["torch"]
+                for run in out["runs"]:
+                    forward, err = d3rlpy_actor(d3_outs[p] / f"actor_{run['seed']}.npz")
+                    if err > 1e-4:
+                        raise SystemExit(f"d3rlpy actor export: forward pass differs by {err}")
+                    res["runs"][str(p)]["d3rlpy"].append(
+                        {**run, **evaluate(task, forward, args.eval_seeds)})
+                    print(f"  p={p} d3rlpy: {res['runs'][str(p)]['d3rlpy'][-1]}",
+                          file=sys.stderr, flush=True)
+    res["loadavg_end"] = os.getloadavg()
+    print(f"{ENV_ID}, offline TD3, {args.updates} updates per run, {args.eval_seeds} "
+          f"evaluation episodes per run; demonstrations {info['demo_transitions']} "
+          f"({info['demo_episodes']} episodes), self-exploration "
+          f"{info['explore_transitions']} uniform random ({info['explore_episodes']} "
+          f"episodes), mixed buffers of {args.size}; ours compiles once in "
+          f"{res['ours_compile_cpu_s']:.1f} CPU s; load average {load[0]:.1f} at the start, "
+          f"{res['loadavg_end'][0]:.1f} at the end")
+    for p in args.ratios:
+        print(table(p, res["runs"][str(p)]))
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
