@@ -75,13 +75,6 @@ EXPLORE_SEED0 = 500_000
 SCAN = 500  # updates per jitted call of ours
 
 
-def pin_cores() -> tuple[int, int | None]:
-    """Pin this process to one core; (its core, a second core for d3rlpy or None)."""
-    cores = sorted(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {cores[0]})
-    return cores[0], (cores[1] if len(cores) > 1 else None)
-
-
 def learner_cfg():
     from mixreplay.agent.ddpg import LearnerConfig
 
@@ -156,8 +149,6 @@ def ours_trainer(task):
     def train(seed: int, buf, updates: int):
         key_init, key = jax.random.split(jax.random.PRNGKey(seed))
         state = init_learner(key_init, spec.obs_dim, cfg, spec.action)
-        if updates % SCAN:
-            raise SystemExit(f"--updates must be a multiple of {SCAN}")
         cpu = time.process_time()
         for i in range(updates // SCAN):
             state, losses = chunk(state, buf, jax.random.fold_in(key, i))
@@ -264,12 +255,6 @@ def run_d3rlpy(py: Path, tr, probe, out: Path, seeds, updates: int, core: int) -
         raise SystemExit(f"d3rlpy runner failed:\n{(out / 'log.txt').read_text()[-3000:]}")
 
 
-def run_d3rlpy_chain(py: Path, buffers, probe, outs, seeds, updates: int, core: int) -> None:
-    """The d3rlpy runs of every ratio, one after the other."""
-    for p, buf in buffers.items():
-        run_d3rlpy(py, buf.transitions, probe, outs[p], seeds, updates, core)
-
-
 def d3rlpy_actor(path: Path):
     """(policy_fn, max |forward - d3rlpy's actions| on the probe) of a saved actor."""
     import numpy as np
@@ -338,12 +323,60 @@ def table(p: float, runs: dict[str, list[dict]]) -> str:
     return "\n".join(rows)
 
 
+# ----------------------------------------------------------------------------- jobs
+
+
+def save_transitions(path: Path, tr) -> None:
+    import numpy as np
+
+    np.savez(path, **{k: np.asarray(v) for k, v in zip(tr._fields, tr, strict=True)})
+
+
+def load_transitions(path: Path):
+    import numpy as np
+
+    from mixreplay.data.transition import Transition
+
+    with np.load(path, allow_pickle=False) as f:
+        return Transition(*(f[k] for k in Transition._fields))
+
+
+def learner_job(item: dict, report) -> dict:
+    """Train and evaluate `item['learner']` ('ours' or 'SB3') on one buffer, every seed."""
+    import torch
+
+    from mixreplay.data.replay import buffer_from_transitions
+    from mixreplay.tasks.gymnasium_task import GymnasiumTask
+
+    torch.set_num_threads(1)
+    task = GymnasiumTask(ENV_ID)
+    tr = load_transitions(Path(item["data"]))
+    out: dict = {"runs": []}
+    if item["learner"] == "ours":
+        train, chunk, policy_fn = ours_trainer(task)
+        buf = buffer_from_transitions(tr)
+        out["compile_cpu_s"] = compile_ours(chunk, task, buf)
+    for seed in item["seeds"]:
+        if item["learner"] == "ours":
+            params, cpu = train(seed, buf, item["updates"])
+            policy = policy_fn(params)
+        else:
+            model, cpu = sb3_train(task, tr, seed, item["updates"])
+            policy = sb3_policy(model)
+        out["runs"].append({"seed": seed, "cpu_s": cpu,
+                            **evaluate(task, policy, item["eval_seeds"])})
+        report({"done": f"p={item['p']} {item['learner']} {out['runs'][-1]}"})
+    return out
+
+
 # ----------------------------------------------------------------------------- main
 
 
 def main(argv: list[str] | None = None) -> int:
+    import importlib
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--updates", type=int, default=10_000,
+    parser.add_argument("--updates", type=int, default=5_000,
                         help="gradient updates per run (a multiple of 500)")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--demos", type=int, default=50_000,
@@ -356,9 +389,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-d3rlpy", action="store_true")
     parser.add_argument("--d3rlpy-venv", type=Path, default=HERE / ".venv-d3rlpy",
                         help="where d3rlpy's own venv lives (made on first use)")
+    parser.add_argument("--data-dir", type=Path, default=None,
+                        help="keep the recorded demonstrations here (default: a temporary "
+                        "directory); a second run finds them recorded")
     args = parser.parse_args(argv)
+    if args.updates % SCAN:
+        parser.error(f"--updates must be a multiple of {SCAN}")
 
-    core, other_core = pin_cores()
+    sys.path.insert(0, str(HERE))
+    bench = importlib.import_module("parity_lunar")  # importable by name in workers
     d3_py = None if args.skip_d3rlpy else ensure_d3rlpy_venv(args.d3rlpy_venv)
 
     import jax
@@ -366,70 +405,63 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from mixreplay.data.mixing import mix_buffers
-    from mixreplay.data.replay import buffer_from_transitions
+    from mixreplay.study.backends.pinned_workers import available_cores, map_pinned
 
-    torch.set_num_threads(1)
+    cores = available_cores()
     load = os.getloadavg()
     seeds = list(range(args.seeds))
     res: dict = {"env": ENV_ID, "updates": args.updates, "seeds": args.seeds,
                  "eval_episodes": args.eval_seeds, "hidden": list(HIDDEN), "batch": BATCH,
                  "lr": LR, "gamma": GAMMA, "tau": TAU, "loadavg_start": load,
                  "torch": torch.__version__, "jax": jax.__version__, "runs": {}}
+    log = lambda i, m: print(f"  {m['done']}", file=sys.stderr, flush=True)  # noqa: E731
     with tempfile.TemporaryDirectory(prefix="parity_lunar_") as tmp:
         tmp = Path(tmp)
-        task, demos, explore, info = make_data(tmp / "data", args.demos, args.explore)
+        task, demos, explore, info = make_data(args.data_dir or tmp / "data", args.demos,
+                                               args.explore)
         res["data"] = info
         print(f"data: {info}", file=sys.stderr, flush=True)
         probe = np.asarray(explore.obs[:64], np.float32)
-        buffers = {p: mix_buffers(jax.random.PRNGKey(0), demos, explore, p, args.size)
-                   for p in args.ratios}
-        d3_outs = {p: tmp / f"d3rlpy_{p}" for p in args.ratios}
-        d3_chain = None
-        if d3_py is not None and other_core is not None:  # on the other core meanwhile
-            d3_chain = threading.Thread(target=run_d3rlpy_chain, args=(
-                d3_py, buffers, probe, d3_outs, seeds, args.updates, other_core))
-            d3_chain.start()
-        train, chunk, policy_fn = ours_trainer(task)
-        first = buffer_from_transitions(buffers[args.ratios[0]].transitions)
-        res["ours_compile_cpu_s"] = compile_ours(chunk, task, first)
-        for p in args.ratios:
-            tr = buffers[p].transitions
-            buf = buffer_from_transitions(tr)
-            runs = {"ours": [], "SB3": [], "d3rlpy": []}
-            for seed in seeds:
-                params, cpu = train(seed, buf, args.updates)
-                runs["ours"].append({"seed": seed, "cpu_s": cpu,
-                                     **evaluate(task, policy_fn(params), args.eval_seeds)})
-                print(f"  p={p} ours seed {seed}: {runs['ours'][-1]}", file=sys.stderr,
+        items, d3_threads, d3_outs = [], [], {}
+        for i, p in enumerate(args.ratios):
+            tr = mix_buffers(jax.random.PRNGKey(0), demos, explore, p, args.size).transitions
+            save_transitions(tmp / f"buffer_{p}.npz", tr)
+            for learner in ("ours", "SB3"):
+                items.append({"learner": learner, "p": p, "data": str(tmp / f"buffer_{p}.npz"),
+                              "seeds": seeds, "updates": args.updates,
+                              "eval_seeds": args.eval_seeds})
+            if d3_py is not None:  # one process per ratio, meanwhile, one core each
+                d3_outs[p] = tmp / f"d3rlpy_{p}"
+                th = threading.Thread(target=run_d3rlpy, args=(
+                    d3_py, tr, probe, d3_outs[p], seeds, args.updates,
+                    cores[(i + 1) % len(cores)]))
+                th.start()
+                d3_threads.append(th)
+        results = map_pinned(bench.learner_job, items, workers=len(items), on_message=log)
+        for item, out in zip(items, results, strict=True):
+            runs = res["runs"].setdefault(str(item["p"]), {"ours": [], "SB3": [], "d3rlpy": []})
+            runs[item["learner"]] = out["runs"]
+            if "compile_cpu_s" in out:
+                res["ours_compile_cpu_s"] = out["compile_cpu_s"]
+        for th in d3_threads:
+            th.join()
+        for p, out_dir in d3_outs.items():
+            out = json.loads((out_dir / "result.json").read_text())
+            res["d3rlpy"], res["d3rlpy_torch"] = out["d3rlpy"], out["torch"]
+            for run in out["runs"]:
+                forward, err = d3rlpy_actor(out_dir / f"actor_{run['seed']}.npz")
+                if err > 1e-4:
+                    raise SystemExit(f"d3rlpy actor export: forward pass differs by {err}")
+                res["runs"][str(p)]["d3rlpy"].append(
+                    {**run, **evaluate(task, forward, args.eval_seeds)})
+                print(f"  p={p} d3rlpy {res['runs'][str(p)]['d3rlpy'][-1]}", file=sys.stderr,
                       flush=True)
-                model, cpu = sb3_train(task, tr, seed, args.updates)
-                runs["SB3"].append({"seed": seed, "cpu_s": cpu,
-                                    **evaluate(task, sb3_policy(model), args.eval_seeds)})
-                print(f"  p={p} SB3 seed {seed}: {runs['SB3'][-1]}", file=sys.stderr,
-                      flush=True)
-            res["runs"][str(p)] = runs
-        if d3_py is not None:
-            if d3_chain is None:
-                run_d3rlpy_chain(d3_py, buffers, probe, d3_outs, seeds, args.updates, core)
-            else:
-                d3_chain.join()
-            for p in args.ratios:
-                out = json.loads((d3_outs[p] / "result.json").read_text())
-                res["d3rlpy"], res["d3rlpy_torch"] = out["d3rlpy"], out["torch"]
-                for run in out["runs"]:
-                    forward, err = d3rlpy_actor(d3_outs[p] / f"actor_{run['seed']}.npz")
-                    if err > 1e-4:
-                        raise SystemExit(f"d3rlpy actor export: forward pass differs by {err}")
-                    res["runs"][str(p)]["d3rlpy"].append(
-                        {**run, **evaluate(task, forward, args.eval_seeds)})
-                    print(f"  p={p} d3rlpy: {res['runs'][str(p)]['d3rlpy'][-1]}",
-                          file=sys.stderr, flush=True)
     res["loadavg_end"] = os.getloadavg()
     print(f"{ENV_ID}, offline TD3, {args.updates} updates per run, {args.eval_seeds} "
           f"evaluation episodes per run; demonstrations {info['demo_transitions']} "
           f"({info['demo_episodes']} episodes), self-exploration "
           f"{info['explore_transitions']} uniform random ({info['explore_episodes']} "
-          f"episodes), mixed buffers of {args.size}; ours compiles once in "
+          f"episodes), mixed buffers of {args.size}; ours compiles once per process in "
           f"{res['ours_compile_cpu_s']:.1f} CPU s; load average {load[0]:.1f} at the start, "
           f"{res['loadavg_end'][0]:.1f} at the end")
     for p in args.ratios:

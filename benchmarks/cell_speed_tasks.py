@@ -1,0 +1,154 @@
+"""CPU time of one short training cell on a task, ours vs Stable-Baselines3 TD3, side by side.
+
+The cell: `--steps` environment steps from scratch, one gradient update per step
+(batch 256), actor and two critics of 256 x 256 ReLU, Adam lr 3e-4, gamma 0.99, tau
+0.005, TD3's policy delay 2 and target smoothing 0.2 clipped at 0.5, Gaussian
+exploration noise 0.1 of the half-range, no gradient clipping; the replay buffer holds
+every step. Each learner runs in its own worker process pinned to one core with one XLA /
+torch thread (`map_pinned`, one worker at a time); the figure is the process's CPU time
+(time.process_time) of the cell, which compares on a machine shared with other jobs.
+
+- gymnax/MountainCarContinuous-v0 (999 steps an episode): ours is the JAX-native task
+  through `study.training_loop.train_episodes` (TrainConfig 'every_steps' with one
+  update per step, learning from the first episode on; the updates of an episode run at
+  its end, as the study's loop does), `--steps // 999` whole episodes in one jitted
+  call, timed warm, its one compilation given apart; Stable-Baselines3's
+  `TD3.learn(total_timesteps=steps)` on Gymnasium's MountainCarContinuous-v0
+  (`learning_starts=0`, `train_freq=1`, `gradient_steps=1`).
+
+    python benchmarks/cell_speed_tasks.py [--steps 20000]
+
+Prints a table; last line: one JSON object with the figures and the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false "
+                      "intra_op_parallelism_threads=1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+HIDDEN = (256, 256)
+BATCH = 256
+LR = 3e-4
+GAMMA = 0.99
+TAU = 0.005
+POLICY_DELAY = 2
+TARGET_NOISE = 0.2
+TARGET_NOISE_CLIP = 0.5
+EXPLORE_NOISE = 0.1
+
+
+def learner_cfg():
+    from mixreplay.agent.ddpg import LearnerConfig
+
+    return LearnerConfig(hidden=HIDDEN, lr=LR, gamma=GAMMA, batch_size=BATCH, tau=TAU,
+                         grad_clip=1e9, logit_penalty=0.0, twin_critics=True,
+                         policy_delay=POLICY_DELAY, box_noise=EXPLORE_NOISE,
+                         box_target_noise=TARGET_NOISE,
+                         box_target_noise_clip=TARGET_NOISE_CLIP)
+
+
+def ours_jax_job(item: dict, report) -> dict:
+    """Our cell on a JAX-native task: compile CPU s, warm cell CPU s, steps, updates."""
+    import jax
+
+    from mixreplay.study.training_loop import TrainConfig, init_train, train_episodes
+    from mixreplay.tasks.registry import get_task
+
+    task = get_task(item["task"])
+    episodes = max(1, item["steps"] // task.spec.max_steps)
+    train_cfg = TrainConfig(episodes=episodes, update_schedule="every_steps",
+                            update_every_steps=1, learning_starts=1,
+                            buffer_capacity=episodes * task.spec.max_steps)
+    state = init_train(jax.random.PRNGKey(item.get("seed", 0)), train_cfg, learner_cfg(),
+                       task)
+    cpu = time.process_time()
+    compiled = train_episodes.lower(state, episodes).compile()
+    compile_cpu = time.process_time() - cpu
+    jax.block_until_ready(compiled(state))  # warm: the first call's allocations
+    cpu = time.process_time()
+    out, log = compiled(state)
+    jax.block_until_ready(out)
+    cell_cpu = time.process_time() - cpu
+    report({"done": f"ours {item['task']}"})
+    return {"compile_cpu_s": compile_cpu, "cell_cpu_s": cell_cpu,
+            "env_steps": int(out.env_steps), "updates": int(out.updates),
+            "episodes": episodes,
+            "mean_return_last5": float(log.episode_return[-5:].mean())}
+
+
+def sb3_job(item: dict, report) -> dict:
+    """Stable-Baselines3 TD3 `learn(total_timesteps=steps)` on a Gymnasium id."""
+    import gymnasium as gym
+    import numpy as np
+    import torch
+    from stable_baselines3 import TD3
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    torch.set_num_threads(1)
+    env = gym.make(item["env"])
+    dim = env.action_space.shape[0]
+    half = (env.action_space.high - env.action_space.low) / 2
+    model = TD3("MlpPolicy", env, learning_rate=LR, buffer_size=item["steps"],
+                learning_starts=0, batch_size=BATCH, tau=TAU, gamma=GAMMA, train_freq=1,
+                gradient_steps=1, policy_delay=POLICY_DELAY,
+                action_noise=NormalActionNoise(np.zeros(dim), EXPLORE_NOISE * half),
+                target_policy_noise=TARGET_NOISE, target_noise_clip=TARGET_NOISE_CLIP,
+                policy_kwargs={"net_arch": list(HIDDEN)}, device="cpu",
+                seed=item.get("seed", 0), verbose=0)
+    cpu = time.process_time()
+    model.learn(total_timesteps=item["steps"])
+    cell_cpu = time.process_time() - cpu
+    report({"done": f"sb3 {item['env']}"})
+    return {"cell_cpu_s": cell_cpu, "env_steps": int(model.num_timesteps),
+            "updates": int(model._n_updates), "torch": torch.__version__}
+
+
+def main(argv: list[str] | None = None) -> int:
+    import importlib
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=20_000, help="environment steps a cell")
+    args = parser.parse_args(argv)
+
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    bench = importlib.import_module("cell_speed_tasks")  # importable by name in workers
+    from mixreplay.study.backends.pinned_workers import map_pinned
+
+    log = lambda i, m: print(f"  {m['done']}", file=sys.stderr, flush=True)  # noqa: E731
+    load = os.getloadavg()
+    res: dict = {"steps": args.steps, "loadavg_start": load}
+    ours = map_pinned(bench.ours_jax_job, [{"task": "gymnax/MountainCarContinuous-v0",
+                                            "steps": args.steps}], workers=1,
+                      on_message=log)[0]
+    sb3 = map_pinned(bench.sb3_job, [{"env": "MountainCarContinuous-v0",
+                                      "steps": args.steps}], workers=1, on_message=log)[0]
+    res["mountain_car"] = {"ours": ours, "sb3": sb3,
+                           "sb3_over_ours_warm": sb3["cell_cpu_s"] / ours["cell_cpu_s"],
+                           "sb3_over_ours_with_compile": sb3["cell_cpu_s"]
+                           / (ours["cell_cpu_s"] + ours["compile_cpu_s"])}
+    res["loadavg_end"] = os.getloadavg()
+    m = res["mountain_car"]
+    print(f"one cell of {args.steps} environment steps, one update per step; load average "
+          f"{load[0]:.1f} at the start, {res['loadavg_end'][0]:.1f} at the end")
+    print("| task | learner | env steps | updates | CPU s (cell) | CPU s (compile) |")
+    print("| --- | --- | ---: | ---: | ---: | ---: |")
+    print(f"| gymnax/MountainCarContinuous-v0 | ours | {ours['env_steps']} | "
+          f"{ours['updates']} | {ours['cell_cpu_s']:.1f} | {ours['compile_cpu_s']:.1f} |")
+    print(f"| MountainCarContinuous-v0 | SB3 TD3 | {sb3['env_steps']} | {sb3['updates']} | "
+          f"{sb3['cell_cpu_s']:.1f} | - |")
+    print(f"SB3 / ours: {m['sb3_over_ours_warm']:.1f}x warm, "
+          f"{m['sb3_over_ours_with_compile']:.1f}x counting our compilation")
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
