@@ -1,12 +1,14 @@
 """CPU time of one short training cell on a task, ours vs Stable-Baselines3 TD3, side by side.
 
 The cell: `--steps` environment steps from scratch, one gradient update per step
-(batch 256), actor and two critics of 256 x 256 ReLU, Adam lr 3e-4, gamma 0.99, tau
-0.005, TD3's policy delay 2 and target smoothing 0.2 clipped at 0.5, Gaussian
-exploration noise 0.1 of the half-range, no gradient clipping; the replay buffer holds
-every step. Each learner runs in its own worker process pinned to one core with one XLA /
-torch thread (`map_pinned`, one worker at a time); the figure is the process's CPU time
-(time.process_time) of the cell, which compares on a machine shared with other jobs.
+(batch 256), actor and two critics of 256 x 256 ReLU (and again at 64 x 64, the
+paper's width, where the per-step overheads weigh more than the products), Adam
+lr 3e-4, gamma 0.99, tau 0.005, TD3's policy delay 2 and target smoothing 0.2
+clipped at 0.5, Gaussian exploration noise 0.1 of the half-range, no gradient
+clipping; the replay buffer holds every step. Each learner runs in its own worker
+process pinned to one core with one XLA / torch thread (`map_pinned`, one worker at a
+time); the figure is the process's CPU time (time.process_time) of the cell, which
+compares on a machine shared with other jobs.
 
 - gymnax/MountainCarContinuous-v0 (999 steps an episode): ours is the JAX-native task
   through `study.training_loop.train_episodes` (TrainConfig 'every_steps' with one
@@ -45,10 +47,10 @@ TARGET_NOISE_CLIP = 0.5
 EXPLORE_NOISE = 0.1
 
 
-def learner_cfg():
+def learner_cfg(hidden=HIDDEN):
     from mixreplay.agent.ddpg import LearnerConfig
 
-    return LearnerConfig(hidden=HIDDEN, lr=LR, gamma=GAMMA, batch_size=BATCH, tau=TAU,
+    return LearnerConfig(hidden=tuple(hidden), lr=LR, gamma=GAMMA, batch_size=BATCH, tau=TAU,
                          grad_clip=1e9, logit_penalty=0.0, twin_critics=True,
                          policy_delay=POLICY_DELAY, box_noise=EXPLORE_NOISE,
                          box_target_noise=TARGET_NOISE,
@@ -67,8 +69,8 @@ def ours_jax_job(item: dict, report) -> dict:
     train_cfg = TrainConfig(episodes=episodes, update_schedule="every_steps",
                             update_every_steps=1, learning_starts=1,
                             buffer_capacity=episodes * task.spec.max_steps)
-    state = init_train(jax.random.PRNGKey(item.get("seed", 0)), train_cfg, learner_cfg(),
-                       task)
+    state = init_train(jax.random.PRNGKey(item.get("seed", 0)), train_cfg,
+                       learner_cfg(item["hidden"]), task)
     cpu = time.process_time()
     compiled = train_episodes.lower(state, episodes).compile()
     compile_cpu = time.process_time() - cpu
@@ -77,7 +79,7 @@ def ours_jax_job(item: dict, report) -> dict:
     out, log = compiled(state)
     jax.block_until_ready(out)
     cell_cpu = time.process_time() - cpu
-    report({"done": f"ours {item['task']}"})
+    report({"done": f"ours {item['task']} {item['hidden']}"})
     return {"compile_cpu_s": compile_cpu, "cell_cpu_s": cell_cpu,
             "env_steps": int(out.env_steps), "updates": int(out.updates),
             "episodes": episodes,
@@ -101,12 +103,12 @@ def sb3_job(item: dict, report) -> dict:
                 gradient_steps=1, policy_delay=POLICY_DELAY,
                 action_noise=NormalActionNoise(np.zeros(dim), EXPLORE_NOISE * half),
                 target_policy_noise=TARGET_NOISE, target_noise_clip=TARGET_NOISE_CLIP,
-                policy_kwargs={"net_arch": list(HIDDEN)}, device="cpu",
+                policy_kwargs={"net_arch": list(item["hidden"])}, device="cpu",
                 seed=item.get("seed", 0), verbose=0)
     cpu = time.process_time()
     model.learn(total_timesteps=item["steps"])
     cell_cpu = time.process_time() - cpu
-    report({"done": f"sb3 {item['env']}"})
+    report({"done": f"sb3 {item['env']} {item['hidden']}"})
     return {"cell_cpu_s": cell_cpu, "env_steps": int(model.num_timesteps),
             "updates": int(model._n_updates), "torch": torch.__version__}
 
@@ -116,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000, help="environment steps a cell")
+    parser.add_argument("--hidden", nargs="+", default=["256x256", "64x64"],
+                        help="network sizes, one cell each (the actor's and each critic's)")
     args = parser.parse_args(argv)
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -125,27 +129,32 @@ def main(argv: list[str] | None = None) -> int:
     log = lambda i, m: print(f"  {m['done']}", file=sys.stderr, flush=True)  # noqa: E731
     load = os.getloadavg()
     res: dict = {"steps": args.steps, "loadavg_start": load}
-    ours = map_pinned(bench.ours_jax_job, [{"task": "gymnax/MountainCarContinuous-v0",
-                                            "steps": args.steps}], workers=1,
-                      on_message=log)[0]
-    sb3 = map_pinned(bench.sb3_job, [{"env": "MountainCarContinuous-v0",
-                                      "steps": args.steps}], workers=1, on_message=log)[0]
-    res["mountain_car"] = {"ours": ours, "sb3": sb3,
-                           "sb3_over_ours_warm": sb3["cell_cpu_s"] / ours["cell_cpu_s"],
-                           "sb3_over_ours_with_compile": sb3["cell_cpu_s"]
-                           / (ours["cell_cpu_s"] + ours["compile_cpu_s"])}
+    rows = []
+    for hidden in args.hidden:
+        width = [int(w) for w in hidden.split("x")]
+        ours = map_pinned(bench.ours_jax_job, [{"task": "gymnax/MountainCarContinuous-v0",
+                                                "steps": args.steps, "hidden": width}],
+                          workers=1, on_message=log)[0]
+        sb3 = map_pinned(bench.sb3_job, [{"env": "MountainCarContinuous-v0",
+                                          "steps": args.steps, "hidden": width}],
+                         workers=1, on_message=log)[0]
+        res[f"mountain_car_{hidden}"] = m = {
+            "ours": ours, "sb3": sb3,
+            "sb3_over_ours_warm": sb3["cell_cpu_s"] / ours["cell_cpu_s"],
+            "sb3_over_ours_with_compile": sb3["cell_cpu_s"]
+            / (ours["cell_cpu_s"] + ours["compile_cpu_s"])}
+        rows += [f"| MountainCarContinuous-v0 | {hidden} | ours (gymnax) | {ours['env_steps']} | "
+                 f"{ours['updates']} | {ours['cell_cpu_s']:.1f} | {ours['compile_cpu_s']:.1f} "
+                 f"| {m['sb3_over_ours_warm']:.1f}x ({m['sb3_over_ours_with_compile']:.1f}x) |",
+                 f"| MountainCarContinuous-v0 | {hidden} | SB3 TD3 (Gymnasium) | "
+                 f"{sb3['env_steps']} | {sb3['updates']} | {sb3['cell_cpu_s']:.1f} | - | 1 |"]
     res["loadavg_end"] = os.getloadavg()
-    m = res["mountain_car"]
     print(f"one cell of {args.steps} environment steps, one update per step; load average "
           f"{load[0]:.1f} at the start, {res['loadavg_end'][0]:.1f} at the end")
-    print("| task | learner | env steps | updates | CPU s (cell) | CPU s (compile) |")
-    print("| --- | --- | ---: | ---: | ---: | ---: |")
-    print(f"| gymnax/MountainCarContinuous-v0 | ours | {ours['env_steps']} | "
-          f"{ours['updates']} | {ours['cell_cpu_s']:.1f} | {ours['compile_cpu_s']:.1f} |")
-    print(f"| MountainCarContinuous-v0 | SB3 TD3 | {sb3['env_steps']} | {sb3['updates']} | "
-          f"{sb3['cell_cpu_s']:.1f} | - |")
-    print(f"SB3 / ours: {m['sb3_over_ours_warm']:.1f}x warm, "
-          f"{m['sb3_over_ours_with_compile']:.1f}x counting our compilation")
+    print("| task | network | learner | env steps | updates | CPU s, cell | CPU s, compile | "
+          "SB3 / this (with the compile) |")
+    print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |")
+    print("\n".join(rows))
     print(json.dumps(res))
     return 0
 
