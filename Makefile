@@ -66,7 +66,8 @@ docs-results: $(STAMP)
 	done
 
 # The peers (mpe2, Stable-Baselines3) come with the bench extra; torch first, from
-# the local CPU wheel, so nothing pulls a CUDA build.
+# the local CPU wheel, so nothing pulls a CUDA build. parity_lunar.py makes d3rlpy's own
+# venv (benchmarks/.venv-d3rlpy) on first use: d3rlpy pins an older Gymnasium.
 bench: $(STAMP)
 	$(PY) -m pip install -q torch==2.13.0
 	$(PY) -m pip install -q -e ".[bench]"
@@ -78,6 +79,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/study_stages.py --preset quick
 	$(PY) benchmarks/demos_throughput.py
 	$(PY) benchmarks/planner.py
+	$(PY) benchmarks/parity_lunar.py
+	$(PY) benchmarks/cell_speed_tasks.py
 	$(PY) benchmarks/web_load.py
 
 # Mutation testing (slow; not part of `make test`): mutmut 3, configured in pyproject
