@@ -31,13 +31,14 @@ Every trained policy is evaluated deterministically with `evaluate_host` on the 
 `--eval-seeds` episodes (seeds 900000 + i): success is the task's rule (terminated
 with return >= 200), and the mean return. CPU seconds are `time.process_time` of the
 training alone (ours after its one compilation, which is given apart), one core each:
-this process pins itself to one core (os.sched_setaffinity), one XLA / torch thread;
-the d3rlpy process runs pinned to the other core at the same time when there is one.
+every learner runs in its own process pinned to one core (ours and SB3 per ratio in
+`map_pinned` workers, d3rlpy per ratio in its venv, `os.sched_setaffinity`), all at
+the same time, with one XLA / torch thread.
 
-    python benchmarks/parity_lunar.py [--updates 10000] [--seeds 3]
+    python benchmarks/parity_lunar.py [--updates 5000] [--seeds 3] [--data-dir DIR]
 
-Prints one table per p (mean over seeds with a 95 % t interval); last line: one JSON
-object with every run.
+Prints one table per p (mean over seeds with a 95 % t interval; a success rate's
+interval is clipped to [0, 100]); last line: one JSON object with every run.
 """
 
 from __future__ import annotations
@@ -314,7 +315,7 @@ def table(p: float, runs: dict[str, list[dict]]) -> str:
         c, c_h = t_interval([r["cpu_s"] for r in rs])
         cpu[name] = c
         rows.append(f"| {name} | {len(rs)} | {ret:.1f} [{ret - ret_h:.1f}, {ret + ret_h:.1f}] "
-                    f"| {suc:.1f} [{suc - suc_h:.1f}, {suc + suc_h:.1f}] "
+                    f"| {suc:.1f} [{max(suc - suc_h, 0):.1f}, {min(suc + suc_h, 100):.1f}] "
                     f"| {c:.1f} [{c - c_h:.1f}, {c + c_h:.1f}] |")
     ratios = [f"{other} / ours {cpu[other] / cpu['ours']:.1f}x"
               for other in ("SB3", "d3rlpy") if other in cpu and "ours" in cpu]
