@@ -262,6 +262,14 @@ def test_episodes_command_refuses_bad_input_in_one_line(run, tmp_path, capsys, a
     assert not (tmp_path / "x").exists()
 
 
+def test_episodes_command_needs_out_or_replay(run, capsys):
+    assert main(["episodes", str(run), "--cell", "p0_s0"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--out DIR is required (or --replay" in err
+    assert main(["episodes", str(run), "--cell", "p0_s0", "--replay", "--fps", "0"]) == 1
+    assert "--fps: must be > 0" in capsys.readouterr().err
+
+
 def test_episodes_command_refuses_a_folder_that_is_no_run(tmp_path, capsys):
     assert main(["episodes", str(tmp_path), "--cell", "p0_s0", "--out", str(tmp_path / "x")]) == 1
     assert "not a study run folder" in capsys.readouterr().err
@@ -287,11 +295,9 @@ def test_report_section_breakdown_and_gallery(run, tmp_path, monkeypatch):
     assert rows_csv[0].split(",")[:4] == ["cell", "p", "seed", "checkpoint"]
     assert len(rows_csv) == 1 + 2 * 4
     folder = copy / "report" / "episodes"
-    assert (folder / "replay.safetensors").exists() and (folder / "certificates.json").exists()
-    if "### Gallery" in section:
-        for name in [s.split("](episodes/")[1].split(")")[0]
-                     for s in section.split("![")[1:]]:
-            assert (folder / name).exists()
+    assert (folder / "replay.safetensors").exists()
+    for name in [s.split("](")[1].split(")")[0] for s in section.split("![")[1:]]:
+        assert (copy / "report" / name).exists()  # the gallery's tiles and the figure
 
     # Made again: the kept replays are used (nothing replays), the section is the same.
     def refuse(*a, **k):

@@ -22,6 +22,10 @@ atomically through `mixreplay.fileio`, nothing pickled):
                                seed (solvable, shortest path length, min_steps) and the
                                physics planner's (physics_solved, physics_steps: 0 where
                                none was found, physics_lower_bound: proven steps bound)
+    stages/eval_layouts_certificates.json   the physics planner's certificates of those
+                               layouts: action ids and positions per layout (the report's
+                               gallery draws them; written with eval_layouts.json, absent
+                               in run folders of older versions)
     datasets/                  Minari datasets the study made (scripted demos, exploration)
     work/exploration/          resumable state of the self-exploration stage
     mixed/p0.2500.safetensors  slot -> (source, index) map of the mixed buffer (see
@@ -141,6 +145,12 @@ def stage_path(out: str | Path, name: str) -> Path:
     return Path(out) / "stages" / f"{name}.json"
 
 
+def certificates_path(out: str | Path) -> Path:
+    """The physics planner's certificates of the evaluation layouts (written by the
+    evaluation layouts stage next to its record)."""
+    return Path(out) / "stages" / "eval_layouts_certificates.json"
+
+
 def chunk_path(cell_dir: Path, episode: int) -> Path:
     """The record of the chunk that ends at `episode`."""
     return cell_dir / "chunks" / f"ep{episode:06d}.json"
@@ -161,6 +171,14 @@ class DatasetRef:
     dataset_id: str
     data_dir: str | None
     digest: str
+    kind: str = "mixreplay"
+    """How it is read: 'mixreplay' (an ObstacleNav dataset, `data.datasets`), 'minari' (a
+    Minari dataset of another task) or 'transitions' (the study's own self-exploration of
+    another task); `study.task_stages`."""
+    env: str | None = None
+    """The task the dataset is read for (kinds 'minari' and 'transitions')."""
+    role: str | None = None
+    """'demos' or 'exploration' (kind 'minari': the source flag its transitions get)."""
 
 
 @dataclass(frozen=True)

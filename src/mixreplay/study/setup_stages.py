@@ -23,6 +23,7 @@ from mixreplay.study.run_folder import (
     STUDY_FILE,
     DatasetRef,
     StudyError,
+    certificates_path,
     mixed_file,
     mixed_path,
     read_stage,
@@ -93,8 +94,9 @@ def _loaded(dataset_id: str, data_dir: str | None) -> SourceDataset:
 
 def _record(out: Path, name: str, source: SourceDataset, **fields: Any) -> SourceDataset:
     ref = source.ref
+    kind = {} if ref.kind == "mixreplay" else {"kind": ref.kind}
     write_json(stage_path(out, name), {"dataset_id": ref.dataset_id, "data_dir": ref.data_dir,
-                                       "digest": ref.digest, **fields})
+                                       "digest": ref.digest, **kind, **fields})
     return source
 
 
@@ -117,6 +119,10 @@ def stage_exploration(cfg: StudyConfig, out: Path, console: Any,
     one, or collected now (once)."""
     seed = cfg.data_seed if data_seed is None else data_seed
     name = stage_name(cfg, "exploration", seed)
+    if not cfg.is_obstacle_nav():
+        from mixreplay.study.task_stages import task_exploration
+
+        return task_exploration(cfg, out, console, seed, name)
     if cfg.exploration is not None:
         return _given_dataset(out, name, cfg.exploration, cfg.data_dir, console)
     from mixreplay.study.training_loop import TrainConfig
@@ -181,6 +187,10 @@ def stage_demos(cfg: StudyConfig, out: Path, console: Any,
     seed = cfg.data_seed if data_seed is None else data_seed
     base_name = demos_stage_base(cfg, base)
     name = stage_name(cfg, base_name, seed)
+    if not cfg.is_obstacle_nav():
+        from mixreplay.study.task_stages import task_demos
+
+        return task_demos(cfg, out, console, seed, name)
     if cfg.demos is not None:
         return _given_dataset(out, name, cfg.demos, cfg.data_dir, console)
     settings: dict[str, Any] = {"transitions": cfg.demo_transitions, "seed": seed}
@@ -275,7 +285,12 @@ _LAYOUT_KEYS = ("seeds", "solvable", "length", "min_steps", "physics_solved", "p
 
 def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict[str, Any]:
     """The fixed evaluation layouts, the hard-disk oracle's and the physics planner's
-    answer for each (once)."""
+    answer for each (once). A task other than ObstacleNav: its evaluation seeds
+    (`task_stages.task_eval_seeds`)."""
+    if not cfg.is_obstacle_nav():
+        from mixreplay.study.task_stages import task_eval_seeds
+
+        return task_eval_seeds(cfg, out, console)
     record = _stage_record(out, "eval_layouts", _LAYOUT_KEYS, console)
     if record and all(isinstance(record[k], list) and len(record[k]) == cfg.eval_layouts
                       for k in _LAYOUT_KEYS):
@@ -285,6 +300,7 @@ def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict
     from mixreplay.env.core import EnvParams
     from mixreplay.env.hard_disk_oracle import plan_seeds
     from mixreplay.env.physics_planner import plan_physics
+    from mixreplay.study.episodes import certificates_record
     from mixreplay.study.evaluate import eval_layout_seeds
 
     seeds = [int(s) for s in eval_layout_seeds(cfg.eval_layouts)]
@@ -293,6 +309,9 @@ def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict
         console.print(f"[bold]evaluation layouts[/]: planning {len(seeds)} layouts on the "
                       "env's physics")
     physics = plan_physics(np.asarray(seeds, np.int64), EnvParams())  # certified: physics_planner
+    # The certificates themselves, for the report's gallery: a file of its own, written
+    # before the stage's record (which says the stage is done) and the same as ever.
+    write_json(certificates_path(out), certificates_record(seeds, physics, EnvParams()))
     write_json(stage_path(out, "eval_layouts"), {
         "seeds": seeds, "solvable": [bool(p.solvable) for p in plans],
         "length": [float(p.length) for p in plans],
