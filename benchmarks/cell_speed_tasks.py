@@ -17,6 +17,12 @@ compares on a machine shared with other jobs.
   call, timed warm, its one compilation given apart; Stable-Baselines3's
   `TD3.learn(total_timesteps=steps)` on Gymnasium's MountainCarContinuous-v0
   (`learning_starts=0`, `train_freq=1`, `gradient_steps=1`).
+- LunarLanderContinuous-v3 (host, 256 x 256, `--host-steps`): ours through
+  `study.host_training_loop.host_episode` (episodes until the steps are done; its
+  first episode, on a throwaway state, compiles and is given apart), SB3's `learn`,
+  and d3rlpy 2.8.1 TD3's `fit_online` in its own venv (`--d3rlpy-venv`, as
+  parity_lunar.py makes it, with Box2D and pygame for Gymnasium 1.0's lander; it
+  updates once its buffer holds more than a batch).
 
     python benchmarks/cell_speed_tasks.py [--steps 20000]
 
@@ -86,6 +92,71 @@ def ours_jax_job(item: dict, report) -> dict:
             "mean_return_last5": float(log.episode_return[-5:].mean())}
 
 
+def ours_host_job(item: dict, report) -> dict:
+    """Our cell on a host task (`study.host_training_loop`): episodes until `steps`
+    environment steps are done; the first episode of a throwaway state compiles."""
+    import jax
+
+    from mixreplay.study.host_training_loop import host_episode
+    from mixreplay.study.training_loop import TrainConfig, init_train
+    from mixreplay.tasks.gymnasium_task import GymnasiumTask
+
+    task = GymnasiumTask(item["env"])
+    train_cfg = TrainConfig(episodes=item["steps"], update_schedule="every_steps",
+                            update_every_steps=1, learning_starts=1,
+                            buffer_capacity=item["steps"] + task.spec.max_steps)
+    cfg = learner_cfg(item["hidden"])
+    env = task.make()
+    cpu = time.process_time()
+    warm, _, _, _ = host_episode(init_train(jax.random.PRNGKey(99), train_cfg, cfg, task), env)
+    jax.block_until_ready(warm)
+    compile_cpu = time.process_time() - cpu
+    state = init_train(jax.random.PRNGKey(item.get("seed", 0)), train_cfg, cfg, task)
+    cpu = time.process_time()
+    episodes = 0
+    while int(state.env_steps) < item["steps"]:
+        state, _, _, _ = host_episode(state, env)
+        episodes += 1
+    jax.block_until_ready(state)
+    cell_cpu = time.process_time() - cpu
+    env.close()
+    report({"done": f"ours {item['env']} {item['hidden']}"})
+    return {"compile_cpu_s": compile_cpu, "cell_cpu_s": cell_cpu,
+            "env_steps": int(state.env_steps), "updates": int(state.updates),
+            "episodes": episodes}
+
+
+def d3rlpy_online(item: dict) -> dict:
+    """d3rlpy TD3 `fit_online` in its own venv (parity_lunar's), pinned to one core."""
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    sys.path.insert(0, str(here))
+    from parity_lunar import ensure_d3rlpy_venv
+
+    py = ensure_d3rlpy_venv(Path(item["venv"]))
+    with tempfile.TemporaryDirectory(prefix="cell_speed_d3rlpy_") as out:
+        cmd = [str(py), str(here / "d3rlpy_td3_runner.py"), "--online", item["env"], "-",
+               out, "--seeds", "0", "--steps", str(item["steps"]),
+               "--hidden", *map(str, item["hidden"]), "--batch", str(BATCH),
+               "--lr", str(LR), "--gamma", str(GAMMA), "--tau", str(TAU),
+               "--policy-delay", str(POLICY_DELAY), "--target-noise", str(TARGET_NOISE),
+               "--target-noise-clip", str(TARGET_NOISE_CLIP),
+               "--explore-noise", str(EXPLORE_NOISE),
+               "--core", str(min(os.sched_getaffinity(0)))]
+        proc = subprocess.run(cmd, capture_output=True, text=True,
+                              env={**os.environ, "OMP_NUM_THREADS": "1"})
+        if proc.returncode != 0:
+            raise SystemExit(f"d3rlpy runner failed:\n{proc.stderr[-3000:]}")
+        with open(os.path.join(out, "result.json")) as f:
+            res = json.load(f)
+    run = res["runs"][0]
+    return {"cell_cpu_s": run["cpu_s"], "env_steps": run["env_steps"],
+            "updates": run["updates"], "d3rlpy": res["d3rlpy"], "gymnasium": res["gymnasium"]}
+
+
 def sb3_job(item: dict, report) -> dict:
     """Stable-Baselines3 TD3 `learn(total_timesteps=steps)` on a Gymnasium id."""
     import gymnasium as gym
@@ -120,6 +191,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=20_000, help="environment steps a cell")
     parser.add_argument("--hidden", nargs="+", default=["256x256", "64x64"],
                         help="network sizes, one cell each (the actor's and each critic's)")
+    parser.add_argument("--tasks", nargs="+", default=["mountaincar", "lunar"],
+                        choices=["mountaincar", "lunar"])
+    parser.add_argument("--host-steps", type=int, default=10_000,
+                        help="environment steps of the LunarLander (host) cell")
+    parser.add_argument("--d3rlpy-venv", default=os.path.join(
+        os.path.dirname(os.path.abspath(__file__)), ".venv-d3rlpy"),
+        help="d3rlpy's own venv (made on first use, as by parity_lunar.py)")
     args = parser.parse_args(argv)
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -130,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     load = os.getloadavg()
     res: dict = {"steps": args.steps, "loadavg_start": load}
     rows = []
-    for hidden in args.hidden:
+    for hidden in args.hidden if "mountaincar" in args.tasks else []:
         width = [int(w) for w in hidden.split("x")]
         ours = map_pinned(bench.ours_jax_job, [{"task": "gymnax/MountainCarContinuous-v0",
                                                 "steps": args.steps, "hidden": width}],
@@ -148,11 +226,30 @@ def main(argv: list[str] | None = None) -> int:
                  f"| {m['sb3_over_ours_warm']:.1f}x ({m['sb3_over_ours_with_compile']:.1f}x) |",
                  f"| MountainCarContinuous-v0 | {hidden} | SB3 TD3 (Gymnasium) | "
                  f"{sb3['env_steps']} | {sb3['updates']} | {sb3['cell_cpu_s']:.1f} | - | 1 |"]
+    if "lunar" in args.tasks:
+        env_id, width = "LunarLanderContinuous-v3", [256, 256]
+        item = {"env": env_id, "steps": args.host_steps, "hidden": width}
+        ours = map_pinned(bench.ours_host_job, [item], workers=1, on_message=log)[0]
+        sb3 = map_pinned(bench.sb3_job, [item], workers=1, on_message=log)[0]
+        d3 = bench.d3rlpy_online({**item, "venv": str(args.d3rlpy_venv)})
+        res["lunar_256x256"] = m = {
+            "ours": ours, "sb3": sb3, "d3rlpy": d3,
+            "sb3_over_ours": sb3["cell_cpu_s"] / ours["cell_cpu_s"],
+            "d3rlpy_over_ours": d3["cell_cpu_s"] / ours["cell_cpu_s"]}
+        rows += [f"| {env_id} | 256x256 | ours (host loop) | {ours['env_steps']} | "
+                 f"{ours['updates']} | {ours['cell_cpu_s']:.1f} | "
+                 f"{ours['compile_cpu_s']:.1f} (first episode) | "
+                 f"SB3 {m['sb3_over_ours']:.1f}x, d3rlpy {m['d3rlpy_over_ours']:.1f}x |",
+                 f"| {env_id} | 256x256 | SB3 TD3 | {sb3['env_steps']} | {sb3['updates']} | "
+                 f"{sb3['cell_cpu_s']:.1f} | - | 1 |",
+                 f"| {env_id} | 256x256 | d3rlpy TD3 (fit_online) | {d3['env_steps']} | "
+                 f"{d3['updates']} | {d3['cell_cpu_s']:.1f} | - | 1 |"]
     res["loadavg_end"] = os.getloadavg()
-    print(f"one cell of {args.steps} environment steps, one update per step; load average "
+    print(f"one cell of {args.steps} (MountainCar) / {args.host_steps} (LunarLander) "
+          "environment steps, one update per step; load average "
           f"{load[0]:.1f} at the start, {res['loadavg_end'][0]:.1f} at the end")
     print("| task | network | learner | env steps | updates | CPU s, cell | CPU s, compile | "
-          "SB3 / this (with the compile) |")
+          "SB3 (d3rlpy) / this (with the compile) |")
     print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |")
     print("\n".join(rows))
     print(json.dumps(res))

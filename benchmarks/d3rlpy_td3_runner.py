@@ -6,6 +6,12 @@ neither mixreplay nor anything the project ships: numpy, torch and d3rlpy only.
 
     python d3rlpy_td3_runner.py DATA.npz OUT_DIR --seeds 0 1 2 --steps 20000 \
         --hidden 256 256 --batch 256 --lr 3e-4 --gamma 0.99 --tau 0.005 [--core 1]
+    python d3rlpy_td3_runner.py --online ENV_ID - OUT_DIR --seeds 0 --steps 5000 ...
+
+With `--online ENV_ID` (benchmarks/cell_speed_tasks.py) it trains from scratch on
+Gymnasium's ENV_ID instead (`fit_online`, one update per environment step from the
+first on, Gaussian exploration noise `--explore-noise`, a FIFO buffer of every step) and
+writes only OUT_DIR/result.json with the CPU seconds of `fit_online`.
 
 DATA.npz holds the arrays obs, action, reward, next_obs, terminated (no pickle). Each
 transition becomes its own episode of an `MDPDataset`, so d3rlpy's transition picker
@@ -76,6 +82,52 @@ def actor_layers(algo) -> list[np.ndarray]:
     return out
 
 
+def make_algo(args):
+    import d3rlpy
+
+    encoder = d3rlpy.models.VectorEncoderFactory(hidden_units=list(args.hidden))
+    return d3rlpy.algos.TD3Config(
+        actor_learning_rate=args.lr, critic_learning_rate=args.lr,
+        actor_encoder_factory=encoder, critic_encoder_factory=encoder,
+        batch_size=args.batch, gamma=args.gamma, tau=args.tau, n_critics=2,
+        target_smoothing_sigma=args.target_noise,
+        target_smoothing_clip=args.target_noise_clip,
+        update_actor_interval=args.policy_delay,
+    ).create(device="cpu:0")
+
+
+def online(args) -> int:
+    """`fit_online` on Gymnasium's `args.online`, every seed; result.json with CPU s."""
+    import d3rlpy
+    import gymnasium as gym
+    import torch
+
+    os.makedirs(args.out, exist_ok=True)
+    result = {"d3rlpy": d3rlpy.__version__, "torch": torch.__version__,
+              "gymnasium": gym.__version__, "runs": []}
+    for seed in args.seeds:
+        d3rlpy.seed(seed)
+        env = gym.make(args.online)
+        d3rlpy.envs.seed_env(env, seed)
+        algo = make_algo(args)
+        buffer = d3rlpy.dataset.create_fifo_replay_buffer(limit=args.steps, env=env)
+        cpu = time.process_time()
+        algo.fit_online(env, buffer=buffer,
+                        explorer=d3rlpy.algos.NormalNoise(std=args.explore_noise),
+                        n_steps=args.steps, n_steps_per_epoch=args.steps,
+                        update_interval=1, update_start_step=0, save_interval=args.steps + 1,
+                        show_progress=False,
+                        logger_adapter=d3rlpy.logging.NoopAdapterFactory())
+        cpu = time.process_time() - cpu
+        result["runs"].append({"seed": seed, "cpu_s": cpu, "env_steps": args.steps,
+                               "updates": int(algo.grad_step)})
+        env.close()
+        print(f"  d3rlpy online seed {seed}: {cpu:.1f} CPU s", file=sys.stderr, flush=True)
+    with open(os.path.join(args.out, "result.json"), "w") as f:
+        json.dump(result, f)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("data")
@@ -91,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--target-noise", type=float, default=0.2)
     parser.add_argument("--target-noise-clip", type=float, default=0.5)
     parser.add_argument("--core", type=int, default=None, help="pin to this core")
+    parser.add_argument("--online", default=None, help="train online on this Gymnasium id")
+    parser.add_argument("--explore-noise", type=float, default=0.1)
     args = parser.parse_args(argv)
     if args.core is not None:
         os.sched_setaffinity(0, {args.core})
@@ -99,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     torch.set_num_threads(1)
+    if args.online is not None:
+        return online(args)
     with np.load(args.data, allow_pickle=False) as f:
         data = {k: f[k] for k in f.files}
     dataset = build_dataset(data)
@@ -106,15 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {"d3rlpy": d3rlpy.__version__, "torch": torch.__version__, "runs": []}
     for seed in args.seeds:
         d3rlpy.seed(seed)
-        encoder = d3rlpy.models.VectorEncoderFactory(hidden_units=list(args.hidden))
-        algo = d3rlpy.algos.TD3Config(
-            actor_learning_rate=args.lr, critic_learning_rate=args.lr,
-            actor_encoder_factory=encoder, critic_encoder_factory=encoder,
-            batch_size=args.batch, gamma=args.gamma, tau=args.tau, n_critics=2,
-            target_smoothing_sigma=args.target_noise,
-            target_smoothing_clip=args.target_noise_clip,
-            update_actor_interval=args.policy_delay,
-        ).create(device="cpu:0")
+        algo = make_algo(args)
         cpu = time.process_time()
         algo.fit(dataset, n_steps=args.steps, n_steps_per_epoch=args.steps,
                  show_progress=False, save_interval=args.steps + 1,

@@ -63,6 +63,7 @@ ENV_ID = "LunarLanderContinuous-v3"
 HERE = Path(__file__).resolve().parent
 D3RLPY = "d3rlpy==2.8.1"
 TORCH = "torch==2.13.0"
+D3RLPY_ENVS = ("box2d==2.3.10", "pygame>=2.1.3")  # Gymnasium 1.0's lander, online cells
 HIDDEN = (256, 256)
 BATCH = 256
 LR = 3e-4
@@ -224,14 +225,15 @@ def ensure_d3rlpy_venv(venv: Path) -> Path:
     """The python of the d3rlpy venv, made (torch from the local CPU wheel first) if missing."""
     py = venv / "bin" / "python"
     stamp = venv / ".installed"
-    if stamp.exists() and stamp.read_text() == D3RLPY:
+    want = " ".join((TORCH, D3RLPY, *D3RLPY_ENVS))
+    if stamp.exists() and stamp.read_text() == want:
         return py
     print(f"making the d3rlpy venv at {venv} ...", file=sys.stderr, flush=True)
     subprocess.run([shutil.which("python3") or "python3", "-m", "venv", str(venv)],
                    check=True)
-    for pkg in (TORCH, D3RLPY):
+    for pkg in (TORCH, D3RLPY, *D3RLPY_ENVS):
         subprocess.run([str(py), "-m", "pip", "install", "-q", pkg], check=True)
-    stamp.write_text(D3RLPY)
+    stamp.write_text(want)
     return py
 
 
