@@ -24,7 +24,8 @@ compares on a machine shared with other jobs.
   parity_lunar.py makes it, with Box2D and pygame for Gymnasium 1.0's lander; it
   updates once its buffer holds more than a batch).
 
-    python benchmarks/cell_speed_tasks.py [--steps 20000]
+    python benchmarks/cell_speed_tasks.py [--steps 20000] [--host-steps 10000]
+        [--tasks mountaincar lunar]
 
 Prints a table; last line: one JSON object with the figures and the ratios.
 """
