@@ -372,6 +372,14 @@ def learner_job(item: dict, report) -> dict:
     return out
 
 
+def _keep_error(errors: list, fn, *args) -> None:
+    """fn(*args), its exception appended to `errors` (a thread's, for the caller)."""
+    try:
+        fn(*args)
+    except BaseException as e:  # noqa: BLE001 (SystemExit too: raised again by the caller)
+        errors.append(e)
+
+
 # ----------------------------------------------------------------------------- main
 
 
@@ -425,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
         res["data"] = info
         print(f"data: {info}", file=sys.stderr, flush=True)
         probe = np.asarray(explore.obs[:64], np.float32)
-        items, d3_threads, d3_outs = [], [], {}
+        items, d3_threads, d3_outs, d3_errors = [], [], {}, []
         for i, p in enumerate(args.ratios):
             tr = mix_buffers(jax.random.PRNGKey(0), demos, explore, p, args.size).transitions
             save_transitions(tmp / f"buffer_{p}.npz", tr)
@@ -435,9 +443,9 @@ def main(argv: list[str] | None = None) -> int:
                               "eval_seeds": args.eval_seeds})
             if d3_py is not None:  # one process per ratio, meanwhile, one core each
                 d3_outs[p] = tmp / f"d3rlpy_{p}"
-                th = threading.Thread(target=run_d3rlpy, args=(
-                    d3_py, tr, probe, d3_outs[p], seeds, args.updates,
-                    cores[(i + 1) % len(cores)]))
+                th = threading.Thread(target=_keep_error, args=(
+                    d3_errors, run_d3rlpy, d3_py, tr, probe, d3_outs[p], seeds,
+                    args.updates, cores[(i + 1) % len(cores)]))
                 th.start()
                 d3_threads.append(th)
         results = map_pinned(bench.learner_job, items, workers=len(items), on_message=log)
@@ -448,6 +456,8 @@ def main(argv: list[str] | None = None) -> int:
                 res["ours_compile_cpu_s"] = out["compile_cpu_s"]
         for th in d3_threads:
             th.join()
+        if d3_errors:
+            raise d3_errors[0]
         for p, out_dir in d3_outs.items():
             out = json.loads((out_dir / "result.json").read_text())
             res["d3rlpy"], res["d3rlpy_torch"] = out["d3rlpy"], out["torch"]
