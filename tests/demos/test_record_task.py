@@ -177,9 +177,11 @@ def test_a_killed_recording_leaves_no_dataset_and_the_next_run_cleans_up(tmp_pat
     data = tmp_path / "data"
     env = {**os.environ, "MIXREPLAY_DATA_DIR": str(data)}
     proc = subprocess.Popen([sys.executable, "-m", "mixreplay.cli", "demos", "--env", CAR,
-                             "--count", "100000000"], env=env, stdout=subprocess.DEVNULL,
+                             "--count", "10000000"], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 60
+    # the loop ends as soon as the build folder has content; the bound only stops a
+    # recording that never starts (a loaded machine takes tens of seconds to import)
+    deadline = time.monotonic() + 240
     partials: list[Path] = []
     while time.monotonic() < deadline and not partials:
         time.sleep(0.2)

@@ -17,7 +17,14 @@ def test_presets():
     assert default.episodes == 1000 and len(default.checkpoint_episodes()) == 10
     quick = load_study_config("quick")
     assert len(quick.ratios) == 2 and quick.seeds == 2 and quick.episodes < 1000
-    assert set(PRESETS) == {"paper", "default", "quick"}
+    assert set(PRESETS) == {"paper", "default", "quick", "mountaincar", "lunar", "pointmaze"}
+    for name, task in (("mountaincar", "gymnax/MountainCarContinuous-v0"),
+                       ("lunar", "LunarLanderContinuous-v3"), ("pointmaze", "PointMaze_UMaze-v3")):
+        cfg = load_study_config(name)
+        assert cfg.env == task and cfg.learner.twin_critics and cfg.learner.policy_delay == 2
+        assert cfg.learner.box_target_noise == 0.2 and cfg.learner.logit_penalty == 0.0
+        # ObstacleNav's presets name no task: their fingerprints are the paper's
+        assert "env" not in load_study_config("paper").fingerprint()
     # the paper's protocol (openai/maddpg): one update per 100 env steps, learning from
     # batch x episode length in self-exploration, per-variable clip, sampled acting
     assert (paper.update_schedule, paper.update_every_steps, paper.learning_starts) == (

@@ -225,7 +225,7 @@ def test_report_command_refuses_a_folder_without_results(tmp_path, capsys):
     parser = argparse.ArgumentParser()
     report_cli.add_arguments(parser)
     args = parser.parse_args([str(tmp_path)])
-    assert args.run_dir == str(tmp_path)
+    assert args.run_dir == [str(tmp_path)]
     assert report_cli.run(args) == 1
     err = capsys.readouterr().err
     assert err == (f"mixreplay report: error: {tmp_path}: no finished cell yet "
@@ -239,10 +239,11 @@ def test_report_command_line_and_success(tmp_path, monkeypatch, capsys):
     parser = argparse.ArgumentParser(prog="mixreplay report")
     report_cli.add_arguments(parser)
     text = parser.format_help()
-    assert text.startswith("usage: mixreplay report [-h] [--docs PAGE.md] [--title TITLE] "
-                           "RUN_DIR\n")
-    assert "  RUN_DIR         A study's run folder\n" in text
-    assert "  --docs PAGE.md  Also write the report as a documentation page" in text
+    assert text.startswith("usage: mixreplay report [-h] [--docs PAGE.md] [--title TITLE]\n"
+                           "                        [--overview PAGE.md]\n"
+                           "                        RUN_DIR [RUN_DIR ...]\n")
+    assert "  RUN_DIR             A study's run folder (several with --overview)\n" in text
+    assert "  --docs PAGE.md      Also write the report as a documentation page" in text
     md = tmp_path / "report" / "report.md"
     monkeypatch.setattr(report_cli, "write_report", lambda run_dir: md)
     assert report_cli.run(parser.parse_args([str(tmp_path)])) == 0

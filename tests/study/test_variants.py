@@ -98,7 +98,7 @@ def test_bad_selections_are_refused(selection, message):
      r"variant 'a': demonstartor: unknown field \(a variant may set: "),
     ('[[variant]]\nname = "a"\ndemonstrator = "wizard"\n',
      r"variant 'a': demonstrator: 'wizard' is not one of \['path', 'expert', 'noisy', "
-     r"'human-like', 'random-keys'\]"),
+     r"'human-like', 'random-keys', 'heuristic', 'waypoint', 'energy'\]"),
     ('[[variant]]\nname = "a"\nalignment = "nearest"\n',
      r"variant 'a': alignment: 'nearest' is not one of \['as-recorded', 'nearest-key', "
      r"'canonical'\]"),

@@ -202,7 +202,10 @@ def test_evaluate_host_info_success_on_the_maze():
     idle = evaluate_host(task, lambda obs: np.zeros((len(obs), 2), np.float32), [0, 1, 2, 3])
     assert result["success"].any()
     assert not idle["success"].any()
-    assert (result["steps"] == 60).all()  # the maze continues after reaching the goal
+    # the maze goes on after the goal: a success's steps are those until it was reached,
+    # a failure's the whole episode
+    assert (result["steps"][result["success"]] < 60).all()
+    assert (result["steps"][~result["success"]] == 60).all()
 
 
 def test_evaluate_host_checks_the_policy_output():

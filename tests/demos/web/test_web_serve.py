@@ -41,7 +41,8 @@ def test_sigkill_loses_nothing_acknowledged_and_the_episode_in_play_goes_on(tmp_
                          json={"name": "kim", "consent": True}).json()["token"]
         h = {"Authorization": f"Bearer {tok}"}
         done = [play(server.url, h, digest, [2] * 25)[0]["episode"] for _ in range(2)]
-        ep, r = play(server.url, h, digest, [8] * 5)  # in play when killed
+        # in play when killed: five no-op steps, which cannot end the episode at the goal
+        ep, r = play(server.url, h, digest, [0] * 5)
         assert r.status_code == 200 and not r.json()["done"]
         server.stop(kill=True)
     finally:
