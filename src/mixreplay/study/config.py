@@ -39,6 +39,13 @@ smoothing 0.2 clipped at 0.5, exploration noise 0.1) on 64 x 64 networks (the pa
 256 x 256 costs 16 times the multiply-adds, too many for a preset of minutes on 2
 cores), no gradient clip to speak of and no logit penalty."""
 
+TASK_PRESET: dict[str, Any] = {
+    "ratios": (0.0, 0.5, 1.0), "seeds": 3, "episodes": 60, "checkpoint_every": 20,
+    "buffer_size": 50_000, "exploration_transitions": 50_000, "demo_transitions": 50_000,
+    "eval_layouts": 20, "batch_size": 256, "updates_per_episode": 300,
+    "learning_starts": 1_000, "learner": TD3_LEARNER}
+"""What the task presets share (each names its task and may change a few fields)."""
+
 PRESETS: dict[str, dict[str, Any]] = {
     # Klein & Cosgun (2021) on openai/maddpg's protocol: one update per 100 env steps,
     # learning from 25,600 transitions in self-exploration, per-variable gradient clip,
@@ -67,50 +74,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     # The same study on tasks no one here wrote, each with the task's scripted
     # demonstrator and a TD3 learner; sized to run in minutes on 2 cores (docs/tasks.md).
-    "mountaincar": {
-        "env": "gymnax/MountainCarContinuous-v0",
-        "seeds": 3,
-        "episodes": 50,
-        "checkpoint_every": 10,
-        "buffer_size": 50_000,
-        "exploration_transitions": 50_000,
-        "demo_transitions": 50_000,
-        "eval_layouts": 20,
-        "batch_size": 256,
-        "updates_per_episode": 200,
-        "learning_starts": 1_000,
-        "learner": TD3_LEARNER,
-    },
-    "lunar": {
-        "env": "LunarLanderContinuous-v3",
-        "ratios": (0.0, 0.5, 1.0),
-        "seeds": 3,
-        "episodes": 60,
-        "checkpoint_every": 20,
-        "buffer_size": 50_000,
-        "exploration_transitions": 50_000,
-        "demo_transitions": 50_000,
-        "eval_layouts": 20,
-        "batch_size": 256,
-        "updates_per_episode": 300,
-        "learning_starts": 1_000,
-        "learner": TD3_LEARNER,
-    },
-    "pointmaze": {
-        "env": "PointMaze_UMaze-v3",
-        "ratios": (0.0, 0.5, 1.0),
-        "seeds": 3,
-        "episodes": 60,
-        "checkpoint_every": 20,
-        "buffer_size": 50_000,
-        "exploration_transitions": 50_000,
-        "demo_transitions": 50_000,
-        "eval_layouts": 20,
-        "batch_size": 256,
-        "updates_per_episode": 300,
-        "learning_starts": 1_000,
-        "learner": TD3_LEARNER,
-    },
+    "mountaincar": {**TASK_PRESET, "env": "gymnax/MountainCarContinuous-v0",
+                    "ratios": (0.0, 0.25, 0.5, 0.75, 1.0), "episodes": 50,
+                    "checkpoint_every": 10, "updates_per_episode": 200},
+    "lunar": {**TASK_PRESET, "env": "LunarLanderContinuous-v3"},
+    "pointmaze": {**TASK_PRESET, "env": "PointMaze_UMaze-v3"},
 }
 """Each preset: the fields it changes from the `StudyConfig` defaults."""
 
