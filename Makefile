@@ -60,15 +60,17 @@ reproduce: $(STAMP)
 # runs/paper; runs/default is `--preset default`, runs/axes `--preset default --variants
 # quality,alignment,budget`, runs/mixing `--preset default --variants mixing`,
 # runs/paper-mixing `--preset paper --variants mixing`; runs/mountaincar, runs/lunar and
-# runs/pointmaze `--preset NAME`. A page's title is TITLE_NAME where set, else 'Results:
+# runs/pointmaze `--preset NAME`; runs/mountaincar-mixing `--preset mountaincar --variants
+# buffer,batch-exact,batch-bernoulli,schedule` (priority refuses the presets' twin critics). A page's title is TITLE_NAME where set, else 'Results:
 # NAME'. docs/results/claims.md: the paper's four claims in each run of OVERVIEW.
-RESULTS ?= paper default axes mixing paper-mixing mountaincar lunar pointmaze
+RESULTS ?= paper default axes mixing paper-mixing mountaincar lunar pointmaze mountaincar-mixing
 OVERVIEW ?= paper default mountaincar lunar pointmaze
 TITLE_mixing = Mixing axis, default protocol
 TITLE_paper-mixing = Mixing axis, paper protocol
 TITLE_mountaincar = MountainCarContinuous (gymnax, JAX-native): the mountaincar preset
 TITLE_lunar = LunarLanderContinuous-v3: the lunar preset
 TITLE_pointmaze = PointMaze_UMaze-v3: the pointmaze preset
+TITLE_mountaincar-mixing = Mixing axis on MountainCarContinuous (gymnax)
 docs-results: $(STAMP)
 	@set -e; $(foreach r,$(RESULTS),$(VENV)/bin/mixreplay report runs/$(r) \
 	  --docs docs/results/$(r).md $(if $(TITLE_$(r)),--title '$(TITLE_$(r))');)

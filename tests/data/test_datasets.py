@@ -350,10 +350,13 @@ KILL_SCRIPT = textwrap.dedent("""
     import sys, numpy as np
     from mixreplay.data.datasets import EpisodeWriter
     w = EpisodeWriter("mixreplay/kill-v0", source="human", data_dir=sys.argv[1])
-    print("ready", flush=True)
     i = w.next_layout_index
     rng = np.random.default_rng(i)
+    ready = False
     while True:
+        if not ready and w.num_episodes > 0:  # an episode to keep: the kill may come now
+            print("ready", flush=True)
+            ready = True
         t = int(rng.integers(1, 26))
         obs = rng.normal(size=(t + 1, 22)).astype(np.float32)
         term = np.zeros(t, bool); term[-1] = True
