@@ -43,14 +43,18 @@ os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false "
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-HIDDEN = (256, 256)
-BATCH = 256
-LR = 3e-4
-GAMMA = 0.99
-TAU = 0.005
-POLICY_DELAY = 2
-TARGET_NOISE = 0.2
-TARGET_NOISE_CLIP = 0.5
+# The TD3 settings of the parity benchmark (the same learner, measured for speed here).
+from parity_lunar import (  # noqa: E402 (a sibling script: benchmarks/ is on sys.path)
+    BATCH,
+    GAMMA,
+    HIDDEN,
+    LR,
+    POLICY_DELAY,
+    TARGET_NOISE,
+    TARGET_NOISE_CLIP,
+    TAU,
+)
+
 EXPLORE_NOISE = 0.1
 
 

@@ -26,7 +26,13 @@ import numpy as np
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import pygame  # noqa: E402
 
-from mixreplay.demos.recorder import BAR_FG, PANEL_BG, PANEL_DIM, PANEL_FG, _font  # noqa: E402
+from mixreplay.demos.recorder import (  # noqa: E402
+    BAR_FG,
+    PANEL_DIM,
+    PANEL_FG,
+    _font,
+    split_screen,
+)
 from mixreplay.env import render  # noqa: E402
 
 KEY_HELP = (
@@ -149,17 +155,12 @@ class EpisodePlayer:
     def draw(self, surface: pygame.Surface) -> None:
         """The game screen on the left (square), the panel on the right."""
         ep = self.episode
-        w, h = surface.get_size()
-        side = min(h, max(1, w * 2 // 3))
+        side, panel = split_screen(surface)
         state = SimpleNamespace(agent_pos=self.position, goal_pos=ep.goal,
                                 obstacle_pos=ep.obstacles)
         trail = ep.positions[: self.t + 1]
         render.draw_scene(surface.subsurface(pygame.Rect(0, 0, side, side)), state,
                           self.params, path=trail if len(trail) >= 2 else None)
-        panel = pygame.Rect(side, 0, max(0, w - side), h)
-        surface.fill(PANEL_BG, panel)
-        if side < h:
-            surface.fill(PANEL_BG, pygame.Rect(0, side, side, h - side))
         if panel.width < 40:
             return
         big = _font(max(12, side // 18))

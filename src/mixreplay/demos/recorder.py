@@ -232,14 +232,9 @@ class Recorder:
 
     def draw(self, surface: pygame.Surface) -> None:
         """Game screen on the left (square), panel on the right."""
-        w, h = surface.get_size()
-        side = min(h, max(1, w * 2 // 3))
+        side, panel = split_screen(surface)
         render.draw_scene(surface.subsurface(pygame.Rect(0, 0, side, side)),
                           self.episode.state, self.params)
-        panel = pygame.Rect(side, 0, max(0, w - side), h)
-        surface.fill(PANEL_BG, panel)
-        if side < h:
-            surface.fill(PANEL_BG, pygame.Rect(0, side, side, h - side))
         if panel.width < 40:
             return
         big = _font(max(12, side // 18))
@@ -296,6 +291,18 @@ class Recorder:
 
 
 _FONTS: dict[int, pygame.font.Font] = {}
+
+
+def split_screen(surface: pygame.Surface) -> tuple[int, pygame.Rect]:
+    """The window's layout: the side of the square game screen on the left and the
+    panel on the right, both backgrounds filled (the game is drawn by the caller)."""
+    w, h = surface.get_size()
+    side = min(h, max(1, w * 2 // 3))
+    panel = pygame.Rect(side, 0, max(0, w - side), h)
+    surface.fill(PANEL_BG, panel)
+    if side < h:
+        surface.fill(PANEL_BG, pygame.Rect(0, side, side, h - side))
+    return side, panel
 
 
 def _font(size: int) -> pygame.font.Font:

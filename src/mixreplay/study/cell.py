@@ -134,7 +134,6 @@ def train_cell(job: CellJob, report: Report | None = None, *,
     Deterministic: the same job gives the same result whether run in one go or
     resumed after a kill at any point.
     """
-    from mixreplay.env.core import EnvParams
 
     send = report or (lambda msg: None)
     if cell_finished(job):
@@ -144,8 +143,7 @@ def train_cell(job: CellJob, report: Report | None = None, *,
         return result
     started = time.time()
     cfg = StudyConfig.from_dict(job.config)
-    task = EnvParams() if cfg.is_obstacle_nav() and cfg.max_steps is None else cfg.task()
-    cell = _Cell(job, cfg, task, cfg.learner_config(), send)
+    cell = _Cell(job, cfg, cfg.cell_env(), cfg.learner_config(), send)
     _prepare_folder(cell)
     buffer, demo_buffer, mixed_fraction = _buffers(cell, data)
     state = _resume(cell, _initial_state(cell, buffer, demo_buffer))
@@ -169,14 +167,13 @@ def compile_cell_programs(config: dict[str, Any], report: Report | None = None) 
 
     from mixreplay.data.replay import buffer_from_transitions
     from mixreplay.data.transition import FIELD_DTYPES, Transition
-    from mixreplay.env.core import EnvParams
     from mixreplay.study.evaluate import _evaluate_jit
     from mixreplay.study.training_loop import train_episodes
 
     cfg = StudyConfig.from_dict(config)
     if not cfg.uses_mixed_buffer():
         return 0
-    env_params = EnvParams() if cfg.is_obstacle_nav() and cfg.max_steps is None else cfg.task()
+    env_params = cfg.cell_env()
     if getattr(env_params, "spec", None) is not None and env_params.spec.kind == "host":
         return 0  # a host task's episodes run in Python: no training program to compile
     action_dim = env_params.spec.action.dim if hasattr(env_params, "spec") else 5

@@ -154,6 +154,12 @@ TASK_DEFAULTS: dict[str, Any] = {"env": DEFAULT_ENV, "success": None, "max_steps
 """The fields that choose the task, and their defaults (ObstacleNav as the paper has it).
 At their defaults they are left out of fingerprints, so ObstacleNav's results are those
 of the code before other tasks existed, byte for byte."""
+
+
+def default_task(config: dict[str, Any]) -> bool:
+    """True if a study's saved config (`StudyConfig.to_dict()`, or what its cells ran)
+    leaves every field of TASK_DEFAULTS at its default: ObstacleNav as the paper has it."""
+    return all(config.get(k, v) == v for k, v in TASK_DEFAULTS.items())
 AXIS_DEFAULTS: dict[str, Any] = {"demonstrator": "path", "demo_budget": None,
                                  "alignment": "as-recorded", "mixing": "buffer",
                                  "schedule": None, "priority": None}
@@ -365,6 +371,15 @@ class StudyConfig:
             self._validate_task()
         else:
             check_learner_memory(self.learner_config(), "learner.hidden")
+
+    def cell_env(self) -> Any:
+        """What the cells train and evaluate on: ObstacleNav's `EnvParams` for the paper's
+        task at its own episode limit, else the study's task."""
+        if self.is_obstacle_nav() and self.max_steps is None:
+            from mixreplay.env.core import EnvParams
+
+            return EnvParams()
+        return self.task()
 
     def is_obstacle_nav(self) -> bool:
         """True if the study's task is ObstacleNav (the paper's, with its layouts, oracle

@@ -39,13 +39,11 @@ def transition_bytes(obs_dim: int = 22, action_dim: int = 5) -> int:
 def size_needs(cfg: StudyConfig) -> dict[str, tuple[int, str]]:
     """{size field: (bytes it allocates at least, what they are)}: low estimates, so that
     only what surely cannot fit is refused."""
-    from mixreplay.env.core import EnvParams
-
-    if cfg.is_obstacle_nav() and cfg.max_steps is None:
-        params = EnvParams()
-        per, max_steps = transition_bytes(params.obs_dim), params.max_steps
+    env = cfg.cell_env()
+    spec = getattr(env, "spec", None)  # ObstacleNav's EnvParams has none
+    if spec is None:
+        per, max_steps = transition_bytes(env.obs_dim), env.max_steps
     else:
-        spec = cfg.task().spec
         per, max_steps = transition_bytes(spec.obs_dim, spec.action.dim), spec.max_steps
     room = cfg.episodes * max_steps if cfg.mode == "online" else 0
     activations = 8 * sum(int(h) for h in cfg.learner.hidden)  # actor and critic, float32

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import importlib
 from typing import Any
 
@@ -73,6 +74,7 @@ def close_task_ids(task_id: str, n: int = 5) -> list[str]:
     return difflib.get_close_matches(task_id, [*TASKS, *gym.registry], n=n, cutoff=0.6)
 
 
+@functools.lru_cache(maxsize=64)
 def get_task(task_id: str, *, success: str | None = None, max_steps: int | None = None):
     """The task of `task_id`: a JAX task of `TASKS`, else a `GymnasiumTask`.
 
@@ -80,7 +82,8 @@ def get_task(task_id: str, *, success: str | None = None, max_steps: int | None 
     terminated+return>=R), overriding the known one; `max_steps` overrides the episode
     limit. A Gymnasium task's spec is computed here (the environment is made once), so an
     unknown id, a missing extra, a non-Box action space or a missing success rule is
-    refused (TaskError) before anything runs."""
+    refused (TaskError) before anything runs. Tasks are immutable, so each (id, success,
+    max_steps) is made once per process; a refusal is not kept and is raised again."""
     if max_steps is not None and (isinstance(max_steps, bool) or int(max_steps) != max_steps
                                   or max_steps < 1):
         raise TaskError(f"task {task_id!r}: max_steps must be a positive integer, got "

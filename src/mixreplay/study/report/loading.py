@@ -147,10 +147,10 @@ def _max_steps(config: dict[str, Any] | None = None) -> int:
     """The episode limit of the study's task (ObstacleNav's 25 unless `config` names
     another task or limit)."""
     from mixreplay.env.core import EnvParams
-    from mixreplay.study.config import TASK_DEFAULTS
+    from mixreplay.study.config import TASK_DEFAULTS, default_task
 
     config = config or {}
-    if all(config.get(k, v) == v for k, v in TASK_DEFAULTS.items()):
+    if default_task(config):
         return int(EnvParams().max_steps)
     from mixreplay.tasks.registry import get_task
 

@@ -89,9 +89,9 @@ def _box_actions(cfg: dict[str, Any]) -> bool:
 
 
 def _is_obstacle_nav(cfg: dict[str, Any]) -> bool:
-    from mixreplay.study.config import TASK_DEFAULTS
+    from mixreplay.study.config import default_task
 
-    return all(cfg.get(k, v) == v for k, v in TASK_DEFAULTS.items())
+    return default_task(cfg)
 
 
 def _task_lines(cfg: dict[str, Any]) -> list[str]:
