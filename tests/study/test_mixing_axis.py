@@ -69,8 +69,6 @@ eps_demo = 1.0
     ('mixing = "priority"\n[priority]\nbeta = -0.5\n',
      "priority.beta: -0.5 is not allowed (must be in [0, 1])"),
     ('mixing = "priority"\n[priority]\ngamma = 1.0\n', "priority.gamma: unknown key"),
-    ('mixing = "priority"\n[learner]\ntwin_critics = true\n',
-     "learner.twin_critics: not supported with mixing = 'priority'"),
     ('mixing = "priority"\nmode = "online"\n', "mixing: 'priority' needs mode = 'fixed'"),
     ('[priority]\nalpha = 0.5\n', "priority: only used with mixing = 'priority'"),
     ('mixing = "batch-exact"\nbatch_mixing = "bernoulli"\n',

@@ -123,8 +123,6 @@ def test_train_config_refuses_what_the_mixings_do_not_support():
         TrainConfig(mode="online", priority=PriorityConfig()).validate()
     with pytest.raises(ValueError, match="TrainConfig.ratio_schedule"):
         TrainConfig(mode="fixed", ratio_schedule=RatioSchedule("linear", p0=1, p1=0)).validate()
-    with pytest.raises(ValueError, match="twin_critics"):
-        _priority_state(lc=dataclasses.replace(LC, twin_critics=True))
     # unset, they stay out of the metadata written with datasets
     assert "priority" not in TrainConfig().to_dict()
     assert "ratio_schedule" not in TrainConfig().to_dict()

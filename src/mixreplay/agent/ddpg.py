@@ -301,8 +301,14 @@ def update(
 
     `weights` (B,), e.g. prioritised replay's importance weights, weight each sample's
     squared TD error in the critic's loss (mean of weight x error^2); with them the
-    metrics also hold `td_abs` (B,), each sample's |Q(s, a) - target| before the update
-    (of the first critic).
+    metrics also hold `td_abs` (B,), each sample's |TD error| before the update, the
+    priority prioritised replay writes back: |Q(s, a) - target| of the single critic, or
+    with twin critics max(|Q_1(s, a) - target|, |Q_2(s, a) - target|) against their shared
+    clipped double-Q target. The larger of the two is the rule of Fujimoto, Meger & Precup
+    (2020, LAP; their PER_TD3 and LAP_TD3): both critics are trained on every sampled
+    transition, so a transition stays likely to be drawn while either critic is still
+    wrong about it, where the first critic's error alone would under-sample what the
+    second has not yet learnt.
     """
     cfg = state.cfg
     key_target, key_actor = jax.random.split(key)
@@ -321,7 +327,11 @@ def update(
     def weighted_critic_loss_fn(critic_params):
         q = q_values(cfg, critic_params, batch.obs, batch.action)
         squared = jnp.sum(jnp.square(q - target[None]), axis=0)
-        return jnp.mean(weights * squared), (jnp.mean(q[0]), jnp.abs(q[0] - target))
+        if cfg.twin_critics:
+            td = jnp.max(jnp.abs(q - target[None]), axis=0)
+        else:
+            td = jnp.abs(q[0] - target)
+        return jnp.mean(weights * squared), (jnp.mean(q[0]), td)
 
     td_abs = None
     if weights is None:

@@ -461,10 +461,6 @@ class StudyConfig:
                 self.priority_config().check()
             except ValueError as e:
                 raise ConfigError(str(e)) from None
-            if self.learner.twin_critics:
-                raise ConfigError("learner.twin_critics: not supported with mixing = "
-                                  "'priority' (its priorities are one critic's TD errors; "
-                                  "allowed: false)")
 
     def mixing_mode(self) -> str:
         """The mixing in effect: `mixing`, or 'batch-...' when the older `batch_mixing`

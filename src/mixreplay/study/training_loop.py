@@ -206,9 +206,6 @@ def init_train(
         raise ValueError(
             f"TrainConfig.batch_mixing {train_cfg.batch_mixing!r} needs a demonstration buffer"
         )
-    if train_cfg.priority is not None and learner_cfg.twin_critics:
-        raise ValueError("LearnerConfig.twin_critics: prioritised replay takes its TD errors "
-                         "from one critic (allowed: False)")
     task = as_task(task)
     action = task.spec.action
     if buffer is None:
