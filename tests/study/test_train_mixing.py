@@ -71,6 +71,65 @@ def test_weights_of_one_give_the_unweighted_update_and_the_td_errors():
     assert float(m2["critic_loss"]) == pytest.approx(float(m1["td_abs"][0]) ** 2 / 32, rel=1e-5)
 
 
+def _critic_np(params, obs, action):
+    """Q(s, a) of one critic in NumPy float64: the Dense ReLU layers, then the linear output."""
+    layers = params["params"]["MLP_0"]
+    x = np.concatenate([obs, action], axis=-1).astype(np.float64)
+    names = sorted(layers, key=lambda n: int(n.split("_")[1]))
+    for i, name in enumerate(names):
+        x = x @ np.asarray(layers[name]["kernel"], np.float64) + np.asarray(
+            layers[name]["bias"], np.float64)
+        if i < len(names) - 1:
+            x = np.maximum(x, 0.0)
+    return x[..., 0]
+
+
+# A hand-made buffer of 8 demonstrations and 24 own transitions, every one terminal, so
+# each TD target is the reward alone and the TD errors are Q(s, a) - r.
+_HAND = Transition.concatenate([
+    _transitions(8, SOURCE_DEMO, 5)._replace(
+        reward=np.linspace(-1.0, 0.5, 8, dtype=np.float32), terminated=np.ones(8, bool)),
+    _transitions(24, SOURCE_SELF, 6)._replace(
+        reward=np.linspace(-2.0, 1.0, 24, dtype=np.float32), terminated=np.ones(24, bool))])
+_ONE_UPDATE = TrainConfig(episodes=1, mode="fixed", updates_per_episode=1, checkpoint_every=1,
+                          priority=PriorityConfig(alpha=1.0, beta=0.4, eps=1e-3, eps_demo=0.5))
+
+
+def _written_back(twin: bool):
+    """(priorities after one prioritised update, the TD errors of every critic before it
+    (num_critics, N), the demonstration bonus per slot) on the hand-made buffer."""
+    lc = dataclasses.replace(LC, twin_critics=twin)
+    state = init_train(jax.random.PRNGKey(3), _ONE_UPDATE, lc, EP, buffer_from_transitions(_HAND))
+    critics = state.learner.critic_params
+    per_critic = ([jax.tree.map(lambda a, k=k: a[k], critics) for k in range(2)] if twin
+                  else [critics])
+    td = np.stack([_critic_np(c, _HAND.obs, _HAND.action) - _HAND.reward for c in per_critic])
+    bonus = 0.5 * (_HAND.source == SOURCE_DEMO)
+    after, _ = train_episodes(state, 1)
+    return np.asarray(after.priorities.q)[:_HAND.size], td, bonus
+
+
+def test_twin_critics_write_back_the_larger_of_their_two_td_errors():
+    q, td, bonus = _written_back(twin=True)
+    drawn = q != 1.0  # slots the one batch drew (the others keep q = 1)
+    assert 10 <= drawn.sum() < _HAND.size
+    # alpha = 1: q = max(|delta_1|, |delta_2|) + eps (+ eps_demo for demonstrations)
+    expected = np.max(np.abs(td), axis=0) + 1e-3 + bonus
+    np.testing.assert_allclose(q[drawn], expected[drawn], rtol=1e-5)
+    # the second critic's error is the larger on some drawn slots and the smaller on others,
+    # so neither critic's error alone is what was written
+    second_larger = np.abs(td[1]) > np.abs(td[0])
+    assert second_larger[drawn].any() and (~second_larger[drawn]).any()
+    assert not np.allclose(q[drawn], (np.abs(td[0]) + 1e-3 + bonus)[drawn], rtol=1e-3)
+
+
+def test_a_single_critic_writes_back_its_own_td_error():
+    q, td, bonus = _written_back(twin=False)
+    drawn = q != 1.0
+    assert 10 <= drawn.sum() < _HAND.size
+    np.testing.assert_allclose(q[drawn], (np.abs(td[0]) + 1e-3 + bonus)[drawn], rtol=1e-5)
+
+
 def test_priority_moves_priorities_logs_the_realised_fraction_and_resumes_bit_for_bit(
         tmp_path):
     whole, log = train_episodes(_priority_state(), 6)

@@ -327,11 +327,12 @@ def update(
     def weighted_critic_loss_fn(critic_params):
         q = q_values(cfg, critic_params, batch.obs, batch.action)
         squared = jnp.sum(jnp.square(q - target[None]), axis=0)
+        loss, q_mean = jnp.mean(weights * squared), jnp.mean(q[0])
         if cfg.twin_critics:
             td = jnp.max(jnp.abs(q - target[None]), axis=0)
         else:
             td = jnp.abs(q[0] - target)
-        return jnp.mean(weights * squared), (jnp.mean(q[0]), td)
+        return loss, (q_mean, td)
 
     td_abs = None
     if weights is None:
