@@ -56,6 +56,18 @@ eps_demo = 1.0
     assert not cfg.uses_mixed_buffer() and cfg.per_batch_mixing() == "none"
 
 
+@pytest.mark.parametrize("preset", ["default", "mountaincar"])
+def test_priority_is_accepted_with_twin_critics(tmp_path, preset):
+    # the task presets' TD3 learner has twin critics already; the default preset gets them
+    text = 'mixing = "priority"\n' + ("[learner]\ntwin_critics = true\n"
+                                       if preset == "default" else "")
+    cfg = load_study_config(preset, _toml(tmp_path, text))
+    assert cfg.mixing == "priority" and cfg.learner.twin_critics
+    cfg.validate()
+    variants = {v.name: v for v in load_study(preset, None, {}, "priority,buffer")[1]}
+    assert variants["priority"].overrides == {"mixing": "priority"}
+
+
 @pytest.mark.parametrize(("text", "message"), [
     ('mixing = "schedule"\n[schedule]\nkind = "linear"\np0 = 1.5\np1 = 0.0\n',
      "schedule.p0: 1.5 is outside [0, 1]"),

@@ -6,7 +6,8 @@ drawn with probability P(i) = q_i / sum_j q_j, where q_i = pr_i^alpha is stored 
 slot (the `PriorityState`). Every slot starts at q = 1 (uniform over the union). After
 each learner update the sampled slots get pr_i = |TD error_i| + eps, plus eps_demo for
 demonstrations (Vecerik et al. 2017, DDPGfD), so the share of demonstrations in a batch
-is decided by the learner's own errors, not by a fixed p.
+is decided by the learner's own errors, not by a fixed p. With twin critics |TD error_i|
+is the larger of the two critics' errors against their shared target (`agent.ddpg.update`).
 
 Importance weights correct the bias of the non-uniform draw (Schaul et al. 2016):
 w_i = (N * P(i))^-beta, divided by the largest w of the batch, so they lie in (0, 1];
