@@ -61,8 +61,8 @@ reproduce: $(STAMP)
 # quality,alignment,budget`, runs/mixing `--preset default --variants mixing`,
 # runs/paper-mixing `--preset paper --variants mixing`; runs/mountaincar, runs/lunar and
 # runs/pointmaze `--preset NAME`; runs/mountaincar-mixing `--preset mountaincar --variants
-# buffer,batch-exact,batch-bernoulli,schedule` (priority refuses the presets' twin critics). A page's title is TITLE_NAME where set, else 'Results:
-# NAME'. docs/results/claims.md: the paper's four claims in each run of OVERVIEW.
+# buffer,batch-exact,batch-bernoulli,schedule,priority`. A page's title is TITLE_NAME
+# where set, else 'Results: NAME'. docs/results/claims.md: the paper's four claims in each run of OVERVIEW.
 RESULTS ?= paper default axes mixing paper-mixing mountaincar lunar pointmaze mountaincar-mixing
 OVERVIEW ?= paper default mountaincar lunar pointmaze
 TITLE_mixing = Mixing axis, default protocol
