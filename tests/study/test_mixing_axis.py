@@ -61,11 +61,14 @@ def test_priority_is_accepted_with_twin_critics(tmp_path, preset):
     # the task presets' TD3 learner has twin critics already; the default preset gets them
     text = 'mixing = "priority"\n' + ("[learner]\ntwin_critics = true\n"
                                        if preset == "default" else "")
-    cfg = load_study_config(preset, _toml(tmp_path, text))
+    f = _toml(tmp_path, text)
+    cfg = load_study_config(preset, f)
     assert cfg.mixing == "priority" and cfg.learner.twin_critics
     cfg.validate()
-    variants = {v.name: v for v in load_study(preset, None, {}, "priority,buffer")[1]}
-    assert variants["priority"].overrides == {"mixing": "priority"}
+    # the variants of the mixing axis are validated with the twin-critic learner too
+    base, variants = load_study(preset, f, {}, "priority,buffer")
+    assert base.learner.twin_critics
+    assert {v.name: v.overrides for v in variants}["priority"] == {"mixing": "priority"}
 
 
 @pytest.mark.parametrize(("text", "message"), [
