@@ -280,7 +280,9 @@ def test_report_section_breakdown_and_gallery(run, tmp_path, monkeypatch):
     from mixreplay.study.report import write_report
 
     copy = tmp_path / "run"
-    shutil.copytree(run, copy, ignore=shutil.ignore_patterns("datasets", "work", "mixed"))
+    # Without the cells' own replays (a run folder of older versions): replayed here.
+    shutil.copytree(run, copy, ignore=shutil.ignore_patterns(
+        "datasets", "work", "mixed", episodes_module.CELL_EPISODES_FILE))
     shutil.rmtree(copy / "report", ignore_errors=True)
     text = write_report(copy).read_text()
     section = text[text.index("## Where and how the agent fails"):]

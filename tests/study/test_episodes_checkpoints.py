@@ -6,6 +6,7 @@ gallery draws the stage's certificates, and a run folder without them still repo
 from __future__ import annotations
 
 import csv
+import json
 import shutil
 from pathlib import Path
 
@@ -82,8 +83,63 @@ def test_outcomes_at_every_checkpoint_are_classify_of_the_replays(run, tmp_path)
     assert (copy / "report" / "episodes_per_checkpoint.png").stat().st_size > 1000
 
 
-def test_kept_replays_give_the_same_table_and_are_checked(run, tmp_path, monkeypatch):
+def test_every_finished_cell_keeps_its_replayed_episodes(run):
+    for p in (0.0, 1.0):
+        for s in (0, 1):
+            cell = E.resolve_checkpoint(run, f"p{p:g}_s{s}").cell_dir
+            kept = E.read_cell_episodes(cell, "deterministic", E.eval_layouts(run).seeds)
+            assert kept is not None
+            result = read_json(cell / "result.json")
+            assert kept.checkpoints == [(e["episode"], e["checkpoint_sha256"])
+                                        for e in result["evaluation"] if e["checkpoint"]]
+            reps = E.replay_checkpoints(run, [E.resolve_checkpoint(run, cell.name, ep)
+                                              for ep, _ in kept.checkpoints])
+            for i, rep in enumerate(reps):
+                assert [E.OUTCOMES[k] for k in kept.codes[i]] == rep.labels
+                assert kept.success[i].tolist() == rep.episodes.success.tolist()
+                assert kept.steps[i].tolist() == rep.episodes.steps.tolist()
+            for field in ("positions", "actions", "success", "steps", "goal", "obstacles"):
+                np.testing.assert_array_equal(getattr(kept.final, field),
+                                              getattr(reps[-1].episodes, field))
+            # Another policy or other layouts: not this file.
+            assert E.read_cell_episodes(cell, "sampled", E.eval_layouts(run).seeds) is None
+            assert E.read_cell_episodes(cell, "deterministic", [-1, -2, -3, -5]) is None
+
+
+def test_the_report_reads_the_cells_episodes_and_replays_nothing(run, tmp_path, monkeypatch):
+    replayed = _copy(run, tmp_path / "replayed", E.CELL_EPISODES_FILE)
+    expected = write_report(replayed).read_text()
+    assert (replayed / "report" / "episodes" / "replay.safetensors").exists()
+
+    def refuse(*a, **k):
+        raise AssertionError("replayed")
+
+    monkeypatch.setattr(E, "replay_checkpoints", refuse)
     copy = _copy(run, tmp_path / "run")
+    text = write_report(copy).read_text()
+    assert text.replace(str(copy), "RUN") == expected.replace(str(replayed), "RUN")
+    assert not (copy / "report" / "episodes" / "replay.safetensors").exists()
+    tiles = sorted(f.name for f in (copy / "report" / "episodes").glob("*.png"))
+    assert tiles == sorted(f.name for f in (replayed / "report" / "episodes").glob("*.png"))
+    assert write_report(copy).read_text() == text  # again: nothing drawn differs
+    # A cell file that disagrees with the saved outcomes is refused, not shown.
+    from safetensors.numpy import load_file, save_file
+
+    cell = copy / "cells" / "p1.0000_s1" / E.CELL_EPISODES_FILE
+    kept = E.read_cell_episodes(cell.parent, "deterministic", E.eval_layouts(copy).seeds)
+    tensors = load_file(str(cell))
+    tensors["steps"] = tensors["steps"] + 1
+    save_file(tensors, str(cell), metadata={
+        "key": json.dumps(E.cell_episodes_key("deterministic", E.eval_layouts(copy).seeds),
+                          sort_keys=True),
+        "checkpoints": json.dumps([list(c) for c in kept.checkpoints])})
+    text = write_report(copy).read_text()
+    assert "The episodes could not be replayed" in text
+    assert "### Outcomes at every checkpoint" not in text
+
+
+def test_kept_replays_give_the_same_table_and_are_checked(run, tmp_path, monkeypatch):
+    copy = _copy(run, tmp_path / "run", E.CELL_EPISODES_FILE)  # a folder of older versions
     first = write_report(copy).read_text()
 
     def refuse(*a, **k):

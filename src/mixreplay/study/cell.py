@@ -148,6 +148,7 @@ def train_cell(job: CellJob, report: Report | None = None, *,
     buffer, demo_buffer, mixed_fraction = _buffers(cell, data)
     state = _resume(cell, _initial_state(cell, buffer, demo_buffer))
     _train_chunks(cell, state)
+    _write_episodes(cell)
     result = finish_cell(job, cfg, mixed_fraction)
     write_json(cell.dir / TIMING_FILE, {"wall_seconds_last_run": time.time() - started})
     (cell.dir / TRAIN_STATE_FILE).unlink(missing_ok=True)
@@ -389,6 +390,27 @@ def _write_chunk(cell: _Cell, state: Any, log: Any, layouts: _EvalLayouts) -> di
     record["train_log"] = {k: np.asarray(v).tolist() for k, v in log._asdict().items()}
     write_json(chunk_path(cell.dir, episode), record)
     return record["eval"]
+
+
+def _write_episodes(cell: _Cell) -> None:
+    """ObstacleNav: the cell's evaluation episodes at every checkpoint, replayed with the
+    study's headline policy and classified (`study.episodes.write_cell_episodes`), for
+    the report's section on where and how the agent fails. Written before result.json,
+    so a cell killed in between writes them again."""
+    from mixreplay.study.episodes import write_cell_episodes
+
+    if not (cell.cfg.is_obstacle_nav() and cell.cfg.max_steps is None):
+        return  # the replays run ObstacleNav's layouts at its own episode limit
+    saved = []
+    for episode in cell.cfg.eval_episodes():
+        chunk = read_json(chunk_path(cell.dir, episode), "chunk", error=StudyError)
+        if chunk.get("checkpoint"):
+            saved.append((int(chunk["episode"]), str(chunk["checkpoint_sha256"])))
+    try:
+        write_cell_episodes(cell.job.run_dir, cell.job.p, cell.job.seed, saved,
+                            cell.cfg.eval_policy)
+    except StudyError as e:  # the report replays them itself and says what is wrong
+        cell.note(f"evaluation episodes not kept for the report: {e}")
 
 
 def finish_cell(job: CellJob, cfg: StudyConfig, mixed_fraction: float | None) -> dict[str, Any]:

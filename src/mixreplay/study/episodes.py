@@ -26,6 +26,7 @@ The cell, checkpoint and layouts are named as the run folder names them
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -452,6 +453,103 @@ def replay_checkpoints(run_dir: str | Path, checkpoints: list[CellCheckpoint],
                            f"cell {ckpt.name}, checkpoint {ckpt.episode}, {policy} policy")
         out.append(ReplayedCheckpoint(ckpt, policy, eps, classify(eps, env_params, rules)))
     return out
+
+
+# ----------------------------------------------------------------------------- cell files
+
+
+CELL_EPISODES_FILE = "episodes.safetensors"
+"""In a finished ObstacleNav cell's folder: its evaluation episodes replayed at every
+checkpoint with the study's headline policy (`write_cell_episodes`), so a report reads
+them instead of replaying them."""
+CELL_EPISODES_VERSION = 1
+"""Version of the cell file's format and of the code that makes it."""
+_FINAL_FIELDS = ("positions", "actions", "goal", "obstacles")
+
+
+def cell_episodes_key(policy: str, layout_seeds: Any) -> dict[str, Any]:
+    """What decides a cell file's content besides the checkpoints themselves: the format,
+    the policy, the environment's numbers, the failure rules and the layouts."""
+    import dataclasses
+
+    from mixreplay.env.core import EnvParams
+
+    return {"version": CELL_EPISODES_VERSION, "policy": policy, "env": EnvParams().to_dict(),
+            "rules": dataclasses.asdict(FailureRules()),
+            "layouts": [int(x) for x in np.asarray(layout_seeds)]}
+
+
+def write_cell_episodes(run_dir: str | Path, p: float, seed: int,
+                        checkpoints: list[tuple[int, str]], policy: str) -> Path | None:
+    """Replay (`replay_checkpoints`: checked against the saved outcomes, classified) the
+    evaluation episodes of one cell at each of its `checkpoints` ((episode, content
+    hash), ascending) with `policy`, and write them to the cell's CELL_EPISODES_FILE:
+    every checkpoint's outcome codes (index in OUTCOMES), success and steps, and the
+    last checkpoint's episodes whole. None (nothing written) without checkpoints."""
+    from safetensors.numpy import save
+
+    from mixreplay.fileio import atomic_write_bytes
+
+    if not checkpoints:
+        return None
+    cks = [CellCheckpoint(Path(run_dir), float(p), int(seed), int(ep)) for ep, _ in checkpoints]
+    reps = replay_checkpoints(run_dir, cks, policy)
+    index = {o: k for k, o in enumerate(OUTCOMES)}
+    last = reps[-1].episodes
+    tensors = {"codes": np.asarray([[index[lab] for lab in r.labels] for r in reps], np.int8),
+               "success": np.stack([r.episodes.success for r in reps]).astype(np.uint8),
+               "steps": np.stack([r.episodes.steps for r in reps]).astype(np.int64),
+               **{f"final_{f}": np.ascontiguousarray(getattr(last, f)) for f in _FINAL_FIELDS}}
+    meta = {"key": json.dumps(cell_episodes_key(policy, last.layout_seeds), sort_keys=True),
+            "checkpoints": json.dumps([[int(ep), str(h)] for ep, h in checkpoints])}
+    path = cks[0].cell_dir / CELL_EPISODES_FILE
+    atomic_write_bytes(path, save(tensors, metadata=meta))
+    return path
+
+
+@dataclass(frozen=True)
+class CellEpisodes:
+    """A cell file's content (`read_cell_episodes`)."""
+
+    checkpoints: list[tuple[int, str]]
+    """(episode, content hash) of each replayed checkpoint, ascending."""
+    codes: np.ndarray
+    """(checkpoints, layouts) index of each episode's outcome in OUTCOMES."""
+    success: np.ndarray
+    """(checkpoints, layouts) bool."""
+    steps: np.ndarray
+    """(checkpoints, layouts) int64."""
+    final: Episodes
+    """The last checkpoint's episodes."""
+
+
+def read_cell_episodes(cell_dir: Path, policy: str, layout_seeds: Any) -> CellEpisodes | None:
+    """The cell's CELL_EPISODES_FILE if it is there, readable and made with this `policy`,
+    these layouts and this code (`cell_episodes_key`); else None (replay instead)."""
+    from safetensors import safe_open
+
+    path = Path(cell_dir) / CELL_EPISODES_FILE
+    if not path.is_file():
+        return None
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            meta = f.metadata() or {}
+            if json.loads(meta.get("key", "null")) != cell_episodes_key(policy, layout_seeds):
+                return None
+            t = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (not a dict)
+        checkpoints = [(int(ep), str(h)) for ep, h in json.loads(meta["checkpoints"])]
+        seeds = np.asarray(layout_seeds, np.int32)
+        final = Episodes(seeds, *(t[f"final_{f}"] for f in _FINAL_FIELDS[:2]),
+                         t["success"][-1].astype(bool), t["steps"][-1],
+                         *(t[f"final_{f}"] for f in _FINAL_FIELDS[2:]))
+        codes = t["codes"].astype(np.int64)
+        if not (codes.shape == t["success"].shape == t["steps"].shape
+                == (len(checkpoints), seeds.size)) or codes.min() < 0 \
+                or codes.max() >= len(OUTCOMES):
+            return None
+    except Exception:  # a damaged or foreign file: replay instead
+        return None
+    return CellEpisodes(checkpoints, codes, t["success"].astype(bool), t["steps"], final)
 
 
 # ----------------------------------------------------------------------------- certificates

@@ -20,8 +20,11 @@ the saved outcomes (`study.episodes`), and each failure is classified
 Files: `episodes.csv` (cell, layout, success, steps, outcome at the final checkpoint),
 `episodes_per_checkpoint.csv` and `.png`, and `episodes/*.png`.
 
-The replays run in a background thread while the rest of the report is made
-(`start_replays`). The replayed episodes and the planner's certificates are kept in
+Each ObstacleNav cell replays its own checkpoints when it finishes and keeps them in
+its folder (`study.episodes.write_cell_episodes`); the section reads those files
+(`_from_cells`), checking every outcome against the saved ones. For a run folder
+without them the replays run here, in a background thread while the rest of the
+report is made (`start_replays`). The replayed episodes and the planner's certificates are kept in
 `episodes/replay.*` and `episodes/certificates.json`, keyed by what decides them (the
 checkpoints' content hashes, the policy, the environment's numbers, the failure rules,
 the planner's settings): a report made again replays nothing that did not change (it
@@ -141,6 +144,18 @@ def replayed_checkpoints(run_dir: Path, checkpoints: list[Any], hashes: list[str
     key = _replay_key(checkpoints, hashes, final, policy, seeds)
     meta, arrays = folder / "replay.json", folder / "replay.safetensors"
     finals = [c for c, f in zip(checkpoints, final, strict=True) if f]
+    from_cells = (_from_cells(checkpoints, hashes, final, policy, seeds)
+                  if None not in hashes else None)
+    if from_cells is not None:
+        try:
+            drawn = meta.exists() and read_json(meta, "kept replays").get("key") == key
+        except Exception:  # a damaged or foreign file: draw again
+            drawn = False
+        if not drawn:
+            folder.mkdir(parents=True, exist_ok=True)
+            arrays.unlink(missing_ok=True)  # replays of other checkpoints: not these
+            write_json(meta, {"key": key})
+        return dataclasses.replace(from_cells, kept=drawn)
     if None not in hashes and meta.exists() and arrays.exists():
         try:
             kept = read_json(meta, "kept replays")
@@ -176,6 +191,42 @@ def replayed_checkpoints(run_dir: Path, checkpoints: list[Any], hashes: list[str
         save_file(tensors, str(arrays))
         write_json(meta, {"key": key})
     return SectionReplays(checkpoints, codes, reps)
+
+
+def _from_cells(checkpoints: list[Any], hashes: list[str], final: list[bool], policy: str,
+                seeds: np.ndarray) -> SectionReplays | None:
+    """The section's replays from the cells' own files (`study.episodes.read_cell_episodes`,
+    written by each cell when it finished), every outcome checked against the saved
+    ones; None unless every checkpoint is in its cell's file."""
+    from mixreplay.study.episodes import (
+        OUTCOMES,
+        Episodes,
+        ReplayedCheckpoint,
+        check_outcomes,
+        read_cell_episodes,
+        saved_outcomes,
+    )
+
+    files: dict[str, Any] = {}
+    rows, reps = [], []
+    for c, h, f in zip(checkpoints, hashes, final, strict=True):
+        if c.name not in files:
+            files[c.name] = read_cell_episodes(c.cell_dir, policy, seeds)
+        cell = files[c.name]
+        if cell is None or (c.episode, h) not in cell.checkpoints:
+            return None
+        i = cell.checkpoints.index((c.episode, h))
+        if f and i != len(cell.checkpoints) - 1:
+            return None  # the file's whole episodes are of another checkpoint
+        check_outcomes(Episodes(seeds, *(np.zeros((0,)),) * 2, cell.success[i],
+                                cell.steps[i], *(np.zeros((0,)),) * 2),
+                       saved_outcomes(c, policy),
+                       f"cell {c.name}, checkpoint {c.episode}, {policy} policy")
+        rows.append(cell.codes[i])
+        if f:
+            reps.append(ReplayedCheckpoint(c, policy, cell.final,
+                                           [OUTCOMES[k] for k in cell.codes[i]]))
+    return SectionReplays(checkpoints, np.stack(rows), reps)
 
 
 def start_replays(run_dir: Path, data: dict[str, Any], policy: str) -> Future | None:
