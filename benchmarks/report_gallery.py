@@ -16,10 +16,12 @@ compilation cache is the caller's (JAX_COMPILATION_CACHE_DIR, else the study's
 default), warmed by one untimed run of each kind first, as it is after the study ran.
 CPU seconds are user + system of the finished child (`resource.getrusage`).
 
-A run folder made before the evaluation layouts stage kept the planner's certificates
-(stages/eval_layouts_certificates.json) gets them first, planned as that stage plans
-them (untimed), as the study makes them now; `--as-is` times the folder as it is (the
-report then plans the gallery's layouts itself).
+A run folder made by an older version gets, untimed, what the study makes now: the
+planner's certificates of the evaluation layouts (stages/eval_layouts_certificates.json,
+planned as that stage plans them) and each finished cell's replayed episodes
+(cells/CELL/episodes.safetensors, `study.episodes.write_cell_episodes`, as a cell writes
+them when it finishes); `--as-is` times the folder as it is (the report then replays the
+checkpoints and plans the gallery's layouts itself).
 
     python benchmarks/report_gallery.py RUN [--runs 5] [--as-is]
 
@@ -74,6 +76,27 @@ def _add_certificates(folder: Path) -> None:
     write_json(certificates_path(folder), certificates_record(seeds, plan, EnvParams()))
 
 
+def _add_cell_episodes(folder: Path) -> int:
+    """Each finished cell's replayed episodes (`write_cell_episodes`, as a cell writes
+    them when it finishes) where the cell has none; how many cells got them."""
+    from mixreplay.fileio import read_json
+    from mixreplay.study.episodes import CELL_EPISODES_FILE, write_cell_episodes
+    from mixreplay.study.run_folder import read_study_config
+
+    cfg = read_study_config(folder)
+    seeds = read_json(folder / "stages" / "eval_layouts.json")["seeds"]
+    added = 0
+    for result in sorted((folder / "cells").glob("*/result.json")):
+        if (result.parent / CELL_EPISODES_FILE).exists():
+            continue
+        r = read_json(result)
+        saved = [(e["episode"], e["checkpoint_sha256"]) for e in r["evaluation"]
+                 if e.get("checkpoint")]
+        added += write_cell_episodes(result.parent, saved, seeds, cfg.learner_config(),
+                                     cfg.eval_policy) is not None
+    return added
+
+
 def _timed(mode: str, folder: Path, first: bool) -> tuple[float, float]:
     if first:
         shutil.rmtree(folder / "report", ignore_errors=True)
@@ -94,7 +117,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("run", type=Path, help="a study's run folder (read only)")
     parser.add_argument("--runs", type=int, default=5, help="timed pairs per case")
     parser.add_argument("--as-is", action="store_true", help="do not add the planner's "
-                        "certificates to a run folder without them")
+                        "certificates or the cells' replayed episodes to a run folder "
+                        "without them")
     args = parser.parse_args(argv)
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
     load_before = os.getloadavg()
@@ -105,6 +129,7 @@ def main(argv: list[str] | None = None) -> None:
         if added:
             _add_certificates(folders["with"])
             shutil.copy2(folders["with"] / stage_file, folders["without"] / stage_file)
+        cells_added = 0 if args.as_is else _add_cell_episodes(folders["with"])
         for mode, folder in folders.items():  # warm the compilation cache
             _timed(mode, folder, first=True)
         rows, figures = [], {}
@@ -129,13 +154,15 @@ def main(argv: list[str] | None = None) -> None:
     load_after = os.getloadavg()
     print(f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f}; "
           f"{args.runs} pairs per case, medians"
-          + ("; the planner's certificates added to the copies" if added else ""))
+          + ("; the planner's certificates added to the copies" if added else "")
+          + (f"; {cells_added} cells' replayed episodes added" if cells_added else ""))
     print("| report | without the section, wall s / CPU s | with it | wall, with / without "
           "(min to max) |")
     print("|---|---|---|---|")
     print("\n".join(rows))
     print(json.dumps({"runs": args.runs, "load_before": load_before[0],
-                      "load_after": load_after[0], "certificates_added": added, **figures}))
+                      "load_after": load_after[0], "certificates_added": added,
+                      "cell_episodes_added": cells_added, **figures}))
 
 
 if __name__ == "__main__":

@@ -246,8 +246,9 @@ else:
 
 def test_compiled_cell_programs_are_loaded_by_the_cells_process(finished, tmp_path):
     """compile_cell_programs (the study's second process runs it during the set-up)
-    leaves a cell's training chunk and both evaluations in the persistent compilation
-    cache: a cell's own process then loads them and compiles neither."""
+    leaves a cell's training chunk, both evaluations and the replay of its episodes in
+    the persistent compilation cache: a cell's own process then loads them and compiles
+    none of them."""
     import json
     import os
     import subprocess
@@ -263,8 +264,8 @@ def test_compiled_cell_programs_are_loaded_by_the_cells_process(finished, tmp_pa
                               capture_output=True, text=True, timeout=600)
         assert proc.returncode == 0, proc.stderr[-3000:]
         logs[step] = proc.stdout
-    assert "compiled 3" in logs["compile"]
-    for name in ("jit_train_episodes", "jit__evaluate"):
+    assert "compiled 4" in logs["compile"]
+    for name in ("jit_train_episodes", "jit__evaluate", "jit__replay_many"):
         assert f"CACHE MISS for '{name}'" in logs["compile"], name
         assert f"CACHE MISS for '{name}'" not in logs["cell"], name
         assert f"cache hit for '{name}'" in logs["cell"], name

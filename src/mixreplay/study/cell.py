@@ -158,12 +158,13 @@ def train_cell(job: CellJob, report: Report | None = None, *,
 
 def compile_cell_programs(config: dict[str, Any], report: Report | None = None) -> int:
     """Compile the programs every cell of a study with `config` (StudyConfig.to_dict())
-    runs: its training chunk and its evaluation with both policies, into the persistent
-    compilation cache (nothing runs). A cell's process started afterwards with the
-    same settings (and, like this one, pinned to one core) loads them instead of
-    compiling them. The programs depend on the settings and the array shapes only,
-    not on p, the seed or the data. Returns how many it compiled (0 unless mixing is
-    'buffer': the other mixings' buffer shapes are those of the datasets)."""
+    runs: its training chunk, its evaluation with both policies and (ObstacleNav) the
+    replay of its checkpoints' episodes, into the persistent compilation cache (nothing
+    runs). A cell's process started afterwards with the same settings (and, like this
+    one, pinned to one core) loads them instead of compiling them. The programs depend
+    on the settings and the array shapes only, not on p, the seed or the data. Returns
+    how many it compiled (0 unless mixing is 'buffer': the other mixings' buffer shapes
+    are those of the datasets)."""
     import jax
 
     from mixreplay.data.replay import buffer_from_transitions
@@ -192,7 +193,14 @@ def compile_cell_programs(config: dict[str, Any], report: Report | None = None) 
     for sampled in (False, True):
         _evaluate_jit.lower(state.learner.actor_params, seeds, env_params, cell.learner_cfg,
                             sampled).compile()
-    return 3
+    if not (cfg.is_obstacle_nav() and cfg.max_steps is None):
+        return 3
+    from mixreplay.study.episodes import compile_replay
+
+    checkpoints = sum(ep % cfg.checkpoint_every == 0 for ep in cfg.eval_episodes())
+    compile_replay(state.learner.actor_params, checkpoints, cfg.eval_layouts, env_params,
+                   cell.learner_cfg, cfg.eval_policy)
+    return 4
 
 
 def _prepare_folder(cell: _Cell) -> None:
@@ -407,7 +415,7 @@ def _write_episodes(cell: _Cell) -> None:
         if chunk.get("checkpoint"):
             saved.append((int(chunk["episode"]), str(chunk["checkpoint_sha256"])))
     try:
-        write_cell_episodes(cell.job.run_dir, cell.job.p, cell.job.seed, saved,
+        write_cell_episodes(cell.dir, saved, cell.job.eval_seeds, cell.learner_cfg,
                             cell.cfg.eval_policy)
     except StudyError as e:  # the report replays them itself and says what is wrong
         cell.note(f"evaluation episodes not kept for the report: {e}")

@@ -227,6 +227,19 @@ def replay(actor_params: Any, layout_seeds: Any, env_params: Any, learner_cfg: A
             for c in range(len(actor_params))]
 
 
+def compile_replay(actor_params: Any, actors: int, layouts: int, env_params: Any,
+                   learner_cfg: Any, policy: str) -> None:
+    """Compile `replay`'s program for `actors` actors shaped like `actor_params` on
+    `layouts` layouts with `policy` into the persistent compilation cache (nothing runs)."""
+    import jax
+    import jax.numpy as jnp
+
+    stacked = jax.tree.map(lambda x: jax.ShapeDtypeStruct((_bucket(actors), *np.shape(x)),
+                                                          x.dtype), actor_params)
+    seeds = jax.ShapeDtypeStruct((int(layouts),), jnp.int32)
+    _replay_jit().lower(stacked, seeds, env_params, learner_cfg, policy == "sampled").compile()
+
+
 def check_outcomes(episodes: Episodes, saved: dict[str, list[Any]], what: str) -> None:
     """StudyError naming the first layout whose replayed outcome (success, steps) differs
     from the saved one (`saved`: a chunk record's eval_layouts entry, same layouts)."""
@@ -386,9 +399,13 @@ def eval_layouts(run_dir: str | Path) -> EvalLayouts:
 
 def saved_outcomes(ckpt: CellCheckpoint, policy: str) -> dict[str, list[Any]]:
     """The per-layout outcomes the evaluation saved for a checkpoint and policy."""
+    return _saved_at(ckpt.cell_dir, ckpt.episode, policy)
+
+
+def _saved_at(cell_dir: Path, episode: int, policy: str) -> dict[str, list[Any]]:
     from mixreplay.study.report.loading import POLICIES
 
-    path = chunk_path(ckpt.cell_dir, ckpt.episode)
+    path = chunk_path(cell_dir, episode)
     record = read_json(path, "chunk", error=StudyError)
     key = "eval_layouts" + POLICIES[policy]
     if not isinstance(record, dict) or key not in record:
@@ -479,30 +496,43 @@ def cell_episodes_key(policy: str, layout_seeds: Any) -> dict[str, Any]:
             "layouts": [int(x) for x in np.asarray(layout_seeds)]}
 
 
-def write_cell_episodes(run_dir: str | Path, p: float, seed: int,
-                        checkpoints: list[tuple[int, str]], policy: str) -> Path | None:
-    """Replay (`replay_checkpoints`: checked against the saved outcomes, classified) the
-    evaluation episodes of one cell at each of its `checkpoints` ((episode, content
-    hash), ascending) with `policy`, and write them to the cell's CELL_EPISODES_FILE:
-    every checkpoint's outcome codes (index in OUTCOMES), success and steps, and the
-    last checkpoint's episodes whole. None (nothing written) without checkpoints."""
+def write_cell_episodes(cell_dir: str | Path, checkpoints: list[tuple[int, str]],
+                        layout_seeds: Any, learner_cfg: Any, policy: str) -> Path | None:
+    """Replay the evaluation episodes of one cell at each of its `checkpoints` ((episode,
+    content hash), ascending) on `layout_seeds` with `policy`, check each against the
+    outcomes its chunk saved (`check_outcomes`), classify them (`classify`), and write
+    them to the cell's CELL_EPISODES_FILE: every checkpoint's outcome codes (index in
+    OUTCOMES), success and steps, and the last checkpoint's episodes whole. Reads only
+    the cell's own folder (a Ray task's cell runs in a scratch folder). None (nothing
+    written) without checkpoints."""
     from safetensors.numpy import save
 
+    from mixreplay.agent.checkpoint import load_checkpoint
+    from mixreplay.env.core import EnvParams
     from mixreplay.fileio import atomic_write_bytes
 
     if not checkpoints:
         return None
-    cks = [CellCheckpoint(Path(run_dir), float(p), int(seed), int(ep)) for ep, _ in checkpoints]
-    reps = replay_checkpoints(run_dir, cks, policy)
+    cell_dir = Path(cell_dir)
+    env_params = EnvParams()
+    template = _checkpoint_template(learner_cfg)
+    actors = [load_checkpoint(cell_dir / checkpoint_name(ep), template)[0]["actor"]
+              for ep, _ in checkpoints]
+    replayed = replay(actors, layout_seeds, env_params, learner_cfg, policy)
     index = {o: k for k, o in enumerate(OUTCOMES)}
-    last = reps[-1].episodes
-    tensors = {"codes": np.asarray([[index[lab] for lab in r.labels] for r in reps], np.int8),
-               "success": np.stack([r.episodes.success for r in reps]).astype(np.uint8),
-               "steps": np.stack([r.episodes.steps for r in reps]).astype(np.int64),
+    codes = []
+    for (ep, _), eps in zip(checkpoints, replayed, strict=True):
+        check_outcomes(eps, _saved_at(cell_dir, ep, policy),
+                       f"cell {cell_dir.name}, checkpoint {ep}, {policy} policy")
+        codes.append([index[lab] for lab in classify(eps, env_params)])
+    last = replayed[-1]
+    tensors = {"codes": np.asarray(codes, np.int8),
+               "success": np.stack([e.success for e in replayed]).astype(np.uint8),
+               "steps": np.stack([e.steps for e in replayed]).astype(np.int64),
                **{f"final_{f}": np.ascontiguousarray(getattr(last, f)) for f in _FINAL_FIELDS}}
     meta = {"key": json.dumps(cell_episodes_key(policy, last.layout_seeds), sort_keys=True),
             "checkpoints": json.dumps([[int(ep), str(h)] for ep, h in checkpoints])}
-    path = cks[0].cell_dir / CELL_EPISODES_FILE
+    path = cell_dir / CELL_EPISODES_FILE
     atomic_write_bytes(path, save(tensors, metadata=meta))
     return path
 
