@@ -83,7 +83,7 @@ def test_outcomes_at_every_checkpoint_are_classify_of_the_replays(run, tmp_path)
     assert (copy / "report" / "episodes_per_checkpoint.png").stat().st_size > 1000
 
 
-def test_every_finished_cell_keeps_its_replayed_episodes(run):
+def test_every_finished_cell_keeps_its_replayed_episodes(run, tmp_path):
     for p in (0.0, 1.0):
         for s in (0, 1):
             cell = E.resolve_checkpoint(run, f"p{p:g}_s{s}").cell_dir
@@ -101,6 +101,13 @@ def test_every_finished_cell_keeps_its_replayed_episodes(run):
             for field in ("positions", "actions", "success", "steps", "goal", "obstacles"):
                 np.testing.assert_array_equal(getattr(kept.final, field),
                                               getattr(reps[-1].episodes, field))
+            # Made again: the same bytes.
+            again = tmp_path / cell.name
+            shutil.copytree(cell, again, ignore=shutil.ignore_patterns(E.CELL_EPISODES_FILE))
+            E.write_cell_episodes(again, kept.checkpoints, E.eval_layouts(run).seeds,
+                                  E.read_study_config(run).learner_config(), "deterministic")
+            assert (again / E.CELL_EPISODES_FILE).read_bytes() == \
+                (cell / E.CELL_EPISODES_FILE).read_bytes()
             # Another policy or other layouts: not this file.
             assert E.read_cell_episodes(cell, "sampled", E.eval_layouts(run).seeds) is None
             assert E.read_cell_episodes(cell, "deterministic", [-1, -2, -3, -5]) is None
@@ -129,10 +136,9 @@ def test_the_report_reads_the_cells_episodes_and_replays_nothing(run, tmp_path, 
     kept = E.read_cell_episodes(cell.parent, "deterministic", E.eval_layouts(copy).seeds)
     tensors = load_file(str(cell))
     tensors["steps"] = tensors["steps"] + 1
-    save_file(tensors, str(cell), metadata={
-        "key": json.dumps(E.cell_episodes_key("deterministic", E.eval_layouts(copy).seeds),
-                          sort_keys=True),
-        "checkpoints": json.dumps([list(c) for c in kept.checkpoints])})
+    save_file(tensors, str(cell), metadata={"episodes": json.dumps({
+        "key": E.cell_episodes_key("deterministic", E.eval_layouts(copy).seeds),
+        "checkpoints": [list(c) for c in kept.checkpoints]})})
     text = write_report(copy).read_text()
     assert "The episodes could not be replayed" in text
     assert "### Outcomes at every checkpoint" not in text

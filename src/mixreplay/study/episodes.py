@@ -530,8 +530,11 @@ def write_cell_episodes(cell_dir: str | Path, checkpoints: list[tuple[int, str]]
                "success": np.stack([e.success for e in replayed]).astype(np.uint8),
                "steps": np.stack([e.steps for e in replayed]).astype(np.int64),
                **{f"final_{f}": np.ascontiguousarray(getattr(last, f)) for f in _FINAL_FIELDS}}
-    meta = {"key": json.dumps(cell_episodes_key(policy, last.layout_seeds), sort_keys=True),
-            "checkpoints": json.dumps([[int(ep), str(h)] for ep, h in checkpoints])}
+    # One metadata entry: safetensors writes a map of several in no fixed order, and the
+    # file must be the same bytes whenever it is made.
+    meta = {"episodes": json.dumps({"key": cell_episodes_key(policy, last.layout_seeds),
+                                    "checkpoints": [[int(ep), str(h)] for ep, h in checkpoints]},
+                                   sort_keys=True)}
     path = cell_dir / CELL_EPISODES_FILE
     atomic_write_bytes(path, save(tensors, metadata=meta))
     return path
@@ -563,11 +566,11 @@ def read_cell_episodes(cell_dir: Path, policy: str, layout_seeds: Any) -> CellEp
         return None
     try:
         with safe_open(str(path), framework="numpy") as f:
-            meta = f.metadata() or {}
-            if json.loads(meta.get("key", "null")) != cell_episodes_key(policy, layout_seeds):
+            meta = json.loads((f.metadata() or {}).get("episodes", "{}"))
+            if meta.get("key") != cell_episodes_key(policy, layout_seeds):
                 return None
             t = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (not a dict)
-        checkpoints = [(int(ep), str(h)) for ep, h in json.loads(meta["checkpoints"])]
+        checkpoints = [(int(ep), str(h)) for ep, h in meta["checkpoints"]]
         seeds = np.asarray(layout_seeds, np.int32)
         final = Episodes(seeds, *(t[f"final_{f}"] for f in _FINAL_FIELDS[:2]),
                          t["success"][-1].astype(bool), t["steps"][-1],
