@@ -148,6 +148,7 @@ def train_cell(job: CellJob, report: Report | None = None, *,
     buffer, demo_buffer, mixed_fraction = _buffers(cell, data)
     state = _resume(cell, _initial_state(cell, buffer, demo_buffer))
     _train_chunks(cell, state)
+    _write_episodes(cell)
     result = finish_cell(job, cfg, mixed_fraction)
     write_json(cell.dir / TIMING_FILE, {"wall_seconds_last_run": time.time() - started})
     (cell.dir / TRAIN_STATE_FILE).unlink(missing_ok=True)
@@ -157,12 +158,13 @@ def train_cell(job: CellJob, report: Report | None = None, *,
 
 def compile_cell_programs(config: dict[str, Any], report: Report | None = None) -> int:
     """Compile the programs every cell of a study with `config` (StudyConfig.to_dict())
-    runs: its training chunk and its evaluation with both policies, into the persistent
-    compilation cache (nothing runs). A cell's process started afterwards with the
-    same settings (and, like this one, pinned to one core) loads them instead of
-    compiling them. The programs depend on the settings and the array shapes only,
-    not on p, the seed or the data. Returns how many it compiled (0 unless mixing is
-    'buffer': the other mixings' buffer shapes are those of the datasets)."""
+    runs: its training chunk, its evaluation with both policies and (ObstacleNav) the
+    replay of its checkpoints' episodes, into the persistent compilation cache (nothing
+    runs). A cell's process started afterwards with the same settings (and, like this
+    one, pinned to one core) loads them instead of compiling them. The programs depend
+    on the settings and the array shapes only, not on p, the seed or the data. Returns
+    how many it compiled (0 unless mixing is 'buffer': the other mixings' buffer shapes
+    are those of the datasets)."""
     import jax
 
     from mixreplay.data.replay import buffer_from_transitions
@@ -191,7 +193,14 @@ def compile_cell_programs(config: dict[str, Any], report: Report | None = None) 
     for sampled in (False, True):
         _evaluate_jit.lower(state.learner.actor_params, seeds, env_params, cell.learner_cfg,
                             sampled).compile()
-    return 3
+    if not (cfg.is_obstacle_nav() and cfg.max_steps is None):
+        return 3
+    from mixreplay.study.episodes import compile_replay
+
+    checkpoints = sum(ep % cfg.checkpoint_every == 0 for ep in cfg.eval_episodes())
+    compile_replay(state.learner.actor_params, checkpoints, cfg.eval_layouts, env_params,
+                   cell.learner_cfg, cfg.eval_policy)
+    return 4
 
 
 def _prepare_folder(cell: _Cell) -> None:
@@ -389,6 +398,27 @@ def _write_chunk(cell: _Cell, state: Any, log: Any, layouts: _EvalLayouts) -> di
     record["train_log"] = {k: np.asarray(v).tolist() for k, v in log._asdict().items()}
     write_json(chunk_path(cell.dir, episode), record)
     return record["eval"]
+
+
+def _write_episodes(cell: _Cell) -> None:
+    """ObstacleNav: the cell's evaluation episodes at every checkpoint, replayed with the
+    study's headline policy and classified (`study.episodes.write_cell_episodes`), for
+    the report's section on where and how the agent fails. Written before result.json,
+    so a cell killed in between writes them again."""
+    from mixreplay.study.episodes import write_cell_episodes
+
+    if not (cell.cfg.is_obstacle_nav() and cell.cfg.max_steps is None):
+        return  # the replays run ObstacleNav's layouts at its own episode limit
+    saved = []
+    for episode in cell.cfg.eval_episodes():
+        chunk = read_json(chunk_path(cell.dir, episode), "chunk", error=StudyError)
+        if chunk.get("checkpoint"):
+            saved.append((int(chunk["episode"]), str(chunk["checkpoint_sha256"])))
+    try:
+        write_cell_episodes(cell.dir, saved, cell.job.eval_seeds, cell.learner_cfg,
+                            cell.cfg.eval_policy)
+    except StudyError as e:  # the report replays them itself and says what is wrong
+        cell.note(f"evaluation episodes not kept for the report: {e}")
 
 
 def finish_cell(job: CellJob, cfg: StudyConfig, mixed_fraction: float | None) -> dict[str, Any]:

@@ -26,6 +26,7 @@ The cell, checkpoint and layouts are named as the run folder names them
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -226,6 +227,19 @@ def replay(actor_params: Any, layout_seeds: Any, env_params: Any, learner_cfg: A
             for c in range(len(actor_params))]
 
 
+def compile_replay(actor_params: Any, actors: int, layouts: int, env_params: Any,
+                   learner_cfg: Any, policy: str) -> None:
+    """Compile `replay`'s program for `actors` actors shaped like `actor_params` on
+    `layouts` layouts with `policy` into the persistent compilation cache (nothing runs)."""
+    import jax
+    import jax.numpy as jnp
+
+    stacked = jax.tree.map(lambda x: jax.ShapeDtypeStruct((_bucket(actors), *np.shape(x)),
+                                                          x.dtype), actor_params)
+    seeds = jax.ShapeDtypeStruct((int(layouts),), jnp.int32)
+    _replay_jit().lower(stacked, seeds, env_params, learner_cfg, policy == "sampled").compile()
+
+
 def check_outcomes(episodes: Episodes, saved: dict[str, list[Any]], what: str) -> None:
     """StudyError naming the first layout whose replayed outcome (success, steps) differs
     from the saved one (`saved`: a chunk record's eval_layouts entry, same layouts)."""
@@ -385,9 +399,13 @@ def eval_layouts(run_dir: str | Path) -> EvalLayouts:
 
 def saved_outcomes(ckpt: CellCheckpoint, policy: str) -> dict[str, list[Any]]:
     """The per-layout outcomes the evaluation saved for a checkpoint and policy."""
+    return _saved_at(ckpt.cell_dir, ckpt.episode, policy)
+
+
+def _saved_at(cell_dir: Path, episode: int, policy: str) -> dict[str, list[Any]]:
     from mixreplay.study.report.loading import POLICIES
 
-    path = chunk_path(ckpt.cell_dir, ckpt.episode)
+    path = chunk_path(cell_dir, episode)
     record = read_json(path, "chunk", error=StudyError)
     key = "eval_layouts" + POLICIES[policy]
     if not isinstance(record, dict) or key not in record:
@@ -452,6 +470,119 @@ def replay_checkpoints(run_dir: str | Path, checkpoints: list[CellCheckpoint],
                            f"cell {ckpt.name}, checkpoint {ckpt.episode}, {policy} policy")
         out.append(ReplayedCheckpoint(ckpt, policy, eps, classify(eps, env_params, rules)))
     return out
+
+
+# ----------------------------------------------------------------------------- cell files
+
+
+CELL_EPISODES_FILE = "episodes.safetensors"
+"""In a finished ObstacleNav cell's folder: its evaluation episodes replayed at every
+checkpoint with the study's headline policy (`write_cell_episodes`), so a report reads
+them instead of replaying them."""
+CELL_EPISODES_VERSION = 1
+"""Version of the cell file's format and of the code that makes it."""
+_FINAL_FIELDS = ("positions", "actions", "goal", "obstacles")
+
+
+def cell_episodes_key(policy: str, layout_seeds: Any) -> dict[str, Any]:
+    """What decides a cell file's content besides the checkpoints themselves: the format,
+    the policy, the environment's numbers, the failure rules and the layouts."""
+    import dataclasses
+
+    from mixreplay.env.core import EnvParams
+
+    return {"version": CELL_EPISODES_VERSION, "policy": policy, "env": EnvParams().to_dict(),
+            "rules": dataclasses.asdict(FailureRules()),
+            "layouts": [int(x) for x in np.asarray(layout_seeds)]}
+
+
+def write_cell_episodes(cell_dir: str | Path, checkpoints: list[tuple[int, str]],
+                        layout_seeds: Any, learner_cfg: Any, policy: str) -> Path | None:
+    """Replay the evaluation episodes of one cell at each of its `checkpoints` ((episode,
+    content hash), ascending) on `layout_seeds` with `policy`, check each against the
+    outcomes its chunk saved (`check_outcomes`), classify them (`classify`), and write
+    them to the cell's CELL_EPISODES_FILE: every checkpoint's outcome codes (index in
+    OUTCOMES), success and steps, and the last checkpoint's episodes whole. Reads only
+    the cell's own folder (a Ray task's cell runs in a scratch folder). None (nothing
+    written) without checkpoints."""
+    from safetensors.numpy import save
+
+    from mixreplay.agent.checkpoint import load_checkpoint
+    from mixreplay.env.core import EnvParams
+    from mixreplay.fileio import atomic_write_bytes
+
+    if not checkpoints:
+        return None
+    cell_dir = Path(cell_dir)
+    env_params = EnvParams()
+    template = _checkpoint_template(learner_cfg)
+    actors = [load_checkpoint(cell_dir / checkpoint_name(ep), template)[0]["actor"]
+              for ep, _ in checkpoints]
+    replayed = replay(actors, layout_seeds, env_params, learner_cfg, policy)
+    index = {o: k for k, o in enumerate(OUTCOMES)}
+    codes = []
+    for (ep, _), eps in zip(checkpoints, replayed, strict=True):
+        check_outcomes(eps, _saved_at(cell_dir, ep, policy),
+                       f"cell {cell_dir.name}, checkpoint {ep}, {policy} policy")
+        codes.append([index[lab] for lab in classify(eps, env_params)])
+    last = replayed[-1]
+    tensors = {"codes": np.asarray(codes, np.int8),
+               "success": np.stack([e.success for e in replayed]).astype(np.uint8),
+               "steps": np.stack([e.steps for e in replayed]).astype(np.int64),
+               **{f"final_{f}": np.ascontiguousarray(getattr(last, f)) for f in _FINAL_FIELDS}}
+    # One metadata entry: safetensors writes a map of several in no fixed order, and the
+    # file must be the same bytes whenever it is made.
+    meta = {"episodes": json.dumps({"key": cell_episodes_key(policy, last.layout_seeds),
+                                    "checkpoints": [[int(ep), str(h)] for ep, h in checkpoints]},
+                                   sort_keys=True)}
+    path = cell_dir / CELL_EPISODES_FILE
+    atomic_write_bytes(path, save(tensors, metadata=meta))
+    return path
+
+
+@dataclass(frozen=True)
+class CellEpisodes:
+    """A cell file's content (`read_cell_episodes`)."""
+
+    checkpoints: list[tuple[int, str]]
+    """(episode, content hash) of each replayed checkpoint, ascending."""
+    codes: np.ndarray
+    """(checkpoints, layouts) index of each episode's outcome in OUTCOMES."""
+    success: np.ndarray
+    """(checkpoints, layouts) bool."""
+    steps: np.ndarray
+    """(checkpoints, layouts) int64."""
+    final: Episodes
+    """The last checkpoint's episodes."""
+
+
+def read_cell_episodes(cell_dir: Path, policy: str, layout_seeds: Any) -> CellEpisodes | None:
+    """The cell's CELL_EPISODES_FILE if it is there, readable and made with this `policy`,
+    these layouts and this code (`cell_episodes_key`); else None (replay instead)."""
+    from safetensors import safe_open
+
+    path = Path(cell_dir) / CELL_EPISODES_FILE
+    if not path.is_file():
+        return None
+    try:
+        with safe_open(str(path), framework="numpy") as f:
+            meta = json.loads((f.metadata() or {}).get("episodes", "{}"))
+            if meta.get("key") != cell_episodes_key(policy, layout_seeds):
+                return None
+            t = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (not a dict)
+        checkpoints = [(int(ep), str(h)) for ep, h in meta["checkpoints"]]
+        seeds = np.asarray(layout_seeds, np.int32)
+        final = Episodes(seeds, *(t[f"final_{f}"] for f in _FINAL_FIELDS[:2]),
+                         t["success"][-1].astype(bool), t["steps"][-1],
+                         *(t[f"final_{f}"] for f in _FINAL_FIELDS[2:]))
+        codes = t["codes"].astype(np.int64)
+        if not (codes.shape == t["success"].shape == t["steps"].shape
+                == (len(checkpoints), seeds.size)) or codes.min() < 0 \
+                or codes.max() >= len(OUTCOMES):
+            return None
+    except Exception:  # a damaged or foreign file: replay instead
+        return None
+    return CellEpisodes(checkpoints, codes, t["success"].astype(bool), t["steps"], final)
 
 
 # ----------------------------------------------------------------------------- certificates
