@@ -219,6 +219,14 @@ def q_values(cfg: LearnerConfig, critic_params: Params, obs: jax.Array, action: 
     return critic.apply(critic_params, obs, action)[None]
 
 
+def first_q(cfg: LearnerConfig, critic_params: Params, obs: jax.Array, action: jax.Array):
+    """Q(s, a) of the first critic alone: `q_values(...)[0]` without the second twin's
+    products (the actor's loss needs only the first)."""
+    if cfg.twin_critics:
+        critic_params = jax.tree.map(lambda leaf: leaf[0], critic_params)
+    return _critic(cfg).apply(critic_params, obs, action)
+
+
 def init_learner(key: jax.Array, obs_dim: int, cfg: LearnerConfig | None = None,
                  action: ActionSpec = KEYS_ACTION) -> LearnerState:
     """A fresh learner for actions `action`: random networks, targets equal to them,
@@ -346,7 +354,7 @@ def update(
             action = gumbel_softmax(key_actor, logits, cfg.temperature)
         else:
             action = squash(space, logits)
-        q = q_values(cfg, critic_params, batch.obs, action)[0]
+        q = first_q(cfg, critic_params, batch.obs, action)
         loss = -jnp.mean(q) + cfg.logit_penalty * jnp.mean(jnp.square(logits))
         if cfg.bc_weight > 0:
             # Q-filter: imitate a demonstration only where the critic prefers it.
