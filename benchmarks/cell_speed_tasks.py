@@ -1,9 +1,10 @@
 """CPU time of one short training cell on a task, ours vs Stable-Baselines3 TD3, side by side.
 
 The cell: `--steps` environment steps from scratch, one gradient update per step
-(batch 256), actor and two critics of 256 x 256 ReLU (and again at 64 x 64, the
-paper's width, where the per-step overheads weigh more than the products), Adam
-lr 3e-4, gamma 0.99, tau 0.005, TD3's policy delay 2 and target smoothing 0.2
+(batch 256), actor and two critics of each `--hidden` size (default 256 x 256, the
+TD3 paper's, and 64 x 64, the task presets' `study.config.TD3_LEARNER`, where the
+per-step overheads weigh more than the products; the table marks the presets' size),
+Adam lr 3e-4, gamma 0.99, tau 0.005, TD3's policy delay 2 and target smoothing 0.2
 clipped at 0.5, Gaussian exploration noise 0.1 of the half-range, no gradient
 clipping; the replay buffer holds every step. Each learner runs in its own worker
 process pinned to one core with one XLA / torch thread (`map_pinned`, one worker at a
@@ -17,17 +18,18 @@ compares on a machine shared with other jobs.
   call, timed warm, its one compilation given apart; Stable-Baselines3's
   `TD3.learn(total_timesteps=steps)` on Gymnasium's MountainCarContinuous-v0
   (`learning_starts=0`, `train_freq=1`, `gradient_steps=1`).
-- LunarLanderContinuous-v3 (host, 256 x 256, `--host-steps`): ours through
-  `study.host_training_loop.host_episode` (episodes until the steps are done; its
-  first episode, on a throwaway state, compiles and is given apart), SB3's `learn`,
+- LunarLanderContinuous-v3 (host, `--host-steps`, at every `--hidden` size too): ours
+  through `study.host_training_loop.host_episode` (episodes until the steps are done;
+  its first episode, on a throwaway state, compiles and is given apart), SB3's `learn`,
   and d3rlpy 2.8.1 TD3's `fit_online` in its own venv (`--d3rlpy-venv`, as
   parity_lunar.py makes it, with Box2D and pygame for Gymnasium 1.0's lander; it
   updates once its buffer holds more than a batch).
 
     python benchmarks/cell_speed_tasks.py [--steps 20000] [--host-steps 10000]
-        [--tasks mountaincar lunar]
+        [--hidden 256x256 64x64] [--tasks mountaincar lunar]
 
-Prints a table; last line: one JSON object with the figures and the ratios.
+Prints a table (a row's network is marked "(presets)" when it is the task presets'
+size); last line: one JSON object with the figures and the ratios.
 """
 
 from __future__ import annotations
@@ -195,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20_000, help="environment steps a cell")
     parser.add_argument("--hidden", nargs="+", default=["256x256", "64x64"],
-                        help="network sizes, one cell each (the actor's and each critic's)")
+                        help="network sizes, one cell each on every task (the actor's and "
+                             "each critic's)")
     parser.add_argument("--tasks", nargs="+", default=["mountaincar", "lunar"],
                         choices=["mountaincar", "lunar"])
     parser.add_argument("--host-steps", type=int, default=10_000,
@@ -213,8 +216,12 @@ def main(argv: list[str] | None = None) -> int:
     load = os.getloadavg()
     res: dict = {"steps": args.steps, "loadavg_start": load}
     rows = []
+    from mixreplay.study.config import TD3_LEARNER
+
+    preset = "x".join(str(int(w)) for w in TD3_LEARNER["hidden"])
     for hidden in args.hidden if "mountaincar" in args.tasks else []:
         width = [int(w) for w in hidden.split("x")]
+        net = f"{hidden} (presets)" if hidden == preset else hidden
         ours = map_pinned(bench.ours_jax_job, [{"task": "gymnax/MountainCarContinuous-v0",
                                                 "steps": args.steps, "hidden": width}],
                           workers=1, on_message=log)[0]
@@ -222,39 +229,48 @@ def main(argv: list[str] | None = None) -> int:
                                           "steps": args.steps, "hidden": width}],
                          workers=1, on_message=log)[0]
         res[f"mountain_car_{hidden}"] = m = {
-            "ours": ours, "sb3": sb3,
+            "ours": ours, "sb3": sb3, "presets_size": hidden == preset,
             "sb3_over_ours_warm": sb3["cell_cpu_s"] / ours["cell_cpu_s"],
             "sb3_over_ours_with_compile": sb3["cell_cpu_s"]
             / (ours["cell_cpu_s"] + ours["compile_cpu_s"])}
-        rows += [f"| MountainCarContinuous-v0 | {hidden} | ours (gymnax) | {ours['env_steps']} | "
+        rows += [f"| MountainCarContinuous-v0 | {net} | ours (gymnax) | {ours['env_steps']} | "
                  f"{ours['updates']} | {ours['cell_cpu_s']:.1f} | {ours['compile_cpu_s']:.1f} "
-                 f"| {m['sb3_over_ours_warm']:.1f}x ({m['sb3_over_ours_with_compile']:.1f}x) |",
-                 f"| MountainCarContinuous-v0 | {hidden} | SB3 TD3 (Gymnasium) | "
+                 f"| SB3 {m['sb3_over_ours_warm']:.1f}x "
+                 f"({m['sb3_over_ours_with_compile']:.1f}x) |",
+                 f"| MountainCarContinuous-v0 | {net} | SB3 TD3 (Gymnasium) | "
                  f"{sb3['env_steps']} | {sb3['updates']} | {sb3['cell_cpu_s']:.1f} | - | 1 |"]
-    if "lunar" in args.tasks:
-        env_id, width = "LunarLanderContinuous-v3", [256, 256]
+    env_id = "LunarLanderContinuous-v3"
+    for hidden in args.hidden if "lunar" in args.tasks else []:
+        width = [int(w) for w in hidden.split("x")]
+        net = f"{hidden} (presets)" if hidden == preset else hidden
         item = {"env": env_id, "steps": args.host_steps, "hidden": width}
         ours = map_pinned(bench.ours_host_job, [item], workers=1, on_message=log)[0]
         sb3 = map_pinned(bench.sb3_job, [item], workers=1, on_message=log)[0]
         d3 = bench.d3rlpy_online({**item, "venv": str(args.d3rlpy_venv)})
-        res["lunar_256x256"] = m = {
-            "ours": ours, "sb3": sb3, "d3rlpy": d3,
+        res[f"lunar_{hidden}"] = m = {
+            "ours": ours, "sb3": sb3, "d3rlpy": d3, "presets_size": hidden == preset,
             "sb3_over_ours": sb3["cell_cpu_s"] / ours["cell_cpu_s"],
-            "d3rlpy_over_ours": d3["cell_cpu_s"] / ours["cell_cpu_s"]}
-        rows += [f"| {env_id} | 256x256 | ours (host loop) | {ours['env_steps']} | "
+            "d3rlpy_over_ours": d3["cell_cpu_s"] / ours["cell_cpu_s"],
+            "sb3_over_ours_with_compile": sb3["cell_cpu_s"]
+            / (ours["cell_cpu_s"] + ours["compile_cpu_s"]),
+            "d3rlpy_over_ours_with_compile": d3["cell_cpu_s"]
+            / (ours["cell_cpu_s"] + ours["compile_cpu_s"])}
+        rows += [f"| {env_id} | {net} | ours (host loop) | {ours['env_steps']} | "
                  f"{ours['updates']} | {ours['cell_cpu_s']:.1f} | "
                  f"{ours['compile_cpu_s']:.1f} (first episode) | "
-                 f"SB3 {m['sb3_over_ours']:.1f}x, d3rlpy {m['d3rlpy_over_ours']:.1f}x |",
-                 f"| {env_id} | 256x256 | SB3 TD3 | {sb3['env_steps']} | {sb3['updates']} | "
+                 f"SB3 {m['sb3_over_ours']:.1f}x ({m['sb3_over_ours_with_compile']:.1f}x), "
+                 f"d3rlpy {m['d3rlpy_over_ours']:.1f}x "
+                 f"({m['d3rlpy_over_ours_with_compile']:.1f}x) |",
+                 f"| {env_id} | {net} | SB3 TD3 | {sb3['env_steps']} | {sb3['updates']} | "
                  f"{sb3['cell_cpu_s']:.1f} | - | 1 |",
-                 f"| {env_id} | 256x256 | d3rlpy TD3 (fit_online) | {d3['env_steps']} | "
+                 f"| {env_id} | {net} | d3rlpy TD3 (fit_online) | {d3['env_steps']} | "
                  f"{d3['updates']} | {d3['cell_cpu_s']:.1f} | - | 1 |"]
     res["loadavg_end"] = os.getloadavg()
     print(f"one cell of {args.steps} (MountainCar) / {args.host_steps} (LunarLander) "
           "environment steps, one update per step; load average "
           f"{load[0]:.1f} at the start, {res['loadavg_end'][0]:.1f} at the end")
     print("| task | network | learner | env steps | updates | CPU s, cell | CPU s, compile | "
-          "SB3 (d3rlpy) / this (with the compile) |")
+          "peer / ours (with the compile) |")
     print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |")
     print("\n".join(rows))
     print(json.dumps(res))
