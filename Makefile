@@ -103,7 +103,7 @@ bench: $(STAMP)
 # docs/development.md.
 MUTMUT_CHILDREN ?= 1
 MUTANTS ?= mixreplay.study.metrics.* mixreplay.data.mixing.* \
-  $(foreach f,update td_target polyak q_values gumbel_softmax init_learner act _optimizer \
+  $(foreach f,update td_target polyak q_values first_q gumbel_softmax init_learner act _optimizer \
     clip_by_norm_per_variable actor_logits _actor _critic,mixreplay.agent.ddpg.x_$(f)__mutmut_*) \
   mixreplay.agent.ddpg.xǁLearnerConfigǁ* \
   $(foreach f,collect _max_steps policy_view _source_mismatch _study_variants,mixreplay.study.report.loading.x_$(f)__mutmut_*) \

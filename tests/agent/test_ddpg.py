@@ -1,5 +1,7 @@
 """The learner update against hand-checked cases, clipping, Polyak, seeds, acting."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -352,3 +354,51 @@ def test_per_variable_clip_below_unit_norm():
     g = {"bias": jnp.array([0.48, 0.64])}  # norm 0.8
     out, _ = clip_by_norm_per_variable(0.5).update(g, optax.EmptyState())
     np.testing.assert_allclose(np.asarray(out["bias"]), [0.3, 0.4], rtol=1e-6)
+
+
+def test_first_q_is_the_first_twin_and_td3_updates_are_those_of_both_twins_bit_for_bit(
+        monkeypatch):
+    """The actor's loss evaluates the first critic alone (`first_q`): the same values
+    bit for bit as evaluating both twins and taking the first, so a TD3 learner's
+    parameters after a few updates are exactly those of that longer form."""
+    from mixreplay.agent import ddpg
+    from mixreplay.tasks.spec import ActionSpec
+
+    box = ActionSpec("box", 2, (-1.0, -2.0), (1.0, 2.0))
+    cfg = LearnerConfig(hidden=(64, 64), batch_size=256, lr=3e-4, gamma=0.99, tau=0.005,
+                        grad_clip=1e9, logit_penalty=0.0, twin_critics=True,
+                        policy_delay=2, box_target_noise=0.2)
+    rng = np.random.default_rng(3)
+    n = cfg.batch_size
+    batch = Transition(
+        obs=jnp.asarray(rng.normal(size=(n, 8)), jnp.float32),
+        action=jnp.asarray(rng.uniform(-1, 1, size=(n, 2)), jnp.float32),
+        reward=jnp.asarray(rng.normal(size=n), jnp.float32),
+        next_obs=jnp.asarray(rng.normal(size=(n, 8)), jnp.float32),
+        terminated=jnp.asarray(rng.uniform(size=n) < 0.1),
+        truncated=jnp.zeros(n, bool),
+        source=jnp.full(n, SOURCE_SELF, jnp.int8),
+    )
+    state = init_learner(jax.random.PRNGKey(0), 8, cfg, box)
+    for single in (False, True):
+        c = dataclasses.replace(cfg, twin_critics=not single)
+        params = init_learner(jax.random.PRNGKey(0), 8, c, box).critic_params
+        np.testing.assert_array_equal(
+            jax.jit(ddpg.first_q, static_argnums=0)(c, params, batch.obs, batch.action),
+            jax.jit(lambda p, o, a, c=c: ddpg.q_values(c, p, o, a)[0])(params, batch.obs,
+                                                                      batch.action))
+
+    def run(s):
+        step = jax.jit(lambda s, b, k: ddpg.update(s, b, k))  # traced anew each run
+        for k in range(4):  # two critic-only updates and two actor steps
+            s, _ = step(s, batch, jax.random.PRNGKey(10 + k))
+        program = str(jax.make_jaxpr(lambda s: ddpg.update(s, batch, jax.random.PRNGKey(0)))(
+            state))
+        return s, program
+
+    ours, ours_program = run(state)
+    monkeypatch.setattr(ddpg, "first_q", lambda c, p, o, a: ddpg.q_values(c, p, o, a)[0])
+    both, both_program = run(state)
+    assert ours_program != both_program  # the longer form is another program
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(both), strict=True):
+        assert np.asarray(a).tobytes() == np.asarray(b).tobytes()
