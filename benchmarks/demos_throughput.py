@@ -25,10 +25,10 @@ import warnings
 import numpy as np
 
 import mixreplay  # noqa: F401  (registers the environment)
-from mixreplay.data.datasets import EpisodeWriter, load_transitions, write_transitions
 from mixreplay.data.transition import Transition
 from mixreplay.demos.demonstrators.path_follower import DemoSettings, generate
 from mixreplay.env.core import EnvParams
+from mixreplay.tasks.obstacle_nav.datasets import EpisodeWriter, load_transitions, write_transitions
 
 
 def bench_demos(count: int, workers: int, root: str) -> dict:

@@ -96,8 +96,8 @@ def evaluate_set(name: str, seeds: np.ndarray, params: EnvParams,
 
 
 def bench_demos(kind: str, count: int, root: str) -> dict:
-    from mixreplay.data.datasets import EpisodeWriter, load_transitions
     from mixreplay.demos.demonstrators import expert, path_follower
+    from mixreplay.tasks.obstacle_nav.datasets import EpisodeWriter, load_transitions
 
     play = expert.generate if kind == "expert" else path_follower.generate
     params = EnvParams()

@@ -37,11 +37,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from mixreplay.agent.ddpg import LearnerConfig, act, init_learner, update
-from mixreplay.data.datasets import load_transitions, write_transitions
 from mixreplay.data.mixing import mix_buffers
 from mixreplay.data.replay import buffer_from_transitions, buffer_sample
 from mixreplay.data.transition import SOURCE_SELF, Transition
 from mixreplay.env import core
+from mixreplay.tasks.obstacle_nav.datasets import load_transitions, write_transitions
 
 SMALL = {"transitions": 2_000, "updates": 300, "batch_size": 256, "eval_layouts": 20}
 FULL = {"transitions": 100_000, "updates": 5_000, "batch_size": 1024, "eval_layouts": 100}

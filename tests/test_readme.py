@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mixreplay.data.datasets import load_transitions, write_transitions
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
+from mixreplay.tasks.obstacle_nav.datasets import load_transitions, write_transitions
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"

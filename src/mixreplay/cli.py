@@ -20,7 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export-demos": ("mixreplay.demos.web.cli_export",
                      "Export the browser demonstrations as a Minari dataset."),
     "demos": ("mixreplay.demos.demos_cli", "Scripted demonstrations along the oracle's paths."),
-    "explore": ("mixreplay.study.self_exploration",
+    "explore": ("mixreplay.tasks.obstacle_nav.self_exploration",
                 "Self-exploration: train online, save what it collected."),
     "study": ("mixreplay.study.cli", "The demonstration-ratio study, end to end."),
     "report": ("mixreplay.study.report.cli", "Figures, tables and claims from a study's results."),

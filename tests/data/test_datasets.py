@@ -17,7 +17,9 @@ import pyarrow.ipc as ipc
 import pytest
 
 import mixreplay
-from mixreplay.data.datasets import (
+from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
+from mixreplay.env.core import EnvParams
+from mixreplay.tasks.obstacle_nav.datasets import (
     DatasetError,
     EpisodeWriter,
     dataset_metadata,
@@ -25,8 +27,6 @@ from mixreplay.data.datasets import (
     load_transitions,
     write_transitions,
 )
-from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
-from mixreplay.env.core import EnvParams
 
 P = EnvParams()
 
@@ -348,7 +348,7 @@ def test_one_writer_at_a_time(tmp_path):
 
 KILL_SCRIPT = textwrap.dedent("""
     import sys, numpy as np
-    from mixreplay.data.datasets import EpisodeWriter
+    from mixreplay.tasks.obstacle_nav.datasets import EpisodeWriter
     w = EpisodeWriter("mixreplay/kill-v0", source="human", data_dir=sys.argv[1])
     i = w.next_layout_index
     rng = np.random.default_rng(i)

@@ -7,13 +7,13 @@ import argparse
 import numpy as np
 import pytest
 
-from mixreplay.data.datasets import load_transitions
 from mixreplay.demos import demos_cli
 from mixreplay.demos.demonstrators import expert
 from mixreplay.demos.demonstrators.path_follower import DemoSettings
 from mixreplay.demos.keyboard import layout_seeds
 from mixreplay.env import physics_planner
 from mixreplay.env.core import EnvParams
+from mixreplay.tasks.obstacle_nav.datasets import load_transitions
 
 P = EnvParams()
 N = 128

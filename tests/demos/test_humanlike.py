@@ -8,7 +8,6 @@ import dataclasses
 import numpy as np
 import pytest
 
-from mixreplay.data.datasets import EpisodeWriter, dataset_metadata, load_transitions
 from mixreplay.demos import demonstrators as D
 from mixreplay.demos import demos_cli
 from mixreplay.demos.demonstrators import calibrate
@@ -16,6 +15,7 @@ from mixreplay.demos.demonstrators.humanlike import HumanLikeSettings, RandomKey
 from mixreplay.demos.demonstrators.path_follower import DemoSettings, quality
 from mixreplay.env.core import EnvParams
 from mixreplay.options import ConfigError
+from mixreplay.tasks.obstacle_nav.datasets import EpisodeWriter, dataset_metadata, load_transitions
 
 P = EnvParams()
 N = 300  # layouts of every play here (one compilation per demonstrator)

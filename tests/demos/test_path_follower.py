@@ -10,12 +10,12 @@ import sys
 import numpy as np
 import pytest
 
-from mixreplay.data.datasets import dataset_path, load_transitions
 from mixreplay.demos import demos_cli
 from mixreplay.demos.demonstrators.path_follower import DemoSettings, play_layouts, quality
 from mixreplay.demos.keyboard import layout_seeds
 from mixreplay.env.core import EnvParams
 from mixreplay.options import ConfigError
+from mixreplay.tasks.obstacle_nav.datasets import dataset_path, load_transitions
 
 P = EnvParams()
 BATCH = 500  # one compilation shared by every test here

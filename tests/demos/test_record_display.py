@@ -14,9 +14,9 @@ import sys
 import pygame
 import pytest
 
-from mixreplay.data.datasets import load_transitions
 from mixreplay.demos import record_cli
 from mixreplay.demos.recorder import HEADLESS_ENV, NoDisplayError, open_window
+from mixreplay.tasks.obstacle_nav.datasets import load_transitions
 
 
 def post(kind, key):

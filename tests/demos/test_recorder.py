@@ -6,11 +6,11 @@ import numpy as np
 import pygame
 import pytest
 
-from mixreplay.data.datasets import EpisodeWriter, load_transitions
 from mixreplay.demos import record_cli
 from mixreplay.demos.keyboard import keys_to_action, layout_seeds
 from mixreplay.demos.recorder import Recorder, window_size
 from mixreplay.env.core import EnvParams
+from mixreplay.tasks.obstacle_nav.datasets import EpisodeWriter, load_transitions
 
 NOOP = [1, 0, 0, 0, 0]
 LEFT = [0, 1, 0, 0, 0]

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from _require import require
 
-from mixreplay.data.datasets import dataset_path, load_transitions
+from mixreplay.tasks.obstacle_nav.datasets import dataset_path, load_transitions
 
 require(
     shutil.which("Xvfb") is not None and shutil.which("xdotool") is not None,

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from mixreplay.cli import main
-from mixreplay.data.datasets import write_transitions
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
 from mixreplay.env.core import EnvParams
 from mixreplay.study.config import load_study_config
 from mixreplay.study.preflight import check_study_inputs
 from mixreplay.study.run_folder import StudyError
+from mixreplay.tasks.obstacle_nav.datasets import write_transitions
 
 
 def _transitions(n: int, flag: int) -> Transition:
@@ -123,7 +123,7 @@ def test_explore_checks_options_and_outputs_before_training(tmp_path, capsys):
 
 
 def test_explore_with_no_successes_says_so(tmp_path, capsys, monkeypatch):
-    from mixreplay.study import self_exploration
+    from mixreplay.tasks.obstacle_nav import self_exploration
 
     def fake(**kw):
         return self_exploration.ExploreResult(tmp_path, tmp_path / "a", "0" * 64, 2, 4, 100, 0.0,

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from mixreplay.agent.ddpg import LearnerConfig
-from mixreplay.data.datasets import write_transitions
 from mixreplay.data.mixing import transitions_digest
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
 from mixreplay.env.core import EnvParams
@@ -19,6 +18,7 @@ from mixreplay.study.config import StudyConfig
 from mixreplay.study.run_folder import CellJob, DatasetRef, StudyError, chunk_path
 from mixreplay.study.runner import cell_jobs
 from mixreplay.study.setup_stages import SourceDataset, stage_eval_layouts, stage_mixing
+from mixreplay.tasks.obstacle_nav.datasets import write_transitions
 
 CFG = StudyConfig(ratios=(0.5,), seeds=1, episodes=4, checkpoint_every=2,
                   updates_per_episode=2, batch_size=16, buffer_size=100, eval_layouts=3,

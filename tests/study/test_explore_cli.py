@@ -26,7 +26,7 @@ def _argv(tmp_path, dataset="test/explore-cli-v0", *extra):
 
 
 def test_explore_cli_ctrl_c_then_resume_then_refusals(tmp_path, capsys):
-    from mixreplay.data.datasets import load_transitions
+    from mixreplay.tasks.obstacle_nav.datasets import load_transitions
 
     work = tmp_path / "work"
     env = {**os.environ, "MIXREPLAY_PROGRESS": "0"}

@@ -39,7 +39,7 @@ def test_side_process_records_what_the_study_process_would(tmp_path, monkeypatch
     assert (_records(serial)["eval_layouts_certificates.json"]
             == _records(side)["eval_layouts_certificates.json"])
     # The study's process finds the record: nothing is recorded again.
-    import mixreplay.study.setup_stages as stages
+    import mixreplay.tasks.obstacle_nav.stages as stages
 
     monkeypatch.setattr(stages, "_record_demos", None)  # would fail if called
     assert stage_demos(CFG, side, quiet).ref == demos.ref.__class__(

@@ -59,8 +59,8 @@ def test_quick_run_folder_is_complete_and_readable(tiny):
     from safetensors.numpy import load_file
 
     from mixreplay.agent.checkpoint import load_checkpoint
-    from mixreplay.data.datasets import load_transitions
     from mixreplay.data.mixing import load_mixed
+    from mixreplay.tasks.obstacle_nav.datasets import load_transitions
 
     cfg = tiny.cfg
     run = tiny.run
@@ -384,10 +384,10 @@ def test_evaluation_layouts_carry_the_physics_planners_certified_verdicts(tiny):
 def test_demonstration_layouts_are_never_evaluation_layouts(tiny):
     import numpy as np
 
-    from mixreplay.data.datasets import load_transitions
     from mixreplay.demos.keyboard import layout_seeds
     from mixreplay.env.core import MAX_LAYOUT_SEED
     from mixreplay.study.evaluate import eval_layout_seeds
+    from mixreplay.tasks.obstacle_nav.datasets import load_transitions
 
     run = tiny.run
     demos = json.loads((run / "stages" / "demos.json").read_text())

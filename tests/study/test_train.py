@@ -153,10 +153,11 @@ def test_run_cell_vmaps_over_seeds_and_ratios():
 
 
 def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
+    from mixreplay.tasks.obstacle_nav.self_exploration import run_explore
+
     from mixreplay.agent.checkpoint import load_checkpoint
-    from mixreplay.data.datasets import load_transitions
     from mixreplay.study import training_loop
-    from mixreplay.study.self_exploration import run_explore
+    from mixreplay.tasks.obstacle_nav.datasets import load_transitions
 
     tc, lc = TC, LC  # the configs compiled above: no new compilation
     kw = dict(transitions=700, seed=4, train_cfg=tc, learner_cfg=lc, env_params=EP0,
@@ -198,7 +199,7 @@ def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
 def test_explore_rerun_after_its_last_chunk_records_the_same_hash(tmp_path):
     """Killed after the last chunk was saved, run again: the agent is restored from the
     saved state, and its hash must be that of the uninterrupted run."""
-    from mixreplay.study.self_exploration import run_explore
+    from mixreplay.tasks.obstacle_nav.self_exploration import run_explore
 
     kw = dict(transitions=300, seed=5, train_cfg=TC, learner_cfg=LC, env_params=EP0,
               eval_layouts=3, data_dir=tmp_path / "data", progress=False,

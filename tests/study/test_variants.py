@@ -183,9 +183,9 @@ def test_a_budget_above_a_given_dataset_is_refused_before_any_stage(tmp_path, ca
     import numpy as np
 
     from mixreplay.cli import main
-    from mixreplay.data.datasets import write_transitions
     from mixreplay.data.transition import SOURCE_DEMO, Transition
     from mixreplay.env.core import EnvParams
+    from mixreplay.tasks.obstacle_nav.datasets import write_transitions
 
     n, rng = 30, np.random.default_rng(0)
     obs = rng.normal(size=(n, EnvParams().obs_dim)).astype(np.float32)

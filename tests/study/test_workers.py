@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mixreplay.data.datasets import write_transitions
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
 from mixreplay.env.core import EnvParams
+from mixreplay.tasks.obstacle_nav.datasets import write_transitions
 
 STUDY = """
 ratios = [0.0, 1.0]

@@ -32,13 +32,6 @@ import sys
 import time
 from typing import Any
 
-from mixreplay.data.datasets import (
-    DatasetError,
-    EpisodeWriter,
-    dataset_metadata,
-    dataset_path,
-    default_data_dir,
-)
 from mixreplay.demos import demonstrators
 from mixreplay.demos.demonstrators import expert
 from mixreplay.demos.demonstrators.humanlike import HumanLikeSettings, RandomKeySettings
@@ -49,6 +42,13 @@ from mixreplay.fileio import check_dir_writable, disk_problem, memory_problem, o
 from mixreplay.options import ConfigError, cli_overrides
 from mixreplay.options import add_arguments as add_config_arguments
 from mixreplay.tasks import demonstrators as task_demonstrators
+from mixreplay.tasks.obstacle_nav.datasets import (
+    DatasetError,
+    EpisodeWriter,
+    dataset_metadata,
+    dataset_path,
+    default_data_dir,
+)
 
 DEFAULT_DATASET = "mixreplay/scripted-v0"
 DEFAULT_DATASETS = {"path": DEFAULT_DATASET, "expert": "mixreplay/expert-v0"}

@@ -21,8 +21,13 @@ import argparse
 import os
 import sys
 
-from mixreplay.data.datasets import DatasetError, EpisodeWriter, dataset_path, default_data_dir
 from mixreplay.fileio import check_dir_writable, os_error_line
+from mixreplay.tasks.obstacle_nav.datasets import (
+    DatasetError,
+    EpisodeWriter,
+    dataset_path,
+    default_data_dir,
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -27,8 +27,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from mixreplay.data.datasets.metadata import META_KEY
-from mixreplay.data.datasets.paths import METADATA_FILE, DatasetError, dataset_path
+from mixreplay.data.datasets.paths import META_KEY, METADATA_FILE, DatasetError, dataset_path
 from mixreplay.fileio import locked, read_json, write_json
 from mixreplay.tasks import demonstrators
 from mixreplay.tasks.spec import SuccessRule

@@ -20,10 +20,10 @@ import numpy as np
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import pygame  # noqa: E402
 
-from mixreplay.data.datasets import EpisodeWriter  # noqa: E402
 from mixreplay.demos.keyboard import keys_to_action, layout_seeds  # noqa: E402
 from mixreplay.env import core, render  # noqa: E402
 from mixreplay.env.core import EnvParams  # noqa: E402
+from mixreplay.tasks.obstacle_nav.datasets import EpisodeWriter  # noqa: E402
 
 DIRECTION_KEYS = {
     pygame.K_LEFT: "left", pygame.K_a: "left",

@@ -30,8 +30,12 @@ import numpy as np
 os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import pygame  # noqa: E402
 
-from mixreplay.data.datasets.metadata import META_KEY  # noqa: E402
-from mixreplay.data.datasets.paths import METADATA_FILE, DatasetError, dataset_path  # noqa: E402
+from mixreplay.data.datasets.paths import (  # noqa: E402
+    META_KEY,
+    METADATA_FILE,
+    DatasetError,
+    dataset_path,
+)
 from mixreplay.demos import record_task  # noqa: E402
 from mixreplay.fileio import hold_lock, read_json, write_json  # noqa: E402
 from mixreplay.tasks import demonstrators  # noqa: E402

@@ -1,8 +1,10 @@
 """The demonstration-ratio study: every stage of a run, and the module that does it.
 
 `mixreplay study` (`cli`) runs the stages below in order, each reusing what the run
-folder already holds; `mixreplay explore` runs the self-exploration stage alone
-(`self_exploration`), `mixreplay report` the last one (`report`).
+folder already holds; `mixreplay explore` runs ObstacleNav's self-exploration stage
+alone (`mixreplay.tasks.obstacle_nav.self_exploration`), `mixreplay report` the last one
+(`report`). The study runs on any task (`mixreplay.tasks`); what a set-up stage is made
+of on ObstacleNav is `tasks.obstacle_nav.stages`, on any other task `task_stages`.
 
 1. Settings: `config` (`StudyConfig`, its presets and TOML files) and `variants`
    (named variants of one study along an axis besides p).
@@ -10,7 +12,7 @@ folder already holds; `mixreplay explore` runs the self-exploration stage alone
    (the code and machine that made a run folder, checked when it is reused).
 3. Set-up stages, `setup_stages`, recorded in the run folder's stages/:
    - the self-exploration dataset (`stage_exploration`, which trains an agent online
-     through `self_exploration.run_explore`),
+     through `tasks.obstacle_nav.self_exploration.run_explore`, or `task_exploration`),
    - the demonstrations (`stage_demos`: a given dataset, or a demonstrator's from
      `mixreplay.demos`),
    - the fixed evaluation layouts with the hard-disk oracle's and the physics

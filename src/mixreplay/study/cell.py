@@ -45,8 +45,8 @@ Report = Callable[[dict[str, Any]], None]
 
 def load_source(ref: DatasetRef) -> Any:
     """The transitions of a dataset, refusing if its content changed since the study began."""
-    from mixreplay.data.datasets import DatasetError, load_transitions
     from mixreplay.data.mixing import transitions_digest
+    from mixreplay.tasks.obstacle_nav.datasets import DatasetError, load_transitions
 
     if ref.kind != "mixreplay":
         from mixreplay.study.task_stages import load_task_source

@@ -376,7 +376,7 @@ class StudyConfig:
         """What the cells train and evaluate on: ObstacleNav's `EnvParams` for the paper's
         task at its own episode limit, else the study's task."""
         if self.is_obstacle_nav() and self.max_steps is None:
-            from mixreplay.env.core import EnvParams
+            from mixreplay.tasks.obstacle_nav import EnvParams
 
             return EnvParams()
         return self.task()

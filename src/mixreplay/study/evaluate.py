@@ -26,10 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from mixreplay.agent.ddpg import LearnerConfig, act
-from mixreplay.env.core import EnvParams
 from mixreplay.study import metrics
 from mixreplay.tasks.jax_task import JaxTask
-from mixreplay.tasks.obstacle_nav import as_task
+from mixreplay.tasks.obstacle_nav import EnvParams, as_task
 
 MAX_EVAL_SEEDS = 2**31 - 1
 HOST_EVAL_SEEDS = (2**30, 2**31)

@@ -90,7 +90,7 @@ def check_output_dir(path: str | os.PathLike, option: str, *, error: type[Except
 
 def dataset_info(role: str, dataset_id: str, data_dir: str | None) -> dict[str, Any]:
     """The metadata of the dataset given as --`role`, refusing bad ids and missing data."""
-    from mixreplay.data.datasets import DatasetError, dataset_metadata, dataset_path
+    from mixreplay.tasks.obstacle_nav.datasets import DatasetError, dataset_metadata, dataset_path
 
     option = f"--{role}"
     try:

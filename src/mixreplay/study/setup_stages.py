@@ -4,26 +4,25 @@ Each stage is done once and recorded in `stages/` (or `mixed/`) of the run folde
 run again, it reuses its record when the settings match. The dataset stages return
 a `SourceDataset`: the reference the cells use, plus the transitions if the stage
 loaded them, so the stages after it (and a backend that shares data) do not load
-them again.
+them again. What a dataset stage or the evaluation layouts are made of is the task's:
+ObstacleNav's in `tasks.obstacle_nav.stages`, any other task's in `study.task_stages`.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from rich.markup import escape
 
-from mixreplay.fileio import to_json_safe, write_json
+from mixreplay.fileio import write_json
 from mixreplay.study.cell import load_source
 from mixreplay.study.config import SWEEP_FIELDS, StudyConfig
 from mixreplay.study.run_folder import (
     STUDY_FILE,
     DatasetRef,
     StudyError,
-    certificates_path,
     mixed_file,
     mixed_path,
     read_stage,
@@ -79,33 +78,12 @@ def _stage_record(out: Path, name: str, keys: tuple[str, ...], console: Any
         return None
 
 
-def _loaded(dataset_id: str, data_dir: str | None) -> SourceDataset:
-    """A dataset loaded now, its digest computed from what was loaded."""
-    from mixreplay.data.datasets import DatasetError, load_transitions
-    from mixreplay.data.mixing import transitions_digest
-
-    try:
-        transitions, _ = load_transitions(dataset_id, data_dir=data_dir)
-    except DatasetError as e:
-        raise StudyError(str(e)) from None
-    return SourceDataset(DatasetRef(dataset_id, data_dir, transitions_digest(transitions)),
-                         transitions)
-
-
 def _record(out: Path, name: str, source: SourceDataset, **fields: Any) -> SourceDataset:
     ref = source.ref
     kind = {} if ref.kind == "mixreplay" else {"kind": ref.kind}
     write_json(stage_path(out, name), {"dataset_id": ref.dataset_id, "data_dir": ref.data_dir,
                                        "digest": ref.digest, **kind, **fields})
     return source
-
-
-def _given_dataset(out: Path, name: str, dataset_id: str, data_dir: str | None,
-                   console: Any = None) -> SourceDataset:
-    record = _stage_record(out, name, _DATASET_KEYS, console)
-    if record and record["dataset_id"] == dataset_id and record["data_dir"] == data_dir:
-        return SourceDataset(DatasetRef(dataset_id, data_dir, record["digest"]))
-    return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=False)
 
 
 def stage_name(cfg: StudyConfig, base: str, data_seed: int) -> str:
@@ -123,41 +101,9 @@ def stage_exploration(cfg: StudyConfig, out: Path, console: Any,
         from mixreplay.study.task_stages import task_exploration
 
         return task_exploration(cfg, out, console, seed, name)
-    if cfg.exploration is not None:
-        return _given_dataset(out, name, cfg.exploration, cfg.data_dir, console)
-    from mixreplay.study.training_loop import TrainConfig
+    from mixreplay.tasks.obstacle_nav.stages import nav_exploration
 
-    train_cfg = TrainConfig(mode="online", update_schedule=cfg.update_schedule,
-                            updates_per_episode=cfg.updates_per_episode,
-                            update_every_steps=cfg.update_every_steps,
-                            learning_starts=cfg.learning_starts)
-    settings = {"transitions": cfg.exploration_transitions, "seed": seed,
-                "learner": cfg.learner_config().to_dict(), "train": train_cfg.to_dict()}
-    record = _stage_record(out, name, _DATASET_KEYS, console)
-    data_dir = str(out / "datasets")
-    dataset_id = f"mixreplay/study-exploration-s{seed}-v0"
-    if record and record.get("settings") == to_json_safe(settings):
-        return SourceDataset(DatasetRef(record["dataset_id"], data_dir, record["digest"]))
-    console.print(f"[bold]self-exploration[/] (data seed {seed}): collecting "
-                  f"{cfg.exploration_transitions} transitions with a learner trained from "
-                  "scratch")
-    from mixreplay.study.self_exploration import run_explore
-
-    res = run_explore(
-        transitions=cfg.exploration_transitions, seed=seed, train_cfg=train_cfg,
-        learner_cfg=cfg.learner_config(), dataset_id=dataset_id, data_dir=data_dir,
-        work_dir=out / "work" / name, eval_layouts=cfg.eval_layouts,
-        overwrite=True, progress=True,
-    )
-    info = {"episodes": res.episodes, "updates": res.updates,
-            "agent_sha256": res.agent_sha256, "eval_success_rate": res.success_rate,
-            "eval_mean_steps": res.mean_steps, "eval_layouts": res.eval_layouts}
-    steps = (f"mean steps {res.mean_steps:.1f}" if math.isfinite(res.mean_steps)
-             else "no successes")
-    console.print(f"  exploration agent: {res.episodes} episodes, {res.updates} updates; "
-                  f"evaluation success {res.success_rate:.1f}%, {steps}")
-    return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=True,
-                   settings=settings, info=info)
+    return nav_exploration(cfg, out, console, seed, name)
 
 
 def demos_stage_base(cfg: StudyConfig, base: StudyConfig | None = None) -> str:
@@ -191,25 +137,9 @@ def stage_demos(cfg: StudyConfig, out: Path, console: Any,
         from mixreplay.study.task_stages import task_demos
 
         return task_demos(cfg, out, console, seed, name)
-    if cfg.demos is not None:
-        return _given_dataset(out, name, cfg.demos, cfg.data_dir, console)
-    settings: dict[str, Any] = {"transitions": cfg.demo_transitions, "seed": seed}
-    if cfg.demonstrator != "path":
-        settings["demonstrator"] = cfg.demonstrator
-    record = _stage_record(out, name, _DATASET_KEYS, console)
-    data_dir = str(out / "datasets")
-    kind = "scripted" if cfg.demonstrator == "path" else cfg.demonstrator
-    count = f"-n{cfg.demo_transitions}" if base_name.endswith(f"-n{cfg.demo_transitions}") \
-        else ""
-    dataset_id = f"mixreplay/study-{kind}{count}-s{seed}-v0"
-    if record and record.get("settings") == to_json_safe(settings):
-        return SourceDataset(DatasetRef(record["dataset_id"], data_dir, record["digest"]))
-    console.print(f"[bold]demonstrations[/] (data seed {seed}): {cfg.demo_transitions} "
-                  f"transitions from the {_demo_label(cfg.demonstrator)} demonstrator")
-    info = _record_demos(cfg.demonstrator, dataset_id, data_dir, cfg.demo_transitions, seed,
-                         console)
-    return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=True,
-                   settings=settings, info=info)
+    from mixreplay.tasks.obstacle_nav.stages import nav_demos
+
+    return nav_demos(cfg, out, console, seed, name, base_name)
 
 
 def demo_quality(demos: Any) -> dict[str, Any]:
@@ -228,57 +158,6 @@ def demo_quality(demos: Any) -> dict[str, Any]:
             else 0.0, "mean_steps": float(lengths[won].mean()) if won.any() else None}
 
 
-def _demo_label(name: str) -> str:
-    return "scripted" if name == "path" else name
-
-
-def _record_demos(name: str, dataset_id: str, data_dir: str, count: int, seed: int,
-                  console: Any) -> dict[str, Any]:
-    """Record (or finish recording) the demonstrations of demonstrator `name`: `path`
-    (the scripted path follower), `expert`, or one of `demos.demonstrators`; resumable."""
-    import dataclasses
-    import functools
-
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-
-    from mixreplay.data.datasets import EpisodeWriter
-    from mixreplay.demos import demonstrators
-    from mixreplay.demos.demonstrators import expert
-    from mixreplay.demos.demonstrators import path_follower as scripted
-    from mixreplay.env.core import EnvParams
-    from mixreplay.env.physics_planner import PlannerSettings
-
-    params = EnvParams()
-    settings: Any
-    if name == "path":
-        settings = scripted.DemoSettings()
-        described = scripted.settings_dict(settings)
-        meta = {"demonstrator": described, "seed": seed}
-        generate: Any = scripted.generate
-    elif name == "expert":
-        settings = scripted.DemoSettings()
-        described = dataclasses.asdict(settings)
-        meta = {"demonstrator": described, "demonstrator_kind": "expert",
-                "planner": dataclasses.asdict(PlannerSettings()), "seed": seed}
-        generate = expert.generate
-    else:
-        settings = demonstrators.get(name).defaults
-        described = dataclasses.asdict(settings)
-        meta = {"demonstrator": described, "demonstrator_name": name, "seed": seed}
-        generate = functools.partial(demonstrators.generate, name)
-    with EpisodeWriter(dataset_id, source="scripted", metadata=meta, env_params=params,
-                       data_dir=data_dir) as writer, Progress(
-            "{task.description}", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-            console=console) as bar:
-        task = bar.add_task(f"{_demo_label(name)} demonstrations", total=count,
-                            completed=min(writer.num_steps, count))
-        generate(writer, count, seed, settings, params, progress=lambda n: bar.advance(task, n))
-        info: dict[str, Any] = {"transitions": writer.num_steps, "episodes": writer.num_episodes}
-        if name != "path":
-            info["demonstrator"] = name
-        return {**info, "settings": described}
-
-
 _LAYOUT_KEYS = ("seeds", "solvable", "length", "min_steps", "physics_solved", "physics_steps",
                 "physics_lower_bound")
 
@@ -291,36 +170,9 @@ def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict
         from mixreplay.study.task_stages import task_eval_seeds
 
         return task_eval_seeds(cfg, out, console)
-    record = _stage_record(out, "eval_layouts", _LAYOUT_KEYS, console)
-    if record and all(isinstance(record[k], list) and len(record[k]) == cfg.eval_layouts
-                      for k in _LAYOUT_KEYS):
-        return record
-    import numpy as np
+    from mixreplay.tasks.obstacle_nav.stages import nav_eval_layouts
 
-    from mixreplay.env.core import EnvParams
-    from mixreplay.env.hard_disk_oracle import plan_seeds
-    from mixreplay.env.physics_planner import plan_physics
-    from mixreplay.study.episodes import certificates_record
-    from mixreplay.study.evaluate import eval_layout_seeds
-
-    seeds = [int(s) for s in eval_layout_seeds(cfg.eval_layouts)]
-    plans = plan_seeds(seeds, EnvParams())
-    if console is not None:
-        console.print(f"[bold]evaluation layouts[/]: planning {len(seeds)} layouts on the "
-                      "env's physics")
-    physics = plan_physics(np.asarray(seeds, np.int64), EnvParams())  # certified: physics_planner
-    # The certificates themselves, for the report's gallery: a file of its own, written
-    # before the stage's record (which says the stage is done) and the same as ever.
-    write_json(certificates_path(out), certificates_record(seeds, physics, EnvParams()))
-    write_json(stage_path(out, "eval_layouts"), {
-        "seeds": seeds, "solvable": [bool(p.solvable) for p in plans],
-        "length": [float(p.length) for p in plans],
-        "min_steps": [int(p.min_steps) for p in plans],
-        "physics_solved": [bool(x) for x in physics.solved],
-        "physics_steps": [int(n) if ok else 0 for ok, n in zip(physics.solved, physics.steps,
-                                                              strict=True)],
-        "physics_lower_bound": [int(b) for b in physics.lower_bound]})
-    return read_stage(out, "eval_layouts")
+    return nav_eval_layouts(cfg, out, console)
 
 
 def mixing_inputs(cfg: StudyConfig, demos: DatasetRef, exploration: DatasetRef,

@@ -1,6 +1,6 @@
 """Self-exploration on any task: a learner trained from scratch collects its own experience.
 
-The counterpart of ObstacleNav's `study.self_exploration` for the other tasks: the
+The counterpart of ObstacleNav's `tasks.obstacle_nav.self_exploration` for the other tasks: the
 study's learner, in online mode with the study's update schedule, acts from its first
 episode (its exploration noise: Gaussian for Box actions) and learns from what it has
 collected, until `transitions` transitions are collected; those, in the order collected,

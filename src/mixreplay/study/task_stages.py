@@ -1,6 +1,6 @@
 """The set-up stages of a study on a task other than ObstacleNav.
 
-The same stages as ObstacleNav's (`study.setup_stages`), with what a task offers:
+The same stages as ObstacleNav's (`tasks.obstacle_nav.stages`), with what a task offers:
 
 - self-exploration (`task_exploration`): a given Minari dataset, or collected now by a
   learner trained from scratch on the task (the same learner and update schedule as the

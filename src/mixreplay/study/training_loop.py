@@ -60,9 +60,8 @@ from mixreplay.data.replay import (
 )
 from mixreplay.data.schedule import RatioSchedule, schedule_p
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
-from mixreplay.env.core import EnvParams
 from mixreplay.tasks.jax_task import JaxTask
-from mixreplay.tasks.obstacle_nav import as_task
+from mixreplay.tasks.obstacle_nav import EnvParams, as_task
 
 if TYPE_CHECKING:
     from mixreplay.tasks.gymnasium_task import GymnasiumTask

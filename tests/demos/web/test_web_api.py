@@ -24,7 +24,6 @@ with warnings.catch_warnings():  # starlette prefers httpx2 now; httpx still wor
     from starlette.testclient import TestClient
 
 from mixreplay.cli import main as cli_main  # noqa: E402
-from mixreplay.data.datasets import DatasetError, dataset_metadata, load_transitions  # noqa: E402
 from mixreplay.data.transition import SOURCE_DEMO  # noqa: E402
 from mixreplay.demos.keyboard import layout_seeds  # noqa: E402
 from mixreplay.demos.web import db  # noqa: E402
@@ -33,6 +32,7 @@ from mixreplay.demos.web.export import export_demos  # noqa: E402
 from mixreplay.demos.web.game import Game, key_action  # noqa: E402
 from mixreplay.env import core  # noqa: E402
 from mixreplay.env.core import EnvParams  # noqa: E402
+from mixreplay.tasks.obstacle_nav.datasets import DatasetError, dataset_metadata, load_transitions  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 

@@ -19,8 +19,8 @@ require_web_extra()
 
 import sqlalchemy as sa  # noqa: E402
 
-from mixreplay.data.datasets import load_transitions  # noqa: E402
 from mixreplay.demos.web import db  # noqa: E402
+from mixreplay.tasks.obstacle_nav.datasets import load_transitions  # noqa: E402
 
 
 @pytest.fixture(scope="module")

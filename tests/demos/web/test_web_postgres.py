@@ -16,11 +16,11 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore")
     from starlette.testclient import TestClient
 
-from mixreplay.data.datasets import load_transitions  # noqa: E402
 from mixreplay.demos.web import db  # noqa: E402
 from mixreplay.demos.web.app import create_app  # noqa: E402
 from mixreplay.demos.web.export import export_demos  # noqa: E402
 from mixreplay.demos.web.game import Game  # noqa: E402
+from mixreplay.tasks.obstacle_nav.datasets import load_transitions  # noqa: E402
 
 
 def test_play_discard_and_export_on_postgresql(pg_url, tmp_path):

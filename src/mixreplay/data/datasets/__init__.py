@@ -1,54 +1,34 @@
-"""Minari datasets of ObstacleNav transitions: writing, appending episode by episode, loading.
+"""Datasets of any task: where they live, and reading any local Minari dataset.
 
 A dataset `ID` lives in `DATA_DIR/ID/data/` in Minari's layout, so `minari.load_dataset(ID)`
-opens it when `MINARI_DATASETS_PATH=DATA_DIR`. We write Minari's `arrow` format: one
-directory per episode (`data/<i>/part-0.arrow` + `data/<i>/metadata.json`), which makes
-appending safe. An episode is written into a hidden staging directory and moved into
-place with one `rename`, then the dataset's `metadata.json` (which holds the episode
-count Minari reads) is replaced atomically; so a kill at any instant leaves every
-earlier episode readable, and at worst one finished-but-uncounted episode directory,
-which the next `EpisodeWriter` adopts. `write_transitions` builds a whole dataset in a
-hidden directory and renames it into place. Minari's `hdf5` format is also written (on
-request) and read.
+opens it when `MINARI_DATASETS_PATH=DATA_DIR`. Our own fields sit under the `"mixreplay"`
+key (`META_KEY`) of its `metadata.json`. Nothing is ever unpickled.
 
-Our own fields sit under the `"mixreplay"` key of `metadata.json`: source, operator(s),
-the full environment parameters, the package version and whatever the caller adds
-(demonstrator settings, agent hash). Nothing is ever unpickled.
-
-Modules, each importing only those before it: `paths` (where a dataset lives, the error),
-`metadata` (metadata and validation), `arrow` and `hdf5` (the two Minari formats),
-`writer` (`write_transitions`, `EpisodeWriter`) and `reading` (`dataset_metadata`,
-`load_transitions`). `minari_source` (`load_minari_transitions`, `describe`) reads any
-local Minari dataset of a task as demonstrations or self-exploration.
+Modules: `paths` (where a dataset lives, the file names, the error) and `minari_source`
+(`load_minari_transitions`, `describe`), which reads any local Minari dataset of a task as
+demonstrations or self-exploration. ObstacleNav's own dataset format (writing, appending
+episode by episode, loading with its environment parameters checked) is a task's:
+`mixreplay.tasks.obstacle_nav.datasets`.
 """
 
-from mixreplay.data.datasets.metadata import DATA_FORMATS, META_KEY, SOURCE_FLAGS, SOURCES
 from mixreplay.data.datasets.paths import (
     EPISODE_FILE,
     HDF5_FILE,
+    META_KEY,
     METADATA_FILE,
     DatasetError,
     check_dataset_id,
     dataset_path,
     default_data_dir,
 )
-from mixreplay.data.datasets.reading import dataset_metadata, load_transitions
-from mixreplay.data.datasets.writer import EpisodeWriter, write_transitions
 
 __all__ = [
-    "DATA_FORMATS",
     "EPISODE_FILE",
     "HDF5_FILE",
     "METADATA_FILE",
     "META_KEY",
-    "SOURCES",
-    "SOURCE_FLAGS",
     "DatasetError",
-    "EpisodeWriter",
     "check_dataset_id",
-    "dataset_metadata",
     "dataset_path",
     "default_data_dir",
-    "load_transitions",
-    "write_transitions",
 ]

@@ -1,4 +1,5 @@
-"""Where a dataset lives: the data directory, checked dataset ids, the file names, the error."""
+"""Where a dataset lives: the data directory, checked dataset ids, the file names, the key of
+our metadata, the error."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ from mixreplay.errors import MixreplayError
 METADATA_FILE = "metadata.json"
 EPISODE_FILE = "part-0.arrow"
 HDF5_FILE = "main_data.hdf5"
+META_KEY = "mixreplay"
+"""The key of `metadata.json` under which our own fields sit (source, operators, ...)."""
 
 
 class DatasetError(MixreplayError, ValueError):

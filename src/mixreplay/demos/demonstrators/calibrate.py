@@ -24,12 +24,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mixreplay.data.datasets import load_transitions
 from mixreplay.demos.demonstrators import humanlike, path_follower
 from mixreplay.demos.demonstrators.humanlike import HumanLikeSettings, Traced
 from mixreplay.env import core
 from mixreplay.env.core import EnvParams
 from mixreplay.options import ConfigError
+from mixreplay.tasks.obstacle_nav.datasets import load_transitions
 
 STATISTICS = ("key_change_rate", "mean_hold", "one_step_holds", "noop_share",
               "diagonal_share", "success_rate", "step_ratio")

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import sqlalchemy as sa
 
-from mixreplay.data.datasets import DatasetError, EpisodeWriter, dataset_path
 from mixreplay.demos.web import db
 from mixreplay.demos.web.game import params_digest
 from mixreplay.env.core import EnvParams
+from mixreplay.tasks.obstacle_nav.datasets import DatasetError, EpisodeWriter, dataset_path
 
 
 def finished_episodes(engine: sa.Engine, operators: Sequence[str] | None = None):

@@ -146,8 +146,8 @@ def cells_settings(config: dict[str, Any], results: list[dict[str, Any]]
 def _max_steps(config: dict[str, Any] | None = None) -> int:
     """The episode limit of the study's task (ObstacleNav's 25 unless `config` names
     another task or limit)."""
-    from mixreplay.env.core import EnvParams
     from mixreplay.study.config import TASK_DEFAULTS, default_task
+    from mixreplay.tasks.obstacle_nav import EnvParams
 
     config = config or {}
     if default_task(config):

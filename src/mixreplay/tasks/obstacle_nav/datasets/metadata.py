@@ -12,7 +12,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from mixreplay.data.datasets.paths import DatasetError
+from mixreplay.data.datasets.paths import META_KEY, DatasetError
 from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF
 from mixreplay.env.core import ACTION_DIM, EnvParams
 from mixreplay.env.registration import ENV_ID, register_envs
@@ -24,7 +24,6 @@ SOURCE_FLAGS = {"human": SOURCE_DEMO, "scripted": SOURCE_DEMO, "self-exploration
 """The Transition.source flag of every transition of a single-source dataset."""
 DATA_FORMATS = ("arrow", "hdf5")
 """Minari storage formats we write and read."""
-META_KEY = "mixreplay"
 HDF5_DIGEST_KEY = "hdf5_sha256"
 """Key of our metadata: the sha256 (hex) of an hdf5 dataset's main_data.hdf5."""
 _RESERVED = {"source", "operators", "env_params", "package_version", "created", "updated",

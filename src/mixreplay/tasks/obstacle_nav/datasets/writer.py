@@ -16,9 +16,19 @@ from typing import Any
 
 import numpy as np
 
-from mixreplay.data.datasets.arrow import _read_arrow_episode, _write_arrow_episode
-from mixreplay.data.datasets.hdf5 import _write_hdf5
-from mixreplay.data.datasets.metadata import (
+from mixreplay.data.datasets.paths import (
+    HDF5_FILE,
+    METADATA_FILE,
+    DatasetError,
+    dataset_path,
+    default_data_dir,
+)
+from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
+from mixreplay.env.core import ACTION_DIM, EnvParams
+from mixreplay.fileio import hold_lock, json_bytes, to_json_safe
+from mixreplay.tasks.obstacle_nav.datasets.arrow import _read_arrow_episode, _write_arrow_episode
+from mixreplay.tasks.obstacle_nav.datasets.hdf5 import _write_hdf5
+from mixreplay.tasks.obstacle_nav.datasets.metadata import (
     _RESERVED,
     DATA_FORMATS,
     HDF5_DIGEST_KEY,
@@ -34,16 +44,6 @@ from mixreplay.data.datasets.metadata import (
     _read_json,
     _write_json,
 )
-from mixreplay.data.datasets.paths import (
-    HDF5_FILE,
-    METADATA_FILE,
-    DatasetError,
-    dataset_path,
-    default_data_dir,
-)
-from mixreplay.data.transition import SOURCE_DEMO, SOURCE_SELF, Transition
-from mixreplay.env.core import ACTION_DIM, EnvParams
-from mixreplay.fileio import hold_lock, json_bytes, to_json_safe
 
 
 def _split_episodes(tr: Transition) -> tuple[np.ndarray, np.ndarray]:

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from mixreplay.data.datasets.metadata import _require_regular
 from mixreplay.data.datasets.paths import DatasetError
+from mixreplay.tasks.obstacle_nav.datasets.metadata import _require_regular
 
 
 def _write_hdf5(file: Path, episodes: Iterator[tuple], *, mixed: bool) -> int:

@@ -313,7 +313,7 @@ def _save_dataset_and_agent(work: Path, state: Any, data: Transition, meta: dict
     """Save the agent's checkpoint in `work`, write the dataset (its metadata naming the
     checkpoint and its hash) and copy the checkpoint beside it; returns (dataset folder,
     checkpoint there, the agent's sha256)."""
-    from mixreplay.data.datasets import write_transitions
+    from mixreplay.tasks.obstacle_nav.datasets import write_transitions
 
     work_ckpt = work / AGENT_FILE
     digest = save_checkpoint(work_ckpt, state.learner.actor_params, {**meta, "kind": "actor"})

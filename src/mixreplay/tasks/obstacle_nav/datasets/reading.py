@@ -10,9 +10,12 @@ from typing import Any
 
 import numpy as np
 
-from mixreplay.data.datasets.arrow import DIGEST_KEY, _read_arrow_episode
-from mixreplay.data.datasets.hdf5 import _read_hdf5_episodes
-from mixreplay.data.datasets.metadata import (
+from mixreplay.data.datasets.paths import HDF5_FILE, METADATA_FILE, DatasetError, dataset_path
+from mixreplay.data.transition import Transition
+from mixreplay.env.core import EnvParams
+from mixreplay.tasks.obstacle_nav.datasets.arrow import DIGEST_KEY, _read_arrow_episode
+from mixreplay.tasks.obstacle_nav.datasets.hdf5 import _read_hdf5_episodes
+from mixreplay.tasks.obstacle_nav.datasets.metadata import (
     DATA_FORMATS,
     HDF5_DIGEST_KEY,
     META_KEY,
@@ -23,9 +26,6 @@ from mixreplay.data.datasets.metadata import (
     _params_from,
     _read_json,
 )
-from mixreplay.data.datasets.paths import HDF5_FILE, METADATA_FILE, DatasetError, dataset_path
-from mixreplay.data.transition import Transition
-from mixreplay.env.core import EnvParams
 
 
 def _read_dataset_meta(

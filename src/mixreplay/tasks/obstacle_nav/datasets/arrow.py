@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from mixreplay.data.datasets.metadata import _fsync_dir, _require_regular, _write_json
 from mixreplay.data.datasets.paths import EPISODE_FILE, METADATA_FILE, DatasetError
 from mixreplay.env.core import ACTION_DIM
+from mixreplay.tasks.obstacle_nav.datasets.metadata import _fsync_dir, _require_regular, _write_json
 
 DIGEST_KEY = "sha256"
 """Key of an episode's metadata.json: the sha256 (hex) of its part-0.arrow."""
