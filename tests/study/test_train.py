@@ -153,11 +153,10 @@ def test_run_cell_vmaps_over_seeds_and_ratios():
 
 
 def test_explore_stage_interrupted_equals_uninterrupted(tmp_path, monkeypatch):
-    from mixreplay.tasks.obstacle_nav.self_exploration import run_explore
-
     from mixreplay.agent.checkpoint import load_checkpoint
     from mixreplay.study import training_loop
     from mixreplay.tasks.obstacle_nav.datasets import load_transitions
+    from mixreplay.tasks.obstacle_nav.self_exploration import run_explore
 
     tc, lc = TC, LC  # the configs compiled above: no new compilation
     kw = dict(transitions=700, seed=4, train_cfg=tc, learner_cfg=lc, env_params=EP0,
