@@ -352,9 +352,9 @@ KILL_SCRIPT = textwrap.dedent("""
     w = EpisodeWriter("mixreplay/kill-v0", source="human", data_dir=sys.argv[1])
     i = w.next_layout_index
     rng = np.random.default_rng(i)
-    ready = False
+    start, ready = w.num_episodes, False
     while True:
-        if not ready and w.num_episodes > 0:  # an episode to keep: the kill may come now
+        if not ready and w.num_episodes > start:  # one of this run's: the kill may come now
             print("ready", flush=True)
             ready = True
         t = int(rng.integers(1, 26))
