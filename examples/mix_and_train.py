@@ -5,7 +5,7 @@
    Minari dataset `mixreplay/scripted-v0`.
 2. A second source: a uniform-random policy rolled out in the JAX core
    (`mixreplay.env.core`, vmapped over environments), written with
-   `mixreplay.data.datasets.write_transitions` as `mixreplay/random-v0`, labelled
+   `mixreplay.tasks.obstacle_nav.datasets.write_transitions` as `mixreplay/random-v0`, labelled
    `self-exploration` (the agent's own experience in the study is of that kind).
 3. Both loaded with `load_transitions` and mixed by `mixreplay.data.mixing.mix_buffers`:
    every slot of the buffer is a demonstration with probability 0.5.
