@@ -172,9 +172,9 @@ class DatasetRef:
     data_dir: str | None
     digest: str
     kind: str = "mixreplay"
-    """How it is read: 'mixreplay' (an ObstacleNav dataset, `data.datasets`), 'minari' (a
-    Minari dataset of another task) or 'transitions' (the study's own self-exploration of
-    another task); `study.task_stages`."""
+    """How it is read: 'mixreplay' (an ObstacleNav dataset, `tasks.obstacle_nav.datasets`),
+    'minari' (a Minari dataset of another task) or 'transitions' (the study's own
+    self-exploration of another task); `study.task_stages`."""
     env: str | None = None
     """The task the dataset is read for (kinds 'minari' and 'transitions')."""
     role: str | None = None
