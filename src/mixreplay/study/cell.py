@@ -197,8 +197,8 @@ def compile_cell_programs(config: dict[str, Any], report: Report | None = None) 
         return 3
     from mixreplay.study.episodes import compile_replay
 
-    checkpoints = sum(ep % cfg.checkpoint_every == 0 for ep in cfg.eval_episodes())
-    compile_replay(state.learner.actor_params, checkpoints, cfg.eval_layouts, env_params,
+    compile_replay(state.learner.actor_params, len(cfg.checkpoint_episodes()),
+                   cfg.eval_layouts, env_params,
                    cell.learner_cfg, cfg.eval_policy)
     return 4
 
@@ -409,11 +409,9 @@ def _write_episodes(cell: _Cell) -> None:
 
     if not (cell.cfg.is_obstacle_nav() and cell.cfg.max_steps is None):
         return  # the replays run ObstacleNav's layouts at its own episode limit
-    saved = []
-    for episode in cell.cfg.eval_episodes():
-        chunk = read_json(chunk_path(cell.dir, episode), "chunk", error=StudyError)
-        if chunk.get("checkpoint"):
-            saved.append((int(chunk["episode"]), str(chunk["checkpoint_sha256"])))
+    saved = [(episode, str(read_json(chunk_path(cell.dir, episode), "chunk",
+                                     error=StudyError)["checkpoint_sha256"]))
+             for episode in cell.cfg.checkpoint_episodes()]
     try:
         write_cell_episodes(cell.dir, saved, cell.job.eval_seeds, cell.learner_cfg,
                             cell.cfg.eval_policy)

@@ -160,6 +160,8 @@ def default_task(config: dict[str, Any]) -> bool:
     """True if a study's saved config (`StudyConfig.to_dict()`, or what its cells ran)
     leaves every field of TASK_DEFAULTS at its default: ObstacleNav as the paper has it."""
     return all(config.get(k, v) == v for k, v in TASK_DEFAULTS.items())
+
+
 AXIS_DEFAULTS: dict[str, Any] = {"demonstrator": "path", "demo_budget": None,
                                  "alignment": "as-recorded", "mixing": "buffer",
                                  "schedule": None, "priority": None}

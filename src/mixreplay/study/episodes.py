@@ -125,6 +125,12 @@ class Episodes:
 
 def classify(episodes: Episodes, params: Any, rules: FailureRules | None = None) -> list[str]:
     """The outcome of each episode: SUCCESS or a failure class (module docstring)."""
+    return [OUTCOMES[int(c)] for c in outcome_codes(episodes, params, rules)]
+
+
+def outcome_codes(episodes: Episodes, params: Any, rules: FailureRules | None = None
+                  ) -> np.ndarray:
+    """(n,) int: each episode's outcome as its index in OUTCOMES (`classify`)."""
     rules = rules or FailureRules()
     rules.validate()
     pos = np.asarray(episodes.positions, np.float64)
@@ -146,12 +152,11 @@ def classify(episodes: Episodes, params: Any, rules: FailureRules | None = None)
     last_fall = dist[rows, end - 1] - dist[rows, end]
     contact = ((gap < rules.contact_gap) & in_window).sum(1) / w
     near = np.where(in_window, dist < rules.near, True).all(1)
-    codes = np.select(
+    return np.select(
         [np.asarray(episodes.success, bool),
          (progress >= rules.min_progress) & (last_fall > rules.still_closing),
          contact >= rules.contact_fraction, near, progress <= -rules.min_progress],
         np.arange(5), 5)
-    return [OUTCOMES[int(c)] for c in codes]
 
 
 def outcome_counts(labels: list[str]) -> dict[str, int]:
@@ -519,12 +524,10 @@ def write_cell_episodes(cell_dir: str | Path, checkpoints: list[tuple[int, str]]
     actors = [load_checkpoint(cell_dir / checkpoint_name(ep), template)[0]["actor"]
               for ep, _ in checkpoints]
     replayed = replay(actors, layout_seeds, env_params, learner_cfg, policy)
-    index = {o: k for k, o in enumerate(OUTCOMES)}
-    codes = []
     for (ep, _), eps in zip(checkpoints, replayed, strict=True):
         check_outcomes(eps, _saved_at(cell_dir, ep, policy),
                        f"cell {cell_dir.name}, checkpoint {ep}, {policy} policy")
-        codes.append([index[lab] for lab in classify(eps, env_params)])
+    codes = [outcome_codes(eps, env_params) for eps in replayed]
     last = replayed[-1]
     tensors = {"codes": np.asarray(codes, np.int8),
                "success": np.stack([e.success for e in replayed]).astype(np.uint8),

@@ -24,11 +24,11 @@ Each ObstacleNav cell replays its own checkpoints when it finishes and keeps the
 its folder (`study.episodes.write_cell_episodes`); the section reads those files
 (`_from_cells`), checking every outcome against the saved ones. For a run folder
 without them the replays run here, in a background thread while the rest of the
-report is made (`start_replays`). The replayed episodes and the planner's certificates are kept in
-`episodes/replay.*` and `episodes/certificates.json`, keyed by what decides them (the
-checkpoints' content hashes, the policy, the environment's numbers, the failure rules,
-the planner's settings): a report made again replays nothing that did not change (it
-still checks the kept outcomes against the saved ones).
+report is made (`start_replays`). The replayed episodes and the planner's certificates
+are kept in `episodes/replay.*` and `episodes/certificates.json`, keyed by what decides
+them (the checkpoints' content hashes, the policy, the environment's numbers, the
+failure rules, the planner's settings): a report made again replays nothing that did
+not change (it still checks the kept outcomes against the saved ones).
 """
 
 from __future__ import annotations
@@ -110,13 +110,24 @@ def _eval_checkpoints(run_dir: Path, results: list[dict[str, Any]]
 
 def _replay_key(checkpoints: list[Any], hashes: list[str | None], final: list[bool],
                 policy: str, seeds: np.ndarray) -> dict[str, Any]:
-    from mixreplay.env.core import EnvParams
-    from mixreplay.study.episodes import FailureRules
+    from mixreplay.study.episodes import cell_episodes_key
 
-    return {"version": CACHE_VERSION, "policy": policy, "env": EnvParams().to_dict(),
-            "rules": dataclasses.asdict(FailureRules()), "layouts": [int(x) for x in seeds],
+    return {**cell_episodes_key(policy, seeds), "version": CACHE_VERSION,
             "checkpoints": [[c.name, c.episode, h, f] for c, h, f in
                             zip(checkpoints, hashes, final, strict=True)]}
+
+
+def _check_kept(ckpt: Any, policy: str, seeds: np.ndarray, success: np.ndarray,
+                steps: np.ndarray) -> None:
+    """`check_outcomes` of kept outcomes (success and steps per layout) against the ones
+    the checkpoint's evaluation saved."""
+    from mixreplay.study.episodes import Episodes, check_outcomes, saved_outcomes
+
+    empty = np.zeros((0,))
+    check_outcomes(Episodes(seeds, empty, empty, np.asarray(success, bool), steps, empty,
+                            empty),
+                   saved_outcomes(ckpt, policy),
+                   f"cell {ckpt.name}, checkpoint {ckpt.episode}, {policy} policy")
 
 
 _EPISODE_FIELDS = ("layout_seeds", "positions", "actions", "success", "steps", "goal",
@@ -134,10 +145,8 @@ def replayed_checkpoints(run_dir: Path, checkpoints: list[Any], hashes: list[str
         OUTCOMES,
         Episodes,
         ReplayedCheckpoint,
-        check_outcomes,
         eval_layouts,
         replay_checkpoints,
-        saved_outcomes,
     )
 
     seeds = eval_layouts(run_dir).seeds
@@ -165,11 +174,7 @@ def replayed_checkpoints(run_dir: Path, checkpoints: list[Any], hashes: list[str
         if tensors is not None:
             codes = tensors["codes"].astype(np.int64)
             for i, c in enumerate(checkpoints):
-                check_outcomes(Episodes(seeds, *(np.zeros((0,)),) * 2,
-                                        tensors["success_all"][i].astype(bool),
-                                        tensors["steps_all"][i], *(np.zeros((0,)),) * 2),
-                               saved_outcomes(c, policy),
-                               f"cell {c.name}, checkpoint {c.episode}, {policy} policy")
+                _check_kept(c, policy, seeds, tensors["success_all"][i], tensors["steps_all"][i])
             reps = []
             for i, c in enumerate(finals):
                 eps = Episodes(*(tensors[f][i] for f in _EPISODE_FIELDS))
@@ -198,14 +203,7 @@ def _from_cells(checkpoints: list[Any], hashes: list[str], final: list[bool], po
     """The section's replays from the cells' own files (`study.episodes.read_cell_episodes`,
     written by each cell when it finished), every outcome checked against the saved
     ones; None unless every checkpoint is in its cell's file."""
-    from mixreplay.study.episodes import (
-        OUTCOMES,
-        Episodes,
-        ReplayedCheckpoint,
-        check_outcomes,
-        read_cell_episodes,
-        saved_outcomes,
-    )
+    from mixreplay.study.episodes import OUTCOMES, ReplayedCheckpoint, read_cell_episodes
 
     files: dict[str, Any] = {}
     rows, reps = [], []
@@ -218,10 +216,7 @@ def _from_cells(checkpoints: list[Any], hashes: list[str], final: list[bool], po
         i = cell.checkpoints.index((c.episode, h))
         if f and i != len(cell.checkpoints) - 1:
             return None  # the file's whole episodes are of another checkpoint
-        check_outcomes(Episodes(seeds, *(np.zeros((0,)),) * 2, cell.success[i],
-                                cell.steps[i], *(np.zeros((0,)),) * 2),
-                       saved_outcomes(c, policy),
-                       f"cell {c.name}, checkpoint {c.episode}, {policy} policy")
+        _check_kept(c, policy, seeds, cell.success[i], cell.steps[i])
         rows.append(cell.codes[i])
         if f:
             reps.append(ReplayedCheckpoint(c, policy, cell.final,
