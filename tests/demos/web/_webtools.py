@@ -98,6 +98,51 @@ class Server:
                 self.proc.wait()
 
 
+def join_standing_still(url: str, db_url: str, name: str, layouts: int,
+                        steps: int) -> tuple[str, str]:
+    """Join `url` as `name` (or `name-2`, `name-3`, ... ) until none of the operator's
+    first `layouts` layouts ends within `steps` no-op steps; returns (name, token).
+
+    Goal and agent start independently uniform, so on about 0.7 % of layouts the agent
+    starts inside the goal radius and standing still succeeds; the tests that count
+    no-op steps need layouts where it does not.
+    """
+    import httpx
+    import jax
+    import jax.numpy as jnp
+    import sqlalchemy as sa
+
+    from mixreplay.demos.keyboard import layout_seeds
+    from mixreplay.demos.web import db
+    from mixreplay.demos.web.game import key_action
+    from mixreplay.env import core
+
+    params = core.EnvParams()
+
+    @jax.jit
+    def ends(seed):
+        def one(state, _):
+            _, state, _, term, trunc, _ = core.step(None, state, key_action(0), params)
+            return state, term | trunc
+        return jax.lax.scan(one, core.reset_to_seed(seed, params)[1], None, steps)[1].any()
+
+    engine = db.make_engine(db_url)
+    try:
+        for attempt in range(1, 50):
+            who = name if attempt == 1 else f"{name}-{attempt}"
+            token = httpx.post(url + "/api/join",
+                               json={"name": who, "consent": True}).json()["token"]
+            with engine.connect() as conn:
+                seed = conn.execute(sa.select(db.operators.c.sequence_seed)
+                                    .where(db.operators.c.name == who)).scalar_one()
+            if not any(bool(ends(jnp.int32(s))) for s in layout_seeds(seed, 0, layouts)):
+                return who, token
+    finally:
+        engine.dispose()
+    raise RuntimeError(f"no operator among 49 whose first {layouts} layouts outlast "
+                       f"{steps} no-op steps")
+
+
 @pytest.fixture
 def sqlite_url(tmp_path: Path) -> str:
     return f"sqlite:///{tmp_path / 'demos.sqlite'}"

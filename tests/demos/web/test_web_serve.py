@@ -13,7 +13,7 @@ import time
 
 import httpx
 import sqlalchemy as sa
-from _webtools import Server, require_web_extra
+from _webtools import Server, join_standing_still, require_web_extra
 
 require_web_extra()
 
@@ -37,11 +37,10 @@ def test_sigkill_loses_nothing_acknowledged_and_the_episode_in_play_goes_on(tmp_
     server = Server(url_db, "--fps", "240")
     try:
         digest = httpx.get(server.url + "/api/config").json()["params_digest"]
-        tok = httpx.post(server.url + "/api/join",
-                         json={"name": "kim", "consent": True}).json()["token"]
+        _, tok = join_standing_still(server.url, url_db, "kim", layouts=3, steps=5)
         h = {"Authorization": f"Bearer {tok}"}
         done = [play(server.url, h, digest, [2] * 25)[0]["episode"] for _ in range(2)]
-        # in play when killed: five no-op steps, which cannot end the episode at the goal
+        # in play when killed: five no-op steps, which do not end this layout's episode
         ep, r = play(server.url, h, digest, [0] * 5)
         assert r.status_code == 200 and not r.json()["done"]
         server.stop(kill=True)

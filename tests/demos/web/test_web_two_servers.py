@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pytest
 import sqlalchemy as sa
-from _webtools import Server, require_web_extra
+from _webtools import Server, join_standing_still, require_web_extra
 
 require_web_extra()
 
@@ -32,8 +32,7 @@ def test_two_servers_on_one_database_serve_the_same_operator(db_url):
     b = Server(db_url, "--fps", "240")
     try:
         digest = httpx.get(a.url + "/api/config").json()["params_digest"]
-        tok = httpx.post(a.url + "/api/join", json={"name": "two-servers",
-                                                    "consent": True}).json()["token"]
+        name, tok = join_standing_still(a.url, db_url, "two-servers", layouts=2, steps=6)
         h = {"Authorization": f"Bearer {tok}"}
 
         def new(server):
@@ -46,8 +45,9 @@ def test_two_servers_on_one_database_serve_the_same_operator(db_url):
                               json={"layout_seed": ep["layout_seed"], "params_digest": digest,
                                     "start": start, "keys": codes})
 
-        # No-op keys (code 0) until the episode is played out below: no layout's goal is
-        # reached without moving, so the step counts do not depend on the layout drawn.
+        # No-op keys (code 0) until the episode is played out below: the operator's layouts
+        # are ones where standing still does not reach the goal, so the step counts do not
+        # depend on the layout drawn.
         ep1 = new(a)
         r = keys(a, ep1, 0, [0, 0, 0])
         assert r.status_code == 200, r.text
@@ -95,7 +95,7 @@ def test_two_servers_on_one_database_serve_the_same_operator(db_url):
     e = db.episodes
     with engine.connect() as conn:
         op_id = conn.execute(sa.select(db.operators.c.id).where(
-            db.operators.c.name == "two-servers")).scalar_one()
+            db.operators.c.name == name)).scalar_one()
         got = list(conn.execute(sa.select(e).where(e.c.operator_id == op_id)
                                 .order_by(e.c.id)))
     engine.dispose()
