@@ -19,8 +19,8 @@ CPU seconds are user + system of the finished child (`resource.getrusage`).
 A run folder made by an older version gets, untimed, what the study makes now: the
 planner's certificates of the evaluation layouts (stages/eval_layouts_certificates.json,
 planned as that stage plans them) and each finished cell's replayed episodes
-(cells/CELL/episodes.safetensors, `study.episodes.write_cell_episodes`, as a cell writes
-them when it finishes); `--as-is` times the folder as it is (the report then replays the
+(cells/CELL/episodes.safetensors, `tasks.obstacle_nav.episodes.write_cell_episodes`, as a
+cell writes them when it finishes); `--as-is` times the folder as it is (the report then replays the
 checkpoints and plans the gallery's layouts itself).
 
     python benchmarks/report_gallery.py RUN [--runs 5] [--as-is]
@@ -68,8 +68,8 @@ def _add_certificates(folder: Path) -> None:
     from mixreplay.env.core import EnvParams
     from mixreplay.env.physics_planner import plan_physics
     from mixreplay.fileio import read_json, write_json
-    from mixreplay.study.episodes import certificates_record
     from mixreplay.study.run_folder import certificates_path
+    from mixreplay.tasks.obstacle_nav.episodes import certificates_record
 
     seeds = read_json(folder / "stages" / "eval_layouts.json")["seeds"]
     plan = plan_physics(np.asarray(seeds, np.int64), EnvParams())
@@ -80,8 +80,8 @@ def _add_cell_episodes(folder: Path) -> int:
     """Each finished cell's replayed episodes (`write_cell_episodes`, as a cell writes
     them when it finishes) where the cell has none; how many cells got them."""
     from mixreplay.fileio import read_json
-    from mixreplay.study.episodes import CELL_EPISODES_FILE, write_cell_episodes
     from mixreplay.study.run_folder import read_study_config
+    from mixreplay.tasks.obstacle_nav.episodes import CELL_EPISODES_FILE, write_cell_episodes
 
     cfg = read_study_config(folder)
     seeds = read_json(folder / "stages" / "eval_layouts.json")["seeds"]

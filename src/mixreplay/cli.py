@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
                 "Self-exploration: train online, save what it collected."),
     "study": ("mixreplay.study.cli", "The demonstration-ratio study, end to end."),
     "report": ("mixreplay.study.report.cli", "Figures, tables and claims from a study's results."),
-    "episodes": ("mixreplay.study.episodes_cli",
+    "episodes": ("mixreplay.tasks.obstacle_nav.episodes_cli",
                  "A checkpoint's evaluation episodes replayed, classified and drawn."),
 }
 

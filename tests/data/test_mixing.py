@@ -155,7 +155,8 @@ def test_study_mixing_stage_nests_its_saved_buffers(tmp_path):
     """The study draws every ratio's buffer with one key: the saved slot maps nest."""
     from mixreplay.study.config import StudyConfig
     from mixreplay.study.run_folder import DatasetRef, mixed_path
-    from mixreplay.study.setup_stages import SourceDataset, stage_mixing
+    from mixreplay.study.setup_stages import stage_mixing
+    from mixreplay.study.stage_records import SourceDataset
 
     cfg = StudyConfig(ratios=(0.0, 0.25, 0.5, 0.75, 1.0), buffer_size=2000)
     demos = SourceDataset(DatasetRef("d", None, transitions_digest(DEMOS)), DEMOS)

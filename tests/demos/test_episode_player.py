@@ -3,7 +3,7 @@
 On a tiny study's checkpoint: the player fed posted key events shows, step after step,
 the replay's positions (the agent's gold disk drawn where the replay has it), and the
 command in a real X window (Xvfb, driven by xdotool) prints and draws the same
-positions as `study.episodes.replay_checkpoints`. Without Xvfb and xdotool the window
+positions as `tasks.obstacle_nav.episodes.replay_checkpoints`. Without Xvfb and xdotool the window
 test skips on a user's machine and fails in CI (`_require`).
 """
 
@@ -27,9 +27,9 @@ from _tiny import tiny_toml
 from mixreplay.demos.episode_player import EpisodePlayer, played_episodes
 from mixreplay.env.core import EnvParams
 from mixreplay.env.render import AGENT_COLOR, world_to_screen
-from mixreplay.study import episodes as E
 from mixreplay.study.config import load_study_config
 from mixreplay.study.runner import run_study
+from mixreplay.tasks.obstacle_nav import episodes as E
 
 PARAMS = EnvParams()
 

@@ -17,7 +17,8 @@ from mixreplay.study.cell import train_cell
 from mixreplay.study.config import StudyConfig
 from mixreplay.study.run_folder import CellJob, DatasetRef, StudyError, chunk_path
 from mixreplay.study.runner import cell_jobs
-from mixreplay.study.setup_stages import SourceDataset, stage_eval_layouts, stage_mixing
+from mixreplay.study.setup_stages import stage_eval_layouts, stage_mixing
+from mixreplay.study.stage_records import SourceDataset
 from mixreplay.tasks.obstacle_nav.datasets import write_transitions
 
 CFG = StudyConfig(ratios=(0.5,), seeds=1, episodes=4, checkpoint_every=2,

@@ -16,11 +16,11 @@ from _tiny import tiny_toml
 from mixreplay.cli import main
 from mixreplay.env.core import EnvParams
 from mixreplay.fileio import read_json, write_json
-from mixreplay.study import episodes as E
 from mixreplay.study.config import load_study_config
-from mixreplay.study.report.episodes_section import gallery_layouts
 from mixreplay.study.run_folder import StudyError, cell_path, chunk_path
 from mixreplay.study.runner import run_study
+from mixreplay.tasks.obstacle_nav import episodes as E
+from mixreplay.tasks.obstacle_nav.episodes_report import gallery_layouts
 
 PARAMS = EnvParams()
 T = PARAMS.max_steps
@@ -276,8 +276,8 @@ def test_episodes_command_refuses_a_folder_that_is_no_run(tmp_path, capsys):
 
 
 def test_report_section_breakdown_and_gallery(run, tmp_path, monkeypatch):
-    from mixreplay.study import episodes as episodes_module
     from mixreplay.study.report import write_report
+    from mixreplay.tasks.obstacle_nav import episodes as episodes_module
 
     copy = tmp_path / "run"
     # Without the cells' own replays (a run folder of older versions): replayed here.

@@ -16,11 +16,11 @@ from _tiny import tiny_toml
 
 from mixreplay.env.core import EnvParams
 from mixreplay.fileio import read_json
-from mixreplay.study import episodes as E
 from mixreplay.study.config import load_study_config
 from mixreplay.study.report import write_report
 from mixreplay.study.run_folder import certificates_path, stage_path
 from mixreplay.study.runner import run_study
+from mixreplay.tasks.obstacle_nav import episodes as E
 
 TINY = tiny_toml(ratios=(0.0, 1.0), seeds=2, episodes=4, updates_per_episode=2)
 COLUMNS = ["success", "closing_in", "stuck_contact", "oscillating", "heading_away", "other"]

@@ -36,7 +36,7 @@ from mixreplay.study.report import (  # noqa: E402
     variants_table,
     write_report,
 )
-from mixreplay.study.report.loading import _study_variants  # noqa: E402
+from mixreplay.study.report.loading import study_variants  # noqa: E402
 from mixreplay.study.report.tables import _claim_rows  # noqa: E402
 from mixreplay.study.report.writing import _policy_section, _variant_entries  # noqa: E402
 from mixreplay.study.run_folder import cell_name  # noqa: E402
@@ -532,19 +532,19 @@ def test_report_refuses_results_without_metrics_and_keeps_what_was_saved(figures
 
 
 def test_the_variants_a_study_lists(tmp_path):
-    assert _study_variants(tmp_path) == []  # no study.json
+    assert study_variants(tmp_path) == []  # no study.json
     write_json(tmp_path / "study.json", {"config": {}})
-    assert _study_variants(tmp_path) == []
+    assert study_variants(tmp_path) == []
     write_json(tmp_path / "study.json", {"config": {}, "variants": []})
-    assert _study_variants(tmp_path) == []
+    assert study_variants(tmp_path) == []
     listed = [{"name": "a", "overrides": {}}, "b", {"overrides": {}}, {"name": "c"}]
     write_json(tmp_path / "study.json", {"config": {}, "variants": listed})
-    assert _study_variants(tmp_path) == [listed[0], listed[3]]
+    assert study_variants(tmp_path) == [listed[0], listed[3]]
     write_json(tmp_path / "study.json", [1, 2])
-    assert _study_variants(tmp_path) == []
+    assert study_variants(tmp_path) == []
     (tmp_path / "study.json").write_text("{not json")
     with pytest.raises(ReportError) as err:
-        _study_variants(tmp_path)
+        study_variants(tmp_path)
     assert str(err.value).startswith(f"{tmp_path / 'study.json'}: study config: not valid JSON")
 
 

@@ -199,7 +199,8 @@ def test_per_batch_and_online_cells(tiny, tmp_path):
     from mixreplay.study.cell import train_cell
     from mixreplay.study.run_folder import DatasetRef
     from mixreplay.study.runner import cell_jobs
-    from mixreplay.study.setup_stages import SourceDataset, stage_mixing
+    from mixreplay.study.setup_stages import stage_mixing
+    from mixreplay.study.stage_records import SourceDataset
 
     cfg = tiny.cfg
     run = tiny.run

@@ -1,7 +1,7 @@
 """A replayed evaluation episode played back in the recorder's window, step by step.
 
 `mixreplay episodes RUN --cell C --replay` replays the cell's checkpointed agent
-(`study.episodes.replay_checkpoints`: the evaluation's own rollout, checked against the
+(`tasks.obstacle_nav.episodes.replay_checkpoints`: the evaluation's own rollout, checked against the
 saved outcomes) and opens this window on the episodes: the game screen is drawn by
 `env.render.draw_scene`, as in `mixreplay record`, with the agent where the replay has
 it after the step shown and its path so far; the panel names the cell, checkpoint,
@@ -61,7 +61,7 @@ class PlayedEpisode:
     goal: np.ndarray
     obstacles: np.ndarray
     outcome: str
-    """Success or the failure class (`study.episodes.classify`)."""
+    """Success or the failure class (`tasks.obstacle_nav.episodes.classify`)."""
 
 
 class EpisodePlayer:
@@ -189,7 +189,7 @@ class EpisodePlayer:
 
 
 def played_episodes(episodes: Any, labels: list[str]) -> list[PlayedEpisode]:
-    """`PlayedEpisode`s of a `study.episodes.Episodes` and its outcomes."""
+    """`PlayedEpisode`s of a `tasks.obstacle_nav.episodes.Episodes` and its outcomes."""
     return [PlayedEpisode(int(episodes.layout_seeds[i]), np.asarray(episodes.positions[i]),
                           np.asarray(episodes.actions[i]), int(episodes.steps[i]),
                           np.asarray(episodes.goal[i]), np.asarray(episodes.obstacles[i]),

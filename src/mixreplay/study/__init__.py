@@ -10,7 +10,8 @@ of on ObstacleNav is `tasks.obstacle_nav.stages`, on any other task `task_stages
    (named variants of one study along an axis besides p).
 2. Checks before anything runs: `preflight` (inputs and output folder), `provenance`
    (the code and machine that made a run folder, checked when it is reused).
-3. Set-up stages, `setup_stages`, recorded in the run folder's stages/:
+3. Set-up stages, `setup_stages`, recorded in the run folder's stages/ (the records:
+   `stage_records`):
    - the self-exploration dataset (`stage_exploration`, which trains an agent online
      through `tasks.obstacle_nav.self_exploration.run_explore`, or `task_exploration`),
    - the demonstrations (`stage_demos`: a given dataset, or a demonstrator's from
@@ -28,11 +29,13 @@ of on ObstacleNav is `tasks.obstacle_nav.stages`, on any other task `task_stages
    training loop (`training_loop`), in chunks saved as it goes so an interrupted cell
    resumes (`resumable_chunks`), evaluated every eval_every episodes on the fixed
    layouts (`evaluate`, whose results `metrics` turns into success rates and steps);
-   `progress` shows the sweep.
+   `progress` shows the sweep. An ObstacleNav cell also keeps its evaluation episodes
+   replayed and classified (`tasks.obstacle_nav.episodes`).
 6. Where everything is written: `run_folder` (the layout of a run folder, its records,
    reading the cells' results back).
 7. The report, `report`: the results collected (`report.loading`), summarised
    (`report.statistics`), the paper's claims tested (`report.claims`, across variants
    `report.variant_claims`), tables, figures and report.md written (`report.tables`,
-   `report.figures`, `report.writing`).
+   `report.figures`, `report.writing`); on ObstacleNav with the episodes section
+   (`tasks.obstacle_nav.episodes_report`).
 """

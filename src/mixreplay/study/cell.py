@@ -195,7 +195,7 @@ def compile_cell_programs(config: dict[str, Any], report: Report | None = None) 
                             sampled).compile()
     if not (cfg.is_obstacle_nav() and cfg.max_steps is None):
         return 3
-    from mixreplay.study.episodes import compile_replay
+    from mixreplay.tasks.obstacle_nav.episodes import compile_replay
 
     compile_replay(state.learner.actor_params, len(cfg.checkpoint_episodes()),
                    cfg.eval_layouts, env_params,
@@ -402,10 +402,10 @@ def _write_chunk(cell: _Cell, state: Any, log: Any, layouts: _EvalLayouts) -> di
 
 def _write_episodes(cell: _Cell) -> None:
     """ObstacleNav: the cell's evaluation episodes at every checkpoint, replayed with the
-    study's headline policy and classified (`study.episodes.write_cell_episodes`), for
+    study's headline policy and classified (`tasks.obstacle_nav.episodes.write_cell_episodes`), for
     the report's section on where and how the agent fails. Written before result.json,
     so a cell killed in between writes them again."""
-    from mixreplay.study.episodes import write_cell_episodes
+    from mixreplay.tasks.obstacle_nav.episodes import write_cell_episodes
 
     if not (cell.cfg.is_obstacle_nav() and cell.cfg.max_steps is None):
         return  # the replays run ObstacleNav's layouts at its own episode limit

@@ -75,7 +75,7 @@ def rollout_one(
 ):
     """One evaluation episode of a JAX task from one evaluation seed (ObstacleNav: a
     layout): its EvalResult, the start state, and each step's trace (ObstacleNav: the
-    agent's position) and action (`study.episodes` draws them; `evaluate` keeps the
+    agent's position) and action (`tasks.obstacle_nav.episodes` draws them; `evaluate` keeps the
     result only, and under jit the unused trace is not computed)."""
     task = as_task(env_params)
     space = task.spec.action

@@ -47,7 +47,7 @@ atomically through `mixreplay.fileio`, nothing pickled):
         evaluation.csv         one row per checkpoint
         episodes.safetensors   ObstacleNav: the evaluation episodes replayed at every
                                checkpoint with the headline policy, each outcome
-                               classified (study.episodes.write_cell_episodes; the
+                               classified (tasks.obstacle_nav.episodes.write_cell_episodes; the
                                report's section reads it)
         result.json            written last: the cell is finished (see below)
         timing.json            wall-clock seconds (kept out of result.json so resumed

@@ -45,7 +45,6 @@ from mixreplay.study.run_folder import (
 )
 from mixreplay.study.setup_process import start_side_stages
 from mixreplay.study.setup_stages import (
-    SourceDataset,
     budgeted_source,
     check_run_folder,
     mixed_seed,
@@ -54,6 +53,7 @@ from mixreplay.study.setup_stages import (
     stage_exploration,
     stage_mixing,
 )
+from mixreplay.study.stage_records import SourceDataset
 from mixreplay.study.variants import Variant
 
 __all__ = ["RESULT_FILE", "StudyError", "cell_jobs", "run_cells", "run_study"]

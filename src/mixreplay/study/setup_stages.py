@@ -4,20 +4,18 @@ Each stage is done once and recorded in `stages/` (or `mixed/`) of the run folde
 run again, it reuses its record when the settings match. The dataset stages return
 a `SourceDataset`: the reference the cells use, plus the transitions if the stage
 loaded them, so the stages after it (and a backend that shares data) do not load
-them again. What a dataset stage or the evaluation layouts are made of is the task's:
-ObstacleNav's in `tasks.obstacle_nav.stages`, any other task's in `study.task_stages`.
+them again (`SourceDataset` and the stage records: `study.stage_records`). What a
+dataset stage or the evaluation layouts are made of is the task's: ObstacleNav's in
+`tasks.obstacle_nav.stages`, any other task's in `study.task_stages`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from rich.markup import escape
 
-from mixreplay.fileio import write_json
-from mixreplay.study.cell import load_source
 from mixreplay.study.config import SWEEP_FIELDS, StudyConfig
 from mixreplay.study.run_folder import (
     STUDY_FILE,
@@ -25,24 +23,9 @@ from mixreplay.study.run_folder import (
     StudyError,
     mixed_file,
     mixed_path,
-    read_stage,
     read_study_config,
-    stage_path,
 )
-
-
-@dataclass
-class SourceDataset:
-    """A source dataset of the study: its reference and, once loaded, its transitions."""
-
-    ref: DatasetRef
-    transitions: Any = None  # Transition, if loaded
-
-    def load(self) -> Any:
-        """The transitions (loaded from disk, digest-checked, on first use)."""
-        if self.transitions is None:
-            self.transitions = load_source(self.ref)
-        return self.transitions
+from mixreplay.study.stage_records import SourceDataset
 
 
 def check_run_folder(cfg: StudyConfig, out: Path) -> None:
@@ -58,32 +41,6 @@ def check_run_folder(cfg: StudyConfig, out: Path) -> None:
             f"{out} holds a study made with other settings ({detail}). Use another --out "
             "folder, or the same settings to resume it (only ratios and seeds may change)."
         )
-
-
-_DATASET_KEYS = ("dataset_id", "data_dir", "digest")
-
-
-def _stage_record(out: Path, name: str, keys: tuple[str, ...], console: Any
-                  ) -> dict[str, Any] | None:
-    """The stage's record; None (the stage is redone, saying so) if it is unreadable."""
-    try:
-        return read_stage(out, name, keys)
-    except StudyError as e:
-        if console is None:
-            from rich.console import Console
-
-            console = Console(stderr=True)
-        console.print(f"[yellow]{escape(str(e))}[/]; redoing the stage", highlight=False,
-                      soft_wrap=True)
-        return None
-
-
-def _record(out: Path, name: str, source: SourceDataset, **fields: Any) -> SourceDataset:
-    ref = source.ref
-    kind = {} if ref.kind == "mixreplay" else {"kind": ref.kind}
-    write_json(stage_path(out, name), {"dataset_id": ref.dataset_id, "data_dir": ref.data_dir,
-                                       "digest": ref.digest, **kind, **fields})
-    return source
 
 
 def stage_name(cfg: StudyConfig, base: str, data_seed: int) -> str:
@@ -156,10 +113,6 @@ def demo_quality(demos: Any) -> dict[str, Any]:
     won = term[idx]
     return {"episodes": int(idx.size), "success_rate": float(100 * won.mean()) if idx.size
             else 0.0, "mean_steps": float(lengths[won].mean()) if won.any() else None}
-
-
-_LAYOUT_KEYS = ("seeds", "solvable", "length", "min_steps", "physics_solved", "physics_steps",
-                "physics_lower_bound")
 
 
 def stage_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict[str, Any]:

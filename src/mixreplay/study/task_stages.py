@@ -90,14 +90,14 @@ def load_task_source(ref: DatasetRef) -> Any:
 
 
 def _source(ref: DatasetRef) -> Any:
-    from mixreplay.study.setup_stages import SourceDataset
+    from mixreplay.study.stage_records import SourceDataset
 
     return SourceDataset(ref)
 
 
 def _loaded_minari(cfg: StudyConfig, dataset_id: str, data_dir: str | None, role: str) -> Any:
     from mixreplay.data.mixing import transitions_digest
-    from mixreplay.study.setup_stages import SourceDataset
+    from mixreplay.study.stage_records import SourceDataset
 
     ref = DatasetRef(dataset_id, data_dir, "", kind=KIND_MINARI, env=cfg.env, role=role)
     transitions = load_task_source(ref)
@@ -107,20 +107,28 @@ def _loaded_minari(cfg: StudyConfig, dataset_id: str, data_dir: str | None, role
 
 def _given(cfg: StudyConfig, out: Path, name: str, dataset_id: str, role: str,
            console: Any) -> Any:
-    from mixreplay.study.setup_stages import _DATASET_KEYS, _record, _stage_record
+    from mixreplay.study.stage_records import (
+        DATASET_KEYS,
+        read_stage_record,
+        write_dataset_record,
+    )
 
-    record = _stage_record(out, name, _DATASET_KEYS, console)
+    record = read_stage_record(out, name, DATASET_KEYS, console)
     if record and record["dataset_id"] == dataset_id and record["data_dir"] == cfg.data_dir \
             and record.get("env") == cfg.env:
         return _source(DatasetRef(dataset_id, cfg.data_dir, record["digest"],
                                   kind=KIND_MINARI, env=cfg.env, role=role))
     source = _loaded_minari(cfg, dataset_id, cfg.data_dir, role)
-    return _record(out, name, source, made_by_study=False, env=cfg.env)
+    return write_dataset_record(out, name, source, made_by_study=False, env=cfg.env)
 
 
 def task_exploration(cfg: StudyConfig, out: Path, console: Any, seed: int, name: str) -> Any:
     """The self-exploration of data seed `seed` on the study's task (stage `name`)."""
-    from mixreplay.study.setup_stages import _DATASET_KEYS, _record, _stage_record
+    from mixreplay.study.stage_records import (
+        DATASET_KEYS,
+        read_stage_record,
+        write_dataset_record,
+    )
 
     if cfg.exploration is not None:
         return _given(cfg, out, name, cfg.exploration, "exploration", console)
@@ -134,7 +142,7 @@ def task_exploration(cfg: StudyConfig, out: Path, console: Any, seed: int, name:
     settings = {"env": cfg.env, "success": cfg.success, "max_steps": cfg.max_steps,
                 "transitions": cfg.exploration_transitions, "seed": seed,
                 "learner": cfg.learner_config().to_dict(), "train": train_cfg.to_dict()}
-    record = _stage_record(out, name, _DATASET_KEYS, console)
+    record = read_stage_record(out, name, DATASET_KEYS, console)
     data_dir = str(out / "datasets")
     dataset_id = f"mixreplay/study-exploration-s{seed}-v0"
     if record and record.get("settings") == to_json_safe(settings):
@@ -144,7 +152,7 @@ def task_exploration(cfg: StudyConfig, out: Path, console: Any, seed: int, name:
                   f"{cfg.exploration_transitions} transitions of {cfg.env} with a learner "
                   "trained from scratch")
     from mixreplay.data.mixing import transitions_digest
-    from mixreplay.study.setup_stages import SourceDataset
+    from mixreplay.study.stage_records import SourceDataset
     from mixreplay.study.task_exploration import explore_task
 
     res = explore_task(cfg.task(), cfg.exploration_transitions, seed, train_cfg,
@@ -158,14 +166,18 @@ def task_exploration(cfg: StudyConfig, out: Path, console: Any, seed: int, name:
             "train_success_rate": res.success_rate, "train_mean_return": res.mean_return}
     source = SourceDataset(DatasetRef(dataset_id, data_dir, digest, kind=KIND_TRANSITIONS,
                                       env=cfg.env, role="exploration"), res.transitions)
-    return _record(out, name, source, made_by_study=True, settings=settings, info=info,
-                   env=cfg.env)
+    return write_dataset_record(out, name, source, made_by_study=True, settings=settings,
+                                info=info, env=cfg.env)
 
 
 def task_demos(cfg: StudyConfig, out: Path, console: Any, seed: int, name: str) -> Any:
     """The demonstrations of data seed `seed` on the study's task (stage `name`): the
     given Minari dataset, or the task's demonstrator's, recorded once."""
-    from mixreplay.study.setup_stages import _DATASET_KEYS, _record, _stage_record
+    from mixreplay.study.stage_records import (
+        DATASET_KEYS,
+        read_stage_record,
+        write_dataset_record,
+    )
 
     if cfg.demos is not None:
         return _given(cfg, out, name, cfg.demos, "demos", console)
@@ -175,7 +187,7 @@ def task_demos(cfg: StudyConfig, out: Path, console: Any, seed: int, name: str) 
     gym_id = cfg._gymnasium_id()
     settings = {"env": cfg.env, "demonstrator": demonstrator,
                 "transitions": cfg.demo_transitions, "seed": seed}
-    record = _stage_record(out, name, _DATASET_KEYS, console)
+    record = read_stage_record(out, name, DATASET_KEYS, console)
     data_dir = str(out / "datasets")
     dataset_id = f"mixreplay/study-{demonstrator}-s{seed}-v0"
     if record and record.get("settings") == to_json_safe(settings):
@@ -194,16 +206,16 @@ def task_demos(cfg: StudyConfig, out: Path, console: Any, seed: int, name: str) 
                                   progress=lambda n: bar.advance(job, n))
     info = {"transitions": done.transitions, "episodes": done.episodes,
             "successes": done.successes, "demonstrator": demonstrator}
-    return _record(out, name, _loaded_minari(cfg, dataset_id, data_dir, "demos"),
-                   made_by_study=True, settings=settings, info=info, env=cfg.env)
+    return write_dataset_record(out, name, _loaded_minari(cfg, dataset_id, data_dir, "demos"),
+                                made_by_study=True, settings=settings, info=info, env=cfg.env)
 
 
 def task_eval_seeds(cfg: StudyConfig, out: Path, console: Any = None) -> dict[str, Any]:
     """The fixed evaluation seeds of the study's task (once), in the record format of
     ObstacleNav's evaluation layouts (every seed solvable, no planner verdicts)."""
-    from mixreplay.study.setup_stages import _LAYOUT_KEYS, _stage_record
+    from mixreplay.study.stage_records import EVAL_LAYOUT_KEYS, read_stage_record
 
-    record = _stage_record(out, "eval_layouts", _LAYOUT_KEYS, console)
+    record = read_stage_record(out, "eval_layouts", EVAL_LAYOUT_KEYS, console)
     if record and record.get("env") == cfg.env and all(
             isinstance(record[k], list) and len(record[k]) == cfg.eval_layouts
             for k in ("seeds", "solvable", "min_steps")):

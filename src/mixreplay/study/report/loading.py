@@ -175,7 +175,7 @@ def _source_mismatch(run_dir: Path) -> dict[str, str]:
     return found if isinstance(found, dict) else {}
 
 
-def _study_variants(run_dir: Path) -> list[dict[str, Any]]:
+def study_variants(run_dir: Path) -> list[dict[str, Any]]:
     """The variants a run folder's study.json lists ([] for a one-grid study)."""
     path = Path(run_dir) / STUDY_FILE
     if not path.exists():

@@ -14,7 +14,6 @@ import numpy as np
 from mixreplay.agent.ddpg import LearnerConfig
 from mixreplay.fileio import atomic_write_bytes, read_json, write_csv, write_json
 from mixreplay.study.report.claims import ClaimRecord, _fmt, check_claims, uses_p
-from mixreplay.study.report.episodes_section import episodes_section, start_replays
 from mixreplay.study.report.figures import plot_metric, plot_variants
 from mixreplay.study.report.loading import (
     ALL_METRICS,
@@ -24,9 +23,9 @@ from mixreplay.study.report.loading import (
     MismatchedCellError,
     ReportError,
     _source_mismatch,
-    _study_variants,
     collect,
     policy_view,
+    study_variants,
 )
 from mixreplay.study.report.mixing_claims import MIXING_CLAIMS
 from mixreplay.study.report.statistics import summary_table
@@ -42,6 +41,7 @@ from mixreplay.study.report.tables import (
 )
 from mixreplay.study.report.variant_claims import VARIANT_CLAIMS, _cross_variant_claims_here
 from mixreplay.study.run_folder import STUDY_FILE, read_stage, stage_path
+from mixreplay.tasks.obstacle_nav.episodes_report import episodes_section, start_replays
 
 
 def _policy_section(data: dict[str, Any], policy: str, out: Path, headline: bool
@@ -115,7 +115,7 @@ def write_report(run_dir: str | Path) -> Path:
     report.md. A study with variants gets the cross-variant report
     (`write_variants_report`)."""
     run_dir = Path(run_dir)
-    if _study_variants(run_dir):
+    if study_variants(run_dir):
         return write_variants_report(run_dir)
     data = collect(run_dir)
     out = run_dir / "report"
@@ -210,7 +210,7 @@ def _variant_entries(run_dir: Path) -> tuple[list[dict[str, Any]], list[str]]:
     from mixreplay.study.run_folder import variant_path
 
     entries, notes = [], []
-    for v in _study_variants(run_dir):
+    for v in study_variants(run_dir):
         name = v["name"]
         source = variant_path(run_dir, v.get("same_as") or name)
         own = variant_path(run_dir, name)

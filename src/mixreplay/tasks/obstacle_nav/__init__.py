@@ -8,7 +8,13 @@
 - `stages`: the study's set-up stages on ObstacleNav (self-exploration, the scripted
   demonstrators' recordings, the evaluation layouts with the oracle's and the physics
   planner's answers);
-- `self_exploration`: the `mixreplay explore` command (`run_explore`).
+- `self_exploration`: the `mixreplay explore` command (`run_explore`);
+- `episodes`: the evaluation episodes replayed exactly as the evaluation ran them, each
+  failure classified (`classify`), the cells' episode files and the physics planner's
+  certificates of the evaluation layouts;
+- `episodes_cli`: the `mixreplay episodes` command (draw or play a cell's episodes);
+- `episodes_report`: the report's episodes section (outcomes per p, the gallery);
+- `episode_figures`: the gallery's tiles, PNGs and GIFs.
 
 The environment itself (physics, hard-disk oracle, physics planner, rendering, the
 Gymnasium wrapper) lives in `mixreplay.env`; its demonstrators in `mixreplay.demos`.

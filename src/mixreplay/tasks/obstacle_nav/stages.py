@@ -2,8 +2,8 @@
 evaluation layouts.
 
 `study.setup_stages` calls these for ObstacleNav (and `study.task_stages`' for any other
-task); each is done once and recorded in `stages/` of the run folder, in the records
-`study.setup_stages` reads:
+task); each is done once and recorded in `stages/` of the run folder, in the records of
+`study.stage_records`:
 
 - self-exploration (`nav_exploration`): the given dataset, or collected now by a learner
   trained from scratch (`self_exploration.run_explore`), an ObstacleNav dataset in the
@@ -29,12 +29,12 @@ from mixreplay.study.run_folder import (
     read_stage,
     stage_path,
 )
-from mixreplay.study.setup_stages import (
-    _DATASET_KEYS,
-    _LAYOUT_KEYS,
+from mixreplay.study.stage_records import (
+    DATASET_KEYS,
+    EVAL_LAYOUT_KEYS,
     SourceDataset,
-    _record,
-    _stage_record,
+    read_stage_record,
+    write_dataset_record,
 )
 
 
@@ -53,10 +53,10 @@ def _loaded(dataset_id: str, data_dir: str | None) -> SourceDataset:
 
 def _given_dataset(out: Path, name: str, dataset_id: str, data_dir: str | None,
                    console: Any = None) -> SourceDataset:
-    record = _stage_record(out, name, _DATASET_KEYS, console)
+    record = read_stage_record(out, name, DATASET_KEYS, console)
     if record and record["dataset_id"] == dataset_id and record["data_dir"] == data_dir:
         return SourceDataset(DatasetRef(dataset_id, data_dir, record["digest"]))
-    return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=False)
+    return write_dataset_record(out, name, _loaded(dataset_id, data_dir), made_by_study=False)
 
 
 def nav_exploration(cfg: StudyConfig, out: Path, console: Any, seed: int,
@@ -73,7 +73,7 @@ def nav_exploration(cfg: StudyConfig, out: Path, console: Any, seed: int,
                             learning_starts=cfg.learning_starts)
     settings = {"transitions": cfg.exploration_transitions, "seed": seed,
                 "learner": cfg.learner_config().to_dict(), "train": train_cfg.to_dict()}
-    record = _stage_record(out, name, _DATASET_KEYS, console)
+    record = read_stage_record(out, name, DATASET_KEYS, console)
     data_dir = str(out / "datasets")
     dataset_id = f"mixreplay/study-exploration-s{seed}-v0"
     if record and record.get("settings") == to_json_safe(settings):
@@ -96,8 +96,8 @@ def nav_exploration(cfg: StudyConfig, out: Path, console: Any, seed: int,
              else "no successes")
     console.print(f"  exploration agent: {res.episodes} episodes, {res.updates} updates; "
                   f"evaluation success {res.success_rate:.1f}%, {steps}")
-    return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=True,
-                   settings=settings, info=info)
+    return write_dataset_record(out, name, _loaded(dataset_id, data_dir), made_by_study=True,
+                                settings=settings, info=info)
 
 
 def nav_demos(cfg: StudyConfig, out: Path, console: Any, seed: int, name: str,
@@ -109,7 +109,7 @@ def nav_demos(cfg: StudyConfig, out: Path, console: Any, seed: int, name: str,
     settings: dict[str, Any] = {"transitions": cfg.demo_transitions, "seed": seed}
     if cfg.demonstrator != "path":
         settings["demonstrator"] = cfg.demonstrator
-    record = _stage_record(out, name, _DATASET_KEYS, console)
+    record = read_stage_record(out, name, DATASET_KEYS, console)
     data_dir = str(out / "datasets")
     kind = "scripted" if cfg.demonstrator == "path" else cfg.demonstrator
     count = f"-n{cfg.demo_transitions}" if base_name.endswith(f"-n{cfg.demo_transitions}") \
@@ -121,8 +121,8 @@ def nav_demos(cfg: StudyConfig, out: Path, console: Any, seed: int, name: str,
                   f"transitions from the {_demo_label(cfg.demonstrator)} demonstrator")
     info = _record_demos(cfg.demonstrator, dataset_id, data_dir, cfg.demo_transitions, seed,
                          console)
-    return _record(out, name, _loaded(dataset_id, data_dir), made_by_study=True,
-                   settings=settings, info=info)
+    return write_dataset_record(out, name, _loaded(dataset_id, data_dir), made_by_study=True,
+                                settings=settings, info=info)
 
 
 def _demo_label(name: str) -> str:
@@ -179,17 +179,17 @@ def _record_demos(name: str, dataset_id: str, data_dir: str, count: int, seed: i
 def nav_eval_layouts(cfg: StudyConfig, out: Path, console: Any = None) -> dict[str, Any]:
     """The fixed evaluation layouts, the hard-disk oracle's and the physics planner's
     answer for each (once)."""
-    record = _stage_record(out, "eval_layouts", _LAYOUT_KEYS, console)
+    record = read_stage_record(out, "eval_layouts", EVAL_LAYOUT_KEYS, console)
     if record and all(isinstance(record[k], list) and len(record[k]) == cfg.eval_layouts
-                      for k in _LAYOUT_KEYS):
+                      for k in EVAL_LAYOUT_KEYS):
         return record
     import numpy as np
 
     from mixreplay.env.core import EnvParams
     from mixreplay.env.hard_disk_oracle import plan_seeds
     from mixreplay.env.physics_planner import plan_physics
-    from mixreplay.study.episodes import certificates_record
     from mixreplay.study.evaluate import eval_layout_seeds
+    from mixreplay.tasks.obstacle_nav.episodes import certificates_record
 
     seeds = [int(s) for s in eval_layout_seeds(cfg.eval_layouts)]
     plans = plan_seeds(seeds, EnvParams())

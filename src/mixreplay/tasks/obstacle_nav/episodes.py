@@ -346,10 +346,10 @@ def resolve_checkpoint(run_dir: str | Path, cell: str, episode: int | None = Non
 
 
 def _check_run_folder(run_dir: Path) -> None:
-    from mixreplay.study.report.loading import _study_variants
+    from mixreplay.study.report.loading import study_variants
 
     read_study_config(run_dir)  # a StudyError if this is no run folder
-    variants = _study_variants(run_dir)
+    variants = study_variants(run_dir)
     if variants and not (run_dir / "cells").is_dir():
         names = ", ".join(v["name"] for v in variants)
         raise StudyError(f"{run_dir}: a study with variants; name one variant's folder, "

@@ -1,9 +1,9 @@
 """`mixreplay episodes RUN --cell p0.5_s3 --out DIR`: a checkpoint's evaluation episodes drawn.
 
 Replays the cell's checkpointed agent on the evaluation layouts exactly as the study's
-evaluation ran it (same layouts, policy and noise; `study.episodes`), checks that
+evaluation ran it (same layouts, policy and noise; `tasks.obstacle_nav.episodes`), checks that
 every replayed outcome equals the one the evaluation saved, names each failure
-(`study.episodes.classify`) and writes into DIR, per layout:
+(`tasks.obstacle_nav.episodes.classify`) and writes into DIR, per layout:
 
 - `layout-17.png`: the agent's path (a dot per step, coloured by time) beside the
   physics planner's certificate for the layout, success or the failure class in the
@@ -30,7 +30,8 @@ from typing import Any
 import numpy as np
 
 from mixreplay.fileio import write_json
-from mixreplay.study.episodes import (
+from mixreplay.study.evaluate import POLICIES
+from mixreplay.tasks.obstacle_nav.episodes import (
     DESCRIPTIONS,
     SUCCESS,
     certificates,
@@ -40,7 +41,6 @@ from mixreplay.study.episodes import (
     resolve_checkpoint,
     stage_certificates,
 )
-from mixreplay.study.evaluate import POLICIES
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -148,7 +148,7 @@ def _certificates(run_dir: Any, seeds: list[int], params: Any
 def _write(args: Any, ckpt: Any, policy: str, rep: Any, rows: list[dict[str, Any]],
            params: Any) -> None:
     from mixreplay.env.core import EnvParams
-    from mixreplay.study.report.episode_figures import episode_gif, episode_png
+    from mixreplay.tasks.obstacle_nav.episode_figures import episode_gif, episode_png
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)

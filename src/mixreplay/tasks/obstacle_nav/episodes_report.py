@@ -2,8 +2,8 @@
 
 At every saved checkpoint of every finished cell, the headline policy's evaluation
 episodes are replayed (all checkpoints in one jitted, vmapped call) and checked against
-the saved outcomes (`study.episodes`), and each failure is classified
-(`study.episodes.classify`). The section gives, per p:
+the saved outcomes (`tasks.obstacle_nav.episodes`), and each failure is classified
+(`tasks.obstacle_nav.episodes.classify`). The section gives, per p:
 
 - at the final checkpoint, the outcomes (success and each failure class) summed over
   seeds, and the failures split by the layouts' verdicts: the hard-disk oracle's (a
@@ -21,7 +21,7 @@ Files: `episodes.csv` (cell, layout, success, steps, outcome at the final checkp
 `episodes_per_checkpoint.csv` and `.png`, and `episodes/*.png`.
 
 Each ObstacleNav cell replays its own checkpoints when it finishes and keeps them in
-its folder (`study.episodes.write_cell_episodes`); the section reads those files
+its folder (`tasks.obstacle_nav.episodes.write_cell_episodes`); the section reads those files
 (`_from_cells`), checking every outcome against the saved ones. For a run folder
 without them the replays run here, in a background thread while the rest of the
 report is made (`start_replays`). The replayed episodes and the planner's certificates
@@ -79,7 +79,7 @@ class SectionReplays:
     checkpoints' episodes in full."""
 
     checkpoints: list[Any]
-    """Every replayed checkpoint (`study.episodes.CellCheckpoint`), cell by cell, each
+    """Every replayed checkpoint (`tasks.obstacle_nav.episodes.CellCheckpoint`), cell by cell, each
     cell's in ascending order."""
     codes: np.ndarray
     """(checkpoints, layouts) int: index of each episode's outcome in `OUTCOMES`."""
@@ -93,7 +93,7 @@ def _eval_checkpoints(run_dir: Path, results: list[dict[str, Any]]
                       ) -> tuple[list[Any], list[str | None], list[bool]]:
     """Every saved checkpoint of each finished cell (result.json), its content hash and
     whether it is the cell's final one."""
-    from mixreplay.study.episodes import CellCheckpoint
+    from mixreplay.tasks.obstacle_nav.episodes import CellCheckpoint
 
     out, hashes, final = [], [], []
     for r in results:
@@ -110,7 +110,7 @@ def _eval_checkpoints(run_dir: Path, results: list[dict[str, Any]]
 
 def _replay_key(checkpoints: list[Any], hashes: list[str | None], final: list[bool],
                 policy: str, seeds: np.ndarray) -> dict[str, Any]:
-    from mixreplay.study.episodes import cell_episodes_key
+    from mixreplay.tasks.obstacle_nav.episodes import cell_episodes_key
 
     return {**cell_episodes_key(policy, seeds), "version": CACHE_VERSION,
             "checkpoints": [[c.name, c.episode, h, f] for c, h, f in
@@ -121,7 +121,7 @@ def _check_kept(ckpt: Any, policy: str, seeds: np.ndarray, success: np.ndarray,
                 steps: np.ndarray) -> None:
     """`check_outcomes` of kept outcomes (success and steps per layout) against the ones
     the checkpoint's evaluation saved."""
-    from mixreplay.study.episodes import Episodes, check_outcomes, saved_outcomes
+    from mixreplay.tasks.obstacle_nav.episodes import Episodes, check_outcomes, saved_outcomes
 
     empty = np.zeros((0,))
     check_outcomes(Episodes(seeds, empty, empty, np.asarray(success, bool), steps, empty,
@@ -141,7 +141,7 @@ def replayed_checkpoints(run_dir: Path, checkpoints: list[Any], hashes: list[str
     matches (every outcome is checked against the saved ones either way)."""
     from safetensors.numpy import load_file, save_file
 
-    from mixreplay.study.episodes import (
+    from mixreplay.tasks.obstacle_nav.episodes import (
         OUTCOMES,
         Episodes,
         ReplayedCheckpoint,
@@ -200,10 +200,15 @@ def replayed_checkpoints(run_dir: Path, checkpoints: list[Any], hashes: list[str
 
 def _from_cells(checkpoints: list[Any], hashes: list[str], final: list[bool], policy: str,
                 seeds: np.ndarray) -> SectionReplays | None:
-    """The section's replays from the cells' own files (`study.episodes.read_cell_episodes`,
-    written by each cell when it finished), every outcome checked against the saved
-    ones; None unless every checkpoint is in its cell's file."""
-    from mixreplay.study.episodes import OUTCOMES, ReplayedCheckpoint, read_cell_episodes
+    """The section's replays from the cells' own files
+    (`tasks.obstacle_nav.episodes.read_cell_episodes`, written by each cell when it
+    finished), every outcome checked against the saved ones; None unless every checkpoint
+    is in its cell's file."""
+    from mixreplay.tasks.obstacle_nav.episodes import (
+        OUTCOMES,
+        ReplayedCheckpoint,
+        read_cell_episodes,
+    )
 
     files: dict[str, Any] = {}
     rows, reps = [], []
@@ -244,7 +249,7 @@ def _kept_certificates(seeds: list[int], params: Any, folder: Path
     """The planner's certificates of `seeds`, planned once and kept in
     `folder`/certificates.json (keyed by the environment's and planner's settings)."""
     from mixreplay.env.physics_planner import PlannerSettings
-    from mixreplay.study.episodes import certificates
+    from mixreplay.tasks.obstacle_nav.episodes import certificates
 
     key = {"version": CACHE_VERSION, "env": params.to_dict(),
            "planner": dataclasses.asdict(PlannerSettings())}
@@ -270,8 +275,8 @@ def _kept_certificates(seeds: list[int], params: Any, folder: Path
 def _gallery_certificates(seeds: list[int], params: Any, folder: Path, run_dir: Path | None
                           ) -> tuple[list[bool], list[np.ndarray]]:
     """The planner's certificates of `seeds`: those the evaluation layouts stage kept
-    (`study.episodes.stage_certificates`), else planned here (`_kept_certificates`)."""
-    from mixreplay.study.episodes import stage_certificates
+    (`tasks.obstacle_nav.episodes.stage_certificates`), else planned here (`_kept_certificates`)."""
+    from mixreplay.tasks.obstacle_nav.episodes import stage_certificates
 
     kept = stage_certificates(run_dir, params) if run_dir is not None else None
     if kept is not None and all(s in kept for s in seeds):
@@ -285,8 +290,8 @@ def episodes_section(run_dir: Path, data: dict[str, Any], out: Path, policy: str
     no checkpoint of its finished cells; writes its files into `out`. `replays`: the
     replays `start_replays` started (None: replayed here)."""
     from mixreplay.agent.checkpoint import CheckpointError
-    from mixreplay.study.episodes import eval_layouts
     from mixreplay.study.run_folder import StudyError
+    from mixreplay.tasks.obstacle_nav.episodes import eval_layouts
 
     checkpoints, hashes, final = _eval_checkpoints(run_dir, data["results"])
     finals = [c for c, f in zip(checkpoints, final, strict=True) if f]
@@ -309,7 +314,8 @@ def episodes_section(run_dir: Path, data: dict[str, Any], out: Path, policy: str
     lines = head + [
         f"Every cell's evaluation episodes at its final checkpoint (episode {episode}), "
         f"{policy} policy, replayed exactly (each replayed outcome equals the saved one) "
-        "and each failure classified from its last steps (`mixreplay.study.episodes`): "
+        "and each failure classified from its last steps "
+        "(`mixreplay.tasks.obstacle_nav.episodes`): "
         "*closing in* (timed out while the distance to the goal still fell), *stuck* "
         "(in contact with an obstacle most of the time), *near goal* (within 0.3 of the "
         "goal throughout, oscillating or hovering), *heading away*, *other*. Per p, "
@@ -333,7 +339,7 @@ def _write_csv(section: SectionReplays, path: Path, rows: Any) -> None:
 def per_checkpoint_counts(section: SectionReplays) -> dict[tuple[float, int], np.ndarray]:
     """{(p, checkpoint episode): (len(OUTCOMES),) episodes of each outcome, summed over
     seeds}, in the order of p, then episode."""
-    from mixreplay.study.episodes import OUTCOMES
+    from mixreplay.tasks.obstacle_nav.episodes import OUTCOMES
 
     out: dict[tuple[float, int], np.ndarray] = {}
     for c, row in zip(section.checkpoints, section.codes, strict=True):
@@ -344,7 +350,7 @@ def per_checkpoint_counts(section: SectionReplays) -> dict[tuple[float, int], np
 
 
 def _per_checkpoint(section: SectionReplays, out: Path) -> list[str]:
-    from mixreplay.study.episodes import OUTCOMES
+    from mixreplay.tasks.obstacle_nav.episodes import OUTCOMES
 
     counts = per_checkpoint_counts(section)
     seeds_of: dict[tuple[float, int], int] = Counter((c.p, c.episode)
@@ -377,7 +383,7 @@ def _per_checkpoint_figure(counts: dict[tuple[float, int], np.ndarray], path: Pa
                            ) -> Path | None:
     """Stacked bars, one group per p: each outcome's share of the episodes at each
     checkpoint. Drawn again only when the counts changed (kept with a key beside it)."""
-    from mixreplay.study.episodes import OUTCOMES
+    from mixreplay.tasks.obstacle_nav.episodes import OUTCOMES
 
     ratios = sorted({p for p, _ in counts})
     if not any(sum(1 for q, _ in counts if q == p) > 1 for p in ratios):
@@ -471,8 +477,8 @@ def _breakdown(reps: list[Any], layouts: Any) -> list[str]:
 def _gallery(reps: list[Any], layouts: Any, out: Path, certificates: bool,
              run_dir: Path | None = None, kept: bool = False) -> list[str]:
     from mixreplay.env.core import EnvParams
-    from mixreplay.study.episodes import DESCRIPTIONS, SUCCESS
-    from mixreplay.study.report.episode_figures import render_tile, save_png
+    from mixreplay.tasks.obstacle_nav.episode_figures import render_tile, save_png
+    from mixreplay.tasks.obstacle_nav.episodes import DESCRIPTIONS, SUCCESS
 
     params = EnvParams()
     success = np.stack([r.episodes.success for r in reps])
