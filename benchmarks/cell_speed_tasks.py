@@ -29,7 +29,9 @@ compares on a machine shared with other jobs.
         [--hidden 256x256 64x64] [--tasks mountaincar lunar]
 
 Prints a table (a row's network is marked "(presets)" when it is the task presets'
-size); last line: one JSON object with the figures and the ratios.
+size), then for each MountainCar size how close ours' update comes to this core's
+matrix-product rate (`update_rate`) and the ratio it would give if every FLOP ran at
+that rate; last line: one JSON object with the figures and the ratios.
 """
 
 from __future__ import annotations
@@ -92,11 +94,63 @@ def ours_jax_job(item: dict, report) -> dict:
     out, log = compiled(state)
     jax.block_until_ready(out)
     cell_cpu = time.process_time() - cpu
+    batch = jax.tree.map(lambda a: a[:BATCH], out.buffer.data)  # the cell's own steps
+    rate = update_rate(item["hidden"], task, batch)
     report({"done": f"ours {item['task']} {item['hidden']}"})
     return {"compile_cpu_s": compile_cpu, "cell_cpu_s": cell_cpu,
             "env_steps": int(out.env_steps), "updates": int(out.updates),
             "episodes": episodes,
-            "mean_return_last5": float(log.episode_return[-5:].mean())}
+            "mean_return_last5": float(log.episode_return[-5:].mean()), **rate}
+
+
+def update_rate(hidden, task, batch) -> dict:
+    """How close ours' update comes to this core's product rate: the update with the
+    actor every step (policy delay 1, so XLA's FLOP count holds no branch), its FLOPs by
+    XLA's cost analysis, its CPU time per update in a scan (best of 5 calls), and the
+    best rate of XLA's fp32 dot at the update's largest product (batch x hidden x hidden)."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+
+    from mixreplay.agent.ddpg import init_learner, update
+
+    cfg = dataclasses.replace(learner_cfg(hidden), policy_delay=1)
+    learner = init_learner(jax.random.PRNGKey(0), task.spec.obs_dim, cfg, task.spec.action)
+    key = jax.random.PRNGKey(1)
+    cost = jax.jit(update).lower(learner, batch, key).compile().cost_analysis()
+    flops = float((cost[0] if isinstance(cost, list) else cost)["flops"])
+    n = max(20, int(2e10 // flops))  # about a third of a second at 60 GFLOP/s
+
+    @jax.jit
+    def updates(learner):
+        step = lambda s, k: (update(s, batch, k)[0], None)  # noqa: E731
+        return jax.lax.scan(step, learner, jax.random.split(key, n))[0]
+
+    def best_cpu(fn, *args) -> float:
+        jax.block_until_ready(fn(*args))
+        times = []
+        for _ in range(5):
+            cpu = time.process_time()
+            jax.block_until_ready(fn(*args))
+            times.append(time.process_time() - cpu)
+        return min(times)
+
+    per_update = best_cpu(updates, learner) / n
+    h = int(hidden[0])
+    a = jax.random.normal(key, (BATCH, h), jnp.float32)
+    b = jax.random.normal(key, (h, int(hidden[1])), jnp.float32)
+    reps = max(50, int(2e9 // (2.0 * BATCH * h * int(hidden[1]))))
+
+    @jax.jit
+    def dots(a, b):  # each product feeds the next, so none is skipped
+        return jax.lax.scan(lambda x, _: (jnp.tanh(x @ b) * 0.5 + a, None), a, None, reps)[0]
+
+    dot_gflops = 2.0 * BATCH * h * int(hidden[1]) * reps / best_cpu(dots, a, b) / 1e9
+    gflops = flops / per_update / 1e9
+    return {"update_flops_delay1": flops, "update_cpu_us_delay1": per_update * 1e6,
+            "update_gflops": gflops, "dot_gflops": dot_gflops,
+            "fraction_of_dot_rate": gflops / dot_gflops}
 
 
 def ours_host_job(item: dict, report) -> dict:
@@ -215,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     log = lambda i, m: print(f"  {m['done']}", file=sys.stderr, flush=True)  # noqa: E731
     load = os.getloadavg()
     res: dict = {"steps": args.steps, "loadavg_start": load}
-    rows = []
+    rows, notes = [], []
     from mixreplay.study.config import TD3_LEARNER
 
     preset = "x".join(str(int(w)) for w in TD3_LEARNER["hidden"])
@@ -233,6 +287,15 @@ def main(argv: list[str] | None = None) -> int:
             "sb3_over_ours_warm": sb3["cell_cpu_s"] / ours["cell_cpu_s"],
             "sb3_over_ours_with_compile": sb3["cell_cpu_s"]
             / (ours["cell_cpu_s"] + ours["compile_cpu_s"])}
+        m["sb3_over_ours_at_dot_rate"] = m["sb3_over_ours_warm"] / ours["fraction_of_dot_rate"]
+        notes.append(
+            f"MountainCar {hidden}: ours' update (policy delay 1, "
+            f"{ours['update_flops_delay1'] / 1e6:.1f} MFLOP) takes "
+            f"{ours['update_cpu_us_delay1']:.0f} us, {ours['update_gflops']:.0f} GFLOP/s: "
+            f"{ours['fraction_of_dot_rate']:.2f} of this core's rate for a "
+            f"{BATCH} x {width[0]} x {width[1]} product ({ours['dot_gflops']:.0f} GFLOP/s); "
+            f"every FLOP at that rate would make SB3 / ours "
+            f"{m['sb3_over_ours_at_dot_rate']:.1f}x")
         rows += [f"| MountainCarContinuous-v0 | {net} | ours (gymnax) | {ours['env_steps']} | "
                  f"{ours['updates']} | {ours['cell_cpu_s']:.1f} | {ours['compile_cpu_s']:.1f} "
                  f"| SB3 {m['sb3_over_ours_warm']:.1f}x "
@@ -273,6 +336,8 @@ def main(argv: list[str] | None = None) -> int:
           "peer / ours (with the compile) |")
     print("| --- | --- | --- | ---: | ---: | ---: | ---: | ---: |")
     print("\n".join(rows))
+    for note in notes:
+        print(note)
     print(json.dumps(res))
     return 0
 
