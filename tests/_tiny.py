@@ -1,6 +1,13 @@
-"""Settings of the tiny studies the end-to-end tests run (seconds per study on 2 cores)."""
+"""Settings of the tiny studies the end-to-end tests run (seconds per study on 2 cores),
+and one such study shared by the test files that only read it (`shared_run`)."""
 
 from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import shutil
+from pathlib import Path
 
 
 def tiny_toml(*, ratios: tuple[float, ...] = (0.0, 1.0), seeds: int = 2, episodes: int = 4,
@@ -21,3 +28,33 @@ workers = 1
 [learner]
 hidden = [16, 16]
 """
+
+
+EPISODES_STUDY = tiny_toml(ratios=(0.0, 1.0), seeds=2, episodes=4, updates_per_episode=2)
+"""The tiny study whose checkpoints the episode tests replay (test_episodes.py,
+test_episodes_checkpoints.py, test_episode_player.py): made once a test session
+(`shared_run`)."""
+
+
+def shared_run(tmp_path_factory, toml: str) -> Path:
+    """The run folder of the tiny study `toml` (the quick preset, with its report), made
+    once a test session: the first test file that asks runs it, the others, in this
+    process or in another pytest-xdist worker, wait for it and read the same folder. A
+    test must not change it (tests that do change a copy)."""
+    from mixreplay.study.config import load_study_config
+    from mixreplay.study.runner import run_study
+
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # each worker's folder is under the session's
+        root = root.parent
+    folder = root / "shared-runs" / hashlib.sha256(toml.encode()).hexdigest()[:16]
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / "lock", "a") as lock:
+        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)  # released when the file is closed
+        if not (folder / "done").exists():
+            (folder / "tiny.toml").write_text(toml)
+            shutil.rmtree(folder / "run", ignore_errors=True)  # left by a failed attempt
+            run_study(load_study_config("quick", folder / "tiny.toml"), folder / "run",
+                      show_progress=False)
+            (folder / "done").touch()
+    return folder / "run"

@@ -22,13 +22,11 @@ import numpy as np
 import pygame
 import pytest
 from _require import require
-from _tiny import tiny_toml
+from _tiny import EPISODES_STUDY, shared_run
 
 from mixreplay.demos.episode_player import EpisodePlayer, played_episodes
 from mixreplay.env.core import EnvParams
 from mixreplay.env.render import AGENT_COLOR, world_to_screen
-from mixreplay.study.config import load_study_config
-from mixreplay.study.runner import run_study
 from mixreplay.tasks.obstacle_nav import episodes as E
 
 PARAMS = EnvParams()
@@ -36,10 +34,8 @@ PARAMS = EnvParams()
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
-    base = tmp_path_factory.mktemp("player")
-    (base / "tiny.toml").write_text(tiny_toml(ratios=(1.0,), seeds=1, episodes=4))
-    return run_study(load_study_config("quick", base / "tiny.toml"), base / "run",
-                     show_progress=False)
+    """A tiny study with the cell p1_s0 checkpointed at episode 4 (shared, read only)."""
+    return shared_run(tmp_path_factory, EPISODES_STUDY)
 
 
 @pytest.fixture(scope="module")

@@ -11,14 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _tiny import tiny_toml
+from _tiny import EPISODES_STUDY, shared_run
 
 from mixreplay.cli import main
 from mixreplay.env.core import EnvParams
 from mixreplay.fileio import read_json, write_json
-from mixreplay.study.config import load_study_config
 from mixreplay.study.run_folder import StudyError, cell_path, chunk_path
-from mixreplay.study.runner import run_study
 from mixreplay.tasks.obstacle_nav import episodes as E
 from mixreplay.tasks.obstacle_nav.episodes_report import gallery_layouts
 
@@ -159,15 +157,10 @@ def test_gallery_takes_the_most_different_layouts_then_the_worst():
 
 # ------------------------------------------------------------------- a tiny run folder
 
-TINY = tiny_toml(ratios=(0.0, 1.0), seeds=1, episodes=4, updates_per_episode=2)
-
-
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
-    base = tmp_path_factory.mktemp("episodes")
-    (base / "tiny.toml").write_text(TINY)
-    cfg = load_study_config("quick", base / "tiny.toml")
-    return run_study(cfg, base / "run", show_progress=False)
+    """p in {0, 1}, seeds 0 and 1, checkpoints at episodes 2 and 4 (shared, read only)."""
+    return shared_run(tmp_path_factory, EPISODES_STUDY)
 
 
 def test_replay_gives_the_saved_outcomes_of_every_checkpoint_and_policy(run):
@@ -245,7 +238,7 @@ def test_episodes_command_picks_layouts_policy_and_limit(run, tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--cell", "p0.3_s0"], "no cell 'p0.3_s0' (cells are named like p0.5_s3; this run "
-                            "folder has p in {0, 1}, seeds 0-0)"),
+                            "folder has p in {0, 1}, seeds 0-1)"),
     (["--cell", "p0_s5"], "no cell 'p0_s5'"),
     (["--cell", "nonsense"], "no cell 'nonsense'"),
     (["--cell", "p0_s0", "--checkpoint", "3"],
@@ -290,7 +283,7 @@ def test_report_section_breakdown_and_gallery(run, tmp_path, monkeypatch):
             or line.startswith("| 1 |")]
     assert len(rows) >= 2
     first = rows[0].split(" | ")
-    assert first[1] == "4"  # episodes: 1 seed x 4 layouts
+    assert first[1] == "8"  # episodes: 2 seeds x 4 layouts
     # success + the five failure classes add up to 100 %
     assert sum(float(c.rstrip(" %")) for c in first[2:8]) == pytest.approx(100.0)
     rows_csv = (copy / "report" / "episodes.csv").read_text().splitlines()

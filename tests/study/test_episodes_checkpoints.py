@@ -12,26 +12,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _tiny import tiny_toml
+from _tiny import EPISODES_STUDY, shared_run
 
 from mixreplay.env.core import EnvParams
 from mixreplay.fileio import read_json
-from mixreplay.study.config import load_study_config
 from mixreplay.study.report import write_report
 from mixreplay.study.run_folder import certificates_path, stage_path
-from mixreplay.study.runner import run_study
 from mixreplay.tasks.obstacle_nav import episodes as E
 
-TINY = tiny_toml(ratios=(0.0, 1.0), seeds=2, episodes=4, updates_per_episode=2)
 COLUMNS = ["success", "closing_in", "stuck_contact", "oscillating", "heading_away", "other"]
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
-    base = tmp_path_factory.mktemp("episodes-checkpoints")
-    (base / "tiny.toml").write_text(TINY)
-    cfg = load_study_config("quick", base / "tiny.toml")
-    return run_study(cfg, base / "run", show_progress=False)
+    """p in {0, 1}, seeds 0 and 1, checkpoints at episodes 2 and 4 (shared, read only)."""
+    return shared_run(tmp_path_factory, EPISODES_STUDY)
 
 
 def _copy(run: Path, dest: Path, *ignore: str) -> Path:

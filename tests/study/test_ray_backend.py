@@ -34,12 +34,14 @@ from mixreplay.study.config import load_study_config  # noqa: E402
 HEAD_IP, WORKER_IP = "127.0.0.2", "127.0.0.3"
 RAY_BIN = Path(sys.executable).with_name("ray")
 
-# test_study.py's tiny study (the same programs: compiled once, through the persistent
-# compilation cache, for both files)
+# test_study.py's tiny study over fewer episodes (the same programs: they depend on the
+# settings and shapes, not on the number of episodes; compiled once, through the
+# persistent compilation cache, for both files). Four chunks a cell: the driver is
+# killed while cells are still training, and a worker after its first chunk.
 TINY = {
     "ratios": [0.0, 1.0],
     "seeds": 2,
-    "episodes": 24,
+    "episodes": 8,
     "checkpoint_every": 2,
     "exploration_transitions": 200,
     "demo_transitions": 200,
