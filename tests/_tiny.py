@@ -30,6 +30,13 @@ hidden = [16, 16]
 """
 
 
+STUDY = tiny_toml(ratios=(0.0, 1.0), seeds=2, episodes=24, updates_per_episode=2)
+"""test_study.py's tiny study, also the local reference of test_ray_backend.py (`shared_run`)."""
+
+THREE_RATIOS = tiny_toml(ratios=(0.0, 0.5, 1.0), seeds=2, episodes=4, updates_per_episode=2)
+"""test_study_variants.py's settings without their variants: its plain study, also the
+run whose results page test_docs_page.py checks (`shared_run`)."""
+
 EPISODES_STUDY = tiny_toml(ratios=(0.0, 1.0), seeds=2, episodes=4, updates_per_episode=2)
 """The tiny study whose checkpoints the episode tests replay (test_episodes.py,
 test_episodes_checkpoints.py, test_episode_player.py): made once a test session

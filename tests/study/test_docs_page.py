@@ -9,10 +9,9 @@ import shutil
 from pathlib import Path
 
 import pytest
-from _tiny import tiny_toml
+from _tiny import THREE_RATIOS, shared_run
 
 from mixreplay.cli import main
-from mixreplay.study.config import load_study_config
 from mixreplay.study.provenance import git_commit
 from mixreplay.study.report import (
     POLICIES,
@@ -24,18 +23,14 @@ from mixreplay.study.report import (
 )
 from mixreplay.study.report.tables import _claim_rows
 from mixreplay.study.report.variant_claims import _cross_variant_claims_here
-from mixreplay.study.runner import run_study
 
-TINY = tiny_toml(ratios=(0.0, 0.5, 1.0), seeds=3, episodes=8, updates_per_episode=1)
 NUMBER = re.compile(r"(?<![\w.])-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
 
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory) -> Path:
-    base = tmp_path_factory.mktemp("docs-page")
-    (base / "tiny.toml").write_text(TINY)
-    cfg = load_study_config("quick", base / "tiny.toml")
-    return run_study(cfg, base / "run", show_progress=False)
+    """A tiny study (p in {0, 0.5, 1}, 2 seeds) with its report; shared, read only."""
+    return shared_run(tmp_path_factory, THREE_RATIOS)
 
 
 def _body(page_text: str) -> str:
@@ -95,12 +90,14 @@ def test_results_page_equals_what_the_report_computes(tiny_run, tmp_path, capsys
 
 
 def test_results_page_rewritten_drops_stale_figures(tiny_run, tmp_path):
+    run = tmp_path / "runs" / "tiny"  # a copy: the report is written into the run folder
+    shutil.copytree(tiny_run, run)
     page = tmp_path / "tiny.md"
     (tmp_path / "tiny").mkdir()
     (tmp_path / "tiny" / "old.png").write_bytes(b"stale")
-    assert main(["report", str(tiny_run), "--docs", str(page)]) == 0
+    assert main(["report", str(run), "--docs", str(page)]) == 0
     assert not (tmp_path / "tiny" / "old.png").exists()
-    assert page.read_text().startswith(f"# Results: {tiny_run.name}\n")
+    assert page.read_text().startswith(f"# Results: {run.name}\n")
 
 
 def test_results_page_refusals(tiny_run, tmp_path, capsys):

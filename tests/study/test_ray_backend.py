@@ -17,10 +17,12 @@ import socket
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
 from _require import require_import
+from _tiny import STUDY, shared_run
 
 ray = require_import("ray", "needs Ray: pip install -e '.[ray]' (make does it)")
 # pytest-xdist: one work unit with test_clean_env.py (its Ray instance would meet this
@@ -34,23 +36,10 @@ from mixreplay.study.config import load_study_config  # noqa: E402
 HEAD_IP, WORKER_IP = "127.0.0.2", "127.0.0.3"
 RAY_BIN = Path(sys.executable).with_name("ray")
 
-# test_study.py's tiny study over fewer episodes (the same programs: they depend on the
-# settings and shapes, not on the number of episodes; compiled once, through the
-# persistent compilation cache, for both files). Four chunks a cell: the driver is
-# killed while cells are still training, and a worker after its first chunk.
-TINY = {
-    "ratios": [0.0, 1.0],
-    "seeds": 2,
-    "episodes": 8,
-    "checkpoint_every": 2,
-    "exploration_transitions": 200,
-    "demo_transitions": 200,
-    "buffer_size": 200,
-    "eval_layouts": 4,
-    "batch_size": 16,
-    "updates_per_episode": 2,
-}
-LEARNER = {"hidden": [16, 16]}
+# test_study.py's tiny study (`_tiny.STUDY`; the local reference is its run folder, made
+# once a session), on as many workers as the machine gives
+TINY = {k: v for k, v in tomllib.loads(STUDY).items() if k not in ("workers", "learner")}
+LEARNER = tomllib.loads(STUDY)["learner"]
 
 
 def _free_port(host: str) -> int:
@@ -114,12 +103,8 @@ def _study_cmd(config: Path, out: Path, *extra: str) -> list[str]:
 
 @pytest.fixture(scope="module")
 def local_run(tmp_path_factory):
-    """The tiny study on the local backend (the reference)."""
-    tmp = tmp_path_factory.mktemp("local")
-    cfg = load_study_config("quick", _write_config(tmp / "tiny.toml"))
-    out = tmp / "run"
-    runner.run_study(cfg, out, make_report=False, show_progress=False)
-    return out
+    """The tiny study on the local backend (the reference; read only): test_study.py's."""
+    return shared_run(tmp_path_factory, STUDY)
 
 
 def test_ray_cluster_matches_local_and_resumes_after_driver_kill(cluster, local_run, tmp_path):

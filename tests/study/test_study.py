@@ -10,26 +10,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from _tiny import STUDY, shared_run
 
 from mixreplay.study.config import StudyConfig, load_study_config
 from mixreplay.study.run_folder import StudyError
 from mixreplay.study.runner import run_study
 
-TINY = """
-ratios = [0.0, 1.0]
-seeds = 2
-episodes = 24
-checkpoint_every = 2
-exploration_transitions = 200
-demo_transitions = 200
-buffer_size = 200
-eval_layouts = 4
-batch_size = 16
-updates_per_episode = 2
-workers = 1
-[learner]
-hidden = [16, 16]
-"""
+TINY = STUDY  # p in {0, 1}, 2 seeds, 24 episodes, a checkpoint every 2
 
 
 def _results(run: Path) -> dict[str, str]:
@@ -52,7 +39,8 @@ def tiny(tmp_path_factory) -> TinyStudy:
     toml = base / "tiny.toml"
     toml.write_text(TINY)
     cfg = load_study_config("quick", toml)
-    return TinyStudy(base, toml, cfg, run_study(cfg, base / "run1", show_progress=False))
+    # made once a session: test_ray_backend.py compares the Ray cluster's cells with it
+    return TinyStudy(base, toml, cfg, shared_run(tmp_path_factory, TINY))
 
 
 def test_quick_run_folder_is_complete_and_readable(tiny):

@@ -6,26 +6,12 @@ import json
 from pathlib import Path
 
 import pytest
+from _tiny import THREE_RATIOS, shared_run
 
 from mixreplay.cli import main
 from mixreplay.study.config import load_study_config
-from mixreplay.study.runner import run_study
 
-TINY = """
-ratios = [0.0, 0.5, 1.0]
-seeds = 2
-episodes = 4
-checkpoint_every = 2
-exploration_transitions = 200
-demo_transitions = 200
-buffer_size = 200
-eval_layouts = 4
-batch_size = 16
-updates_per_episode = 2
-workers = 1
-[learner]
-hidden = [16, 16]
-
+TINY = THREE_RATIOS + """
 [[variant]]
 name = "path"
 demonstrator = "path"
@@ -44,6 +30,11 @@ def runs(tmp_path_factory):
     argv = ["study", "--preset", "quick", "--config", str(toml), "--out", str(base / "run")]
     assert main(argv) == 0
     return base, argv
+
+
+def _toml(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
 
 
 def _results(folder: Path) -> dict[str, str]:
@@ -133,14 +124,17 @@ def test_rerun_reuses_and_report_covers_variants(runs, capsys):
     assert not (run / "cells").exists()
 
 
-def test_without_variants_the_results_are_unchanged(runs, capsys):
+def test_without_variants_the_results_are_unchanged(runs, tmp_path_factory, capsys):
     """The `path` variant is the study's own settings: a study without variants gives
     its cells' result.json byte for byte (the plain run folder keeps today's layout)."""
     base, _ = runs
-    cfg = load_study_config("quick", base / "tiny.toml")
-    plain = run_study(cfg, base / "plain", show_progress=False, make_report=False)
+    assert load_study_config("quick", base / "tiny.toml") == load_study_config(
+        "quick", _toml(base / "plain.toml", THREE_RATIOS))  # the study's own settings
+    # the plain study, made once a session (test_docs_page.py reads it too)
+    plain = shared_run(tmp_path_factory, THREE_RATIOS)
     assert sorted(p.name for p in plain.iterdir()) == [
-        ".lock", "cells", "datasets", "mixed", "stages", "study.json", "timing.json", "work"]
+        ".lock", "cells", "datasets", "mixed", "report", "stages", "study.json", "timing.json",
+        "work"]
     assert sorted(p.name for p in (plain / "mixed").iterdir()) == [
         "p0.0000.json", "p0.0000.safetensors", "p0.5000.json", "p0.5000.safetensors",
         "p1.0000.json", "p1.0000.safetensors"]
