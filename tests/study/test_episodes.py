@@ -288,7 +288,7 @@ def test_report_section_breakdown_and_gallery(run, tmp_path, monkeypatch):
     assert sum(float(c.rstrip(" %")) for c in first[2:8]) == pytest.approx(100.0)
     rows_csv = (copy / "report" / "episodes.csv").read_text().splitlines()
     assert rows_csv[0].split(",")[:4] == ["cell", "p", "seed", "checkpoint"]
-    assert len(rows_csv) == 1 + 2 * 4
+    assert len(rows_csv) == 1 + 4 * 4  # a row per cell (2 p x 2 seeds) and layout
     folder = copy / "report" / "episodes"
     assert (folder / "replay.safetensors").exists()
     for name in [s.split("](")[1].split(")")[0] for s in section.split("![")[1:]]:

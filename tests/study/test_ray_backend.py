@@ -29,6 +29,7 @@ ray = require_import("ray", "needs Ray: pip install -e '.[ray]' (make does it)")
 # cluster's, and `ray stop --force` ends every Ray process of the machine)
 pytestmark = pytest.mark.xdist_group("ray")
 
+from mixreplay.cli import main  # noqa: E402
 from mixreplay.study import runner  # noqa: E402
 from mixreplay.study.backends.ray_cluster import RayBackend  # noqa: E402
 from mixreplay.study.config import load_study_config  # noqa: E402
@@ -146,10 +147,8 @@ def test_ray_cluster_matches_local_and_resumes_after_driver_kill(cluster, local_
                      for p in (out / "cells" / cell.name).rglob("*") if p.is_file()}
         assert local_files <= ray_files, cell.name
 
-    # The report reads a Ray run folder like a local one.
-    rep = subprocess.run([sys.executable, "-m", "mixreplay.cli", "report", str(out)],
-                         env=env, capture_output=True, text=True, timeout=300)
-    assert rep.returncode == 0, rep.stderr[-3000:]
+    # The report reads a Ray run folder like a local one (`mixreplay report`, in this process).
+    assert main(["report", str(out)]) == 0
     assert (out / "report" / "report.md").exists()
 
 
