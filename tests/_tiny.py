@@ -35,12 +35,13 @@ STUDY = tiny_toml(ratios=(0.0, 1.0), seeds=2, episodes=24, updates_per_episode=2
 
 THREE_RATIOS = tiny_toml(ratios=(0.0, 0.5, 1.0), seeds=2, episodes=4, updates_per_episode=2)
 """test_study_variants.py's settings without their variants: its plain study, also the
-run whose results page test_docs_page.py checks (`shared_run`)."""
+run whose results page test_docs_page.py checks and whose checkpoints the episode tests
+replay (`shared_run`)."""
 
-EPISODES_STUDY = tiny_toml(ratios=(0.0, 1.0), seeds=2, episodes=4, updates_per_episode=2)
+EPISODES_STUDY = THREE_RATIOS
 """The tiny study whose checkpoints the episode tests replay (test_episodes.py,
-test_episodes_checkpoints.py, test_episode_player.py): made once a test session
-(`shared_run`)."""
+test_episodes_checkpoints.py, test_episode_player.py): THREE_RATIOS's run, made once
+a test session (`shared_run`)."""
 
 
 def shared_run(tmp_path_factory, toml: str) -> Path:

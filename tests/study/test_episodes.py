@@ -159,7 +159,7 @@ def test_gallery_takes_the_most_different_layouts_then_the_worst():
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
-    """p in {0, 1}, seeds 0 and 1, checkpoints at episodes 2 and 4 (shared, read only)."""
+    """p in {0, 0.5, 1}, seeds 0 and 1, checkpoints at episodes 2 and 4 (shared, read only)."""
     return shared_run(tmp_path_factory, EPISODES_STUDY)
 
 
@@ -238,7 +238,7 @@ def test_episodes_command_picks_layouts_policy_and_limit(run, tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--cell", "p0.3_s0"], "no cell 'p0.3_s0' (cells are named like p0.5_s3; this run "
-                            "folder has p in {0, 1}, seeds 0-1)"),
+                            "folder has p in {0, 0.5, 1}, seeds 0-1)"),
     (["--cell", "p0_s5"], "no cell 'p0_s5'"),
     (["--cell", "nonsense"], "no cell 'nonsense'"),
     (["--cell", "p0_s0", "--checkpoint", "3"],
@@ -288,7 +288,7 @@ def test_report_section_breakdown_and_gallery(run, tmp_path, monkeypatch):
     assert sum(float(c.rstrip(" %")) for c in first[2:8]) == pytest.approx(100.0)
     rows_csv = (copy / "report" / "episodes.csv").read_text().splitlines()
     assert rows_csv[0].split(",")[:4] == ["cell", "p", "seed", "checkpoint"]
-    assert len(rows_csv) == 1 + 4 * 4  # a row per cell (2 p x 2 seeds) and layout
+    assert len(rows_csv) == 1 + 6 * 4  # a row per cell (3 p x 2 seeds) and layout
     folder = copy / "report" / "episodes"
     assert (folder / "replay.safetensors").exists()
     for name in [s.split("](")[1].split(")")[0] for s in section.split("![")[1:]]:

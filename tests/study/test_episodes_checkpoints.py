@@ -20,12 +20,13 @@ from mixreplay.study.report import write_report
 from mixreplay.study.run_folder import certificates_path, stage_path
 from mixreplay.tasks.obstacle_nav import episodes as E
 
+P = (0.0, 0.5, 1.0)  # the study's ratios
 COLUMNS = ["success", "closing_in", "stuck_contact", "oscillating", "heading_away", "other"]
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
-    """p in {0, 1}, seeds 0 and 1, checkpoints at episodes 2 and 4 (shared, read only)."""
+    """p in {0, 0.5, 1}, seeds 0 and 1, checkpoints at episodes 2 and 4 (shared, read only)."""
     return shared_run(tmp_path_factory, EPISODES_STUDY)
 
 
@@ -38,7 +39,7 @@ def _copy(run: Path, dest: Path, *ignore: str) -> Path:
 def _expected_counts(run: Path) -> dict[tuple[float, int], list[int]]:
     """Outcome counts per (p, checkpoint), summed over seeds, from replays made here."""
     checkpoints = [E.resolve_checkpoint(run, f"p{p:g}_s{s}", ep)
-                   for p in (0.0, 1.0) for s in (0, 1) for ep in (2, 4)]
+                   for p in P for s in (0, 1) for ep in (2, 4)]
     expected: dict[tuple[float, int], list[int]] = {}
     for rep in E.replay_checkpoints(run, checkpoints):
         counts = E.outcome_counts(E.classify(rep.episodes, EnvParams()))
@@ -54,10 +55,10 @@ def test_outcomes_at_every_checkpoint_are_classify_of_the_replays(run, tmp_path)
     section = text[text.index("### Outcomes at every checkpoint"):text.index("### Gallery")
                    if "### Gallery" in text else len(text)]
     rows = [line.strip("| ").split(" | ") for line in section.splitlines()
-            if line.startswith("| 0 |") or line.startswith("| 1 |")]
+            if line.startswith(("| 0 |", "| 0.5 |", "| 1 |"))]
     table = {(float(r[0]), int(r[1])): (int(r[2]), [int(x) for x in r[3:]]) for r in rows}
     expected = _expected_counts(run)
-    assert sorted(table) == sorted(expected) == [(0.0, 2), (0.0, 4), (1.0, 2), (1.0, 4)]
+    assert sorted(table) == sorted(expected) == [(p, ep) for p in P for ep in (2, 4)]
     for key, counts in expected.items():
         cells, shown = table[key]
         assert cells == 2  # both seeds reached every checkpoint
@@ -72,14 +73,14 @@ def test_outcomes_at_every_checkpoint_are_classify_of_the_replays(run, tmp_path)
     final = {float(r[0]): r for r in (line.strip("| ").split(" | ")
                                       for line in text.splitlines())
              if len(r) > 8 and r[1] == "8"}
-    for p in (0.0, 1.0):
+    for p in P:
         shares = [float(c.rstrip(" %")) for c in final[p][2:8]]
         assert shares == pytest.approx([100 * n / 8 for n in expected[(p, 4)]], abs=0.05)
     assert (copy / "report" / "episodes_per_checkpoint.png").stat().st_size > 1000
 
 
 def test_every_finished_cell_keeps_its_replayed_episodes(run, tmp_path):
-    for p in (0.0, 1.0):
+    for p in P:
         for s in (0, 1):
             cell = E.resolve_checkpoint(run, f"p{p:g}_s{s}").cell_dir
             kept = E.read_cell_episodes(cell, "deterministic", E.eval_layouts(run).seeds)
