@@ -114,27 +114,37 @@ def test_a_recomputed_cell_is_identical(run, tmp_path):
     (["--success", "return>=x"], "allowed forms are info:KEY, terminated"),
     (["--demos", "nobody/nothing-v0"], "--demos: "),
 ])
-def test_refused_before_anything_is_written(tmp_path, args, message):
+def test_refused_before_anything_is_written(tmp_path, args, message, monkeypatch, capsys):
+    # `mixreplay study` in this process (refusals need no worker: no second JAX start-up)
+    from mixreplay.cli import main
+
     out = tmp_path / "out"
-    done = _study(tmp_path, "--out", str(out), *args)
-    assert done.returncode != 0
-    assert message in done.stderr, done.stderr[-2000:]
-    assert len(done.stderr.strip().splitlines()) <= 3
+    toml = tmp_path / "tiny.toml"
+    toml.write_text(TINY)
+    monkeypatch.setenv("MIXREPLAY_DATA_DIR", str(tmp_path / "data"))
+    try:
+        code = main(["study", "--config", str(toml), "--out", str(out), *args])
+    except SystemExit as e:  # a command-line error: argparse exits
+        code = e.code
+    stderr = capsys.readouterr().err
+    assert code != 0
+    assert message in stderr, stderr[-2000:]
+    assert len(stderr.strip().splitlines()) <= 3
     assert not (out / "stages").exists() and not (out / "cells").exists()
 
 
-def test_overview_states_each_runs_verdicts(run, tmp_path):
+def test_overview_states_each_runs_verdicts(run, tmp_path, capsys):
+    from mixreplay.cli import main  # `mixreplay report`, in this process
+
     page = tmp_path / "claims.md"
-    done = subprocess.run([sys.executable, "-m", "mixreplay.cli", "report", str(run), str(run),
-                           "--overview", str(page), "--title", "Claims"], capture_output=True,
-                          text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-2000:]
+    assert main(["report", str(run), str(run), "--overview", str(page), "--title",
+                 "Claims"]) == 0, capsys.readouterr().err[-2000:]
     text = page.read_text()
     claims = json.loads((run / "report" / "claims.json").read_text())
     assert text.startswith("# Claims\n")
     assert f"| run | {ENV} | deterministic | 0, 1 | 1 |" in text
     for c in claims[:4]:
         assert f"| {c['claim']} | {c['verdict']} | {c['verdict']} |" in text
-    one = subprocess.run([sys.executable, "-m", "mixreplay.cli", "report", str(run), str(run)],
-                         capture_output=True, text=True, timeout=300)
-    assert one.returncode == 1 and "give one run folder (got 2" in one.stderr
+    capsys.readouterr()
+    assert main(["report", str(run), str(run)]) == 1
+    assert "give one run folder (got 2" in capsys.readouterr().err
