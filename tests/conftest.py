@@ -36,23 +36,31 @@ def require():
 # in collection order, so the slowest (measured in CI) come first: a long one started last
 # would keep one core busy after the other has finished.
 SLOWEST_FIRST = (  # each unit's seconds in a run of the suite on 2 workers
-    "study/test_clean_env.py",  # with test_ray_backend.py: one unit, ~370 s
+    "study/test_clean_env.py",  # with test_ray_backend.py: one unit, ~235 s
     "study/test_ray_backend.py",
-    "study/test_study.py",  # ~255 s
-    "test_examples.py",  # the examples and the installed wheel: studies and training runs
-    "test_wheel.py",  # in fresh processes, each compiling its own programs
+    "test_examples.py",  # ~75 s: studies and training runs in fresh processes
+    "study/test_train_mixing.py",  # ~70 s
+    "study/test_study.py",  # ~65 s
+    "study/test_task_study.py",
+    "study/test_mixing_axis.py",
+    "study/test_workers.py",
+    "test_wheel.py",  # the installed wheel: a study in a fresh process
+    "study/test_study_variants.py",
+    "demos/web/test_web_serve.py",
+    "demos/web/test_web_two_servers.py",
+    "test_docs.py",
     "study/test_cell.py",
     "demos/test_expert.py",
-    "study/test_study_variants.py",
-    "demos/test_humanlike.py",
-    "study/test_train.py",
-    "study/test_interrupt.py",
     "study/test_explore_cli.py",
-    "demos/web/test_web_serve.py",
+    "study/test_host_training_loop.py",
+    "study/test_interrupt.py",
+    "tasks/test_gymnax_tasks.py",
+    "demos/test_humanlike.py",
+    "demos/web/test_web_browser.py",
+    "study/test_train.py",
+    "demos/test_recorder_window.py",
     "agent/test_ddpg_update.py",
     "env/test_physics_planner.py",
-    "demos/test_recorder_window.py",
-    "demos/web/test_web_browser.py",
 )
 
 

@@ -97,9 +97,9 @@ def test_quick_run_folder_is_complete_and_readable(tiny):
         assert (report / name).stat().st_size > 0
 
 
-def test_rerun_reuses_everything(tiny):
+def test_rerun_reuses_everything(tiny, tmp_path):
     cfg = tiny.cfg
-    run = tiny.run
+    run = _copy_run(tiny, tmp_path)  # the shared run folder stays as it is (others read it)
     before = {p: p.stat().st_mtime_ns for p in run.rglob("result.json")}
     t0 = time.time()
     run_study(cfg, run, show_progress=False, make_report=False)
