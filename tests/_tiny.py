@@ -41,19 +41,19 @@ replay (`shared_run`)."""
 EPISODES_STUDY = THREE_RATIOS
 """The tiny study whose checkpoints the episode tests replay (test_episodes.py,
 test_episodes_checkpoints.py, test_episode_player.py): THREE_RATIOS's run, made once
-a test session (`shared_run`)."""
+a pytest run (`shared_run`)."""
 
 
 def shared_run(tmp_path_factory, toml: str) -> Path:
     """The run folder of the tiny study `toml` (the quick preset, with its report), made
-    once a test session: the first test file that asks runs it, the others, in this
+    once per pytest run: the first test file that asks runs it, the others, in this
     process or in another pytest-xdist worker, wait for it and read the same folder. A
     test must not change it (tests that do change a copy)."""
     from mixreplay.study.config import load_study_config
     from mixreplay.study.runner import run_study
 
     root = tmp_path_factory.getbasetemp()
-    if os.environ.get("PYTEST_XDIST_WORKER"):  # each worker's folder is under the session's
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # each worker's folder is under the run's
         root = root.parent
     folder = root / "shared-runs" / hashlib.sha256(toml.encode()).hexdigest()[:16]
     folder.mkdir(parents=True, exist_ok=True)

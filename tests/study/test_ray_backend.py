@@ -38,7 +38,7 @@ HEAD_IP, WORKER_IP = "127.0.0.2", "127.0.0.3"
 RAY_BIN = Path(sys.executable).with_name("ray")
 
 # test_study.py's tiny study (`_tiny.STUDY`; the local reference is its run folder, made
-# once a session), on as many workers as the machine gives
+# once per pytest run), on as many workers as the machine gives
 TINY = {k: v for k, v in tomllib.loads(STUDY).items() if k not in ("workers", "learner")}
 LEARNER = tomllib.loads(STUDY)["learner"]
 

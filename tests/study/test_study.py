@@ -39,7 +39,7 @@ def tiny(tmp_path_factory) -> TinyStudy:
     toml = base / "tiny.toml"
     toml.write_text(TINY)
     cfg = load_study_config("quick", toml)
-    # made once a session: test_ray_backend.py compares the Ray cluster's cells with it
+    # made once per pytest run: test_ray_backend.py compares the Ray cluster's cells with it
     return TinyStudy(base, toml, cfg, shared_run(tmp_path_factory, TINY))
 
 

@@ -130,7 +130,7 @@ def test_without_variants_the_results_are_unchanged(runs, tmp_path_factory, caps
     base, _ = runs
     assert load_study_config("quick", base / "tiny.toml") == load_study_config(
         "quick", _toml(base / "plain.toml", THREE_RATIOS))  # the study's own settings
-    # the plain study, made once a session (test_docs_page.py reads it too)
+    # the plain study, made once per pytest run (test_docs_page.py reads it too)
     plain = shared_run(tmp_path_factory, THREE_RATIOS)
     assert sorted(p.name for p in plain.iterdir()) == [
         ".lock", "cells", "datasets", "mixed", "report", "stages", "study.json", "timing.json",
