@@ -41,7 +41,7 @@ replay (`shared_run`)."""
 EPISODES_STUDY = THREE_RATIOS
 """The tiny study whose checkpoints the episode tests replay (test_episodes.py,
 test_episodes_checkpoints.py, test_episode_player.py): THREE_RATIOS's run, made once
-a pytest run (`shared_run`)."""
+per pytest run (`shared_run`)."""
 
 
 def shared_run(tmp_path_factory, toml: str) -> Path:
