@@ -106,20 +106,21 @@ def ours_jax_job(item: dict, report) -> dict:
 def update_rate(hidden, task, batch) -> dict:
     """How close ours' update comes to this core's product rate: the update with the
     actor every step (policy delay 1, so XLA's FLOP count holds no branch), its FLOPs by
-    XLA's cost analysis, its CPU time per update in a scan (best of 5 calls), and the
-    best rate of XLA's fp32 dot at the update's largest product (batch x hidden x hidden)."""
+    XLA's cost analysis, its best CPU time per update in a scan, and the best rate of
+    XLA's fp32 dot at the update's largest product (batch x hidden x hidden); timed as
+    train_throughput.py times its updates and dots."""
     import dataclasses
 
     import jax
     import jax.numpy as jnp
+    from train_throughput import _best_rate, _flops
 
     from mixreplay.agent.ddpg import init_learner, update
 
     cfg = dataclasses.replace(learner_cfg(hidden), policy_delay=1)
     learner = init_learner(jax.random.PRNGKey(0), task.spec.obs_dim, cfg, task.spec.action)
     key = jax.random.PRNGKey(1)
-    cost = jax.jit(update).lower(learner, batch, key).compile().cost_analysis()
-    flops = float((cost[0] if isinstance(cost, list) else cost)["flops"])
+    flops = _flops(jax.jit(update), learner, batch, key)
     n = max(20, int(2e10 // flops))  # about a third of a second at 60 GFLOP/s
 
     @jax.jit
@@ -127,28 +128,18 @@ def update_rate(hidden, task, batch) -> dict:
         step = lambda s, k: (update(s, batch, k)[0], None)  # noqa: E731
         return jax.lax.scan(step, learner, jax.random.split(key, n))[0]
 
-    def best_cpu(fn, *args) -> float:
-        jax.block_until_ready(fn(*args))
-        times = []
-        for _ in range(5):
-            cpu = time.process_time()
-            jax.block_until_ready(fn(*args))
-            times.append(time.process_time() - cpu)
-        return min(times)
-
-    per_update = best_cpu(updates, learner) / n
-    h = int(hidden[0])
+    gflops = _best_rate(updates, (learner,), flops * n, 2.0) / 1e9
+    h, m = int(hidden[0]), int(hidden[1])
     a = jax.random.normal(key, (BATCH, h), jnp.float32)
-    b = jax.random.normal(key, (h, int(hidden[1])), jnp.float32)
-    reps = max(50, int(2e9 // (2.0 * BATCH * h * int(hidden[1]))))
+    b = jax.random.normal(key, (h, m), jnp.float32)
+    reps = max(50, int(2e9 // (2.0 * BATCH * h * m)))
 
     @jax.jit
     def dots(a, b):  # each product feeds the next, so none is skipped
         return jax.lax.scan(lambda x, _: (jnp.tanh(x @ b) * 0.5 + a, None), a, None, reps)[0]
 
-    dot_gflops = 2.0 * BATCH * h * int(hidden[1]) * reps / best_cpu(dots, a, b) / 1e9
-    gflops = flops / per_update / 1e9
-    return {"update_flops_delay1": flops, "update_cpu_us_delay1": per_update * 1e6,
+    dot_gflops = _best_rate(dots, (a, b), 2.0 * BATCH * h * m * reps, 2.0) / 1e9
+    return {"update_flops_delay1": flops, "update_cpu_us_delay1": flops / gflops / 1e3,
             "update_gflops": gflops, "dot_gflops": dot_gflops,
             "fraction_of_dot_rate": gflops / dot_gflops}
 
